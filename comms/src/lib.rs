@@ -1,0 +1,2 @@
+//! auditrl-comms: the fleet protocol (grows with issue 5).
+pub use auditrl_env as env;

@@ -1,0 +1,312 @@
+//! The dirt-exploration MDP for one robot (sections 4.1 and 5), Gym style.
+//!
+//! Each step the robot moves to the next waypoint (a blocked move leaves it
+//! where it is and costs R_collision), then, if the action samples, the audit
+//! sensor scores the cell it stands on. The episode terminates once the
+//! cumulative reward reaches `episode.max_reward` and is truncated after
+//! `episode.max_steps` steps; the two are reported apart so that learners
+//! bootstrap through truncation only.
+
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::action::{Action, ActionSet};
+use crate::config::EnvConfig;
+use crate::error::{EnvError, MapError};
+use crate::map::{Cell, GridMap};
+use crate::observation::{sampled_value, ObservationEncoder};
+use crate::reward::{RewardTerms, SampleOutcome};
+
+/// What happened in one step, beyond the reward: the waypoint reached, the
+/// sampling decision, the audit score and the reward terms that fired.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct StepInfo {
+    /// 1 for the first step of an episode.
+    pub step: u32,
+    /// The cell the robot stood on before the step.
+    pub from: Cell,
+    /// The waypoint: the cell the robot stands on after the move (`from`
+    /// again after a collision or a stay).
+    pub waypoint: Cell,
+    pub action: Action,
+    /// The move was blocked (obstacle, off the map, another robot).
+    pub collided: bool,
+    /// The audit score, when the action sampled.
+    pub score: Option<f32>,
+    /// The sample was the first of its cell (false when not sampling).
+    pub unique: bool,
+    /// Ground truth: the waypoint's dirt level is above the dirty threshold.
+    pub truly_dirty: bool,
+    pub terms: RewardTerms,
+    pub reward: f32,
+    /// Cumulative reward of the episode after this step.
+    pub episode_reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+impl StepInfo {
+    pub fn done(&self) -> bool {
+        self.terminated || self.truncated
+    }
+}
+
+/// The state of one robot's episode, writing its observation into a slice it
+/// does not own (so a vectorised env can keep all observations in one buffer).
+#[derive(Debug, Clone)]
+pub struct EnvCore {
+    map: Arc<GridMap>,
+    config: EnvConfig,
+    encoder: ObservationEncoder,
+    deltas: &'static [(i32, i32)],
+    num_actions: usize,
+    /// Ground truth per cell: dirt level above the dirty threshold.
+    truly_dirty: Vec<bool>,
+    // Episode state.
+    pos: Cell,
+    /// The sampled channel, row-major: 0 = not sampled, else `sampled_value`.
+    sampled: Vec<f32>,
+    steps: u32,
+    episode_reward: f32,
+    done: bool,
+    rng: ChaCha8Rng,
+}
+
+impl EnvCore {
+    pub fn new(map: Arc<GridMap>, config: EnvConfig) -> Result<Self, EnvError> {
+        config.validate()?;
+        check_reachable(&map, config.action_set)?;
+        let threshold = config.sensor.dirty_threshold;
+        Ok(Self {
+            encoder: ObservationEncoder::new(config.observation, &map),
+            deltas: config.action_set.deltas(),
+            num_actions: config.action_set.num_actions(),
+            truly_dirty: map
+                .cells()
+                .map(|c| !map.is_obstacle(c) && map.dirt(c) > threshold)
+                .collect(),
+            pos: map.start(),
+            sampled: vec![0.0; map.len()],
+            steps: 0,
+            episode_reward: 0.0,
+            done: false,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            map,
+            config,
+        })
+    }
+
+    pub fn map(&self) -> &Arc<GridMap> {
+        &self.map
+    }
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.encoder.dim()
+    }
+    pub fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+    pub fn position(&self) -> Cell {
+        self.pos
+    }
+    pub fn steps(&self) -> u32 {
+        self.steps
+    }
+    pub fn episode_reward(&self) -> f32 {
+        self.episode_reward
+    }
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+    /// The sampled channel (see `observation`): 0 = not sampled.
+    pub fn sampled_channel(&self) -> &[f32] {
+        &self.sampled
+    }
+    pub fn is_sampled(&self, cell: Cell) -> bool {
+        self.sampled[self.map.index(cell)] > 0.0
+    }
+
+    /// Starts a new episode and writes its first observation. `Some(seed)`
+    /// reseeds the sensor noise; `None` continues the current stream.
+    pub fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        if let Some(seed) = seed {
+            self.rng = ChaCha8Rng::seed_from_u64(seed);
+        }
+        self.pos = self.map.start();
+        self.sampled.fill(0.0);
+        self.steps = 0;
+        self.episode_reward = 0.0;
+        self.done = false;
+        self.encoder.write_full(&self.sampled, self.pos, obs);
+    }
+
+    /// Takes one step and updates `obs`, which must hold the observation this
+    /// env wrote last (by `reset_into` or `step_into`): only what changed is
+    /// written.
+    #[inline]
+    pub fn step_into(&mut self, action: usize, obs: &mut [f32]) -> Result<StepInfo, EnvError> {
+        if action >= self.num_actions {
+            return Err(EnvError::ActionOutOfRange {
+                action,
+                set: self.config.action_set.name(),
+                count: self.num_actions,
+            });
+        }
+        if self.done {
+            return Err(EnvError::EpisodeOver);
+        }
+        let act = Action {
+            movement: action >> 1,
+            sample: action & 1 == 1,
+        };
+        let from = self.pos;
+        let (dr, dc) = self.deltas[act.movement];
+        let mut collided = false;
+        if (dr, dc) != (0, 0) {
+            match self.map.offset(from, dr, dc) {
+                Some(next) if !self.map.is_obstacle(next) => self.pos = next,
+                _ => collided = true,
+            }
+        }
+        let to = self.pos;
+        let i = self.map.index(to);
+        let mut score = None;
+        let mut unique = false;
+        let mut outcome = None;
+        if act.sample {
+            let s = self
+                .config
+                .sensor
+                .score(self.map.dirt_levels()[i], &mut self.rng);
+            unique = self.sampled[i] == 0.0;
+            if unique {
+                self.sampled[i] = sampled_value(s);
+            }
+            score = Some(s);
+            outcome = Some(SampleOutcome {
+                dirty: self.config.sensor.is_dirty(s),
+                unique,
+            });
+        }
+        let terms = self.config.reward.terms(collided, outcome);
+        let reward = terms.total();
+        self.steps += 1;
+        self.episode_reward += reward;
+        let terminated = self.episode_reward >= self.config.episode.max_reward;
+        let truncated = !terminated && self.steps >= self.config.episode.max_steps;
+        self.done = terminated || truncated;
+        self.encoder
+            .update(&self.sampled, from, to, unique.then_some(to), obs);
+        Ok(StepInfo {
+            step: self.steps,
+            from,
+            waypoint: to,
+            action: act,
+            collided,
+            score,
+            unique,
+            truly_dirty: self.truly_dirty[i],
+            terms,
+            reward,
+            episode_reward: self.episode_reward,
+            terminated,
+            truncated,
+        })
+    }
+}
+
+/// Refuses a map on which some free cell cannot be reached from the start
+/// with this action set (the paper set has no west move).
+pub fn check_reachable(map: &GridMap, set: ActionSet) -> Result<(), EnvError> {
+    let reach = map.reachable_from(map.start(), set.moving_deltas());
+    if let Some(cell) = map.free_cells().find(|&c| !reach[map.index(c)]) {
+        let hint = match set {
+            ActionSet::Paper => {
+                " (the paper action set moves only north, east and south of the start heading east; use action_set = compass)"
+            }
+            ActionSet::Compass => "",
+        };
+        return Err(MapError::Invalid {
+            map: map.name.clone(),
+            message: format!(
+                "free cell {cell} cannot be reached from the start {} with the {} action set{hint}",
+                map.start(),
+                set.name()
+            ),
+        }
+        .into());
+    }
+    Ok(())
+}
+
+/// One step's result, Gym style: `(obs, reward, terminated, truncated, info)`.
+#[derive(Debug)]
+pub struct Transition<'a> {
+    pub obs: &'a [f32],
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+/// One robot's env with its own observation buffer: the Gym-style API.
+#[derive(Debug, Clone)]
+pub struct AuditEnv {
+    core: EnvCore,
+    obs: Vec<f32>,
+}
+
+impl AuditEnv {
+    pub fn new(map: Arc<GridMap>, config: EnvConfig) -> Result<Self, EnvError> {
+        let core = EnvCore::new(map, config)?;
+        let mut obs = vec![0.0; core.obs_dim()];
+        let mut core = core;
+        core.reset_into(Some(0), &mut obs);
+        Ok(Self { core, obs })
+    }
+
+    /// Starts an episode and returns its first observation.
+    pub fn reset(&mut self, seed: Option<u64>) -> &[f32] {
+        self.core.reset_into(seed, &mut self.obs);
+        &self.obs
+    }
+
+    /// Takes one step. Errors on an action out of range or a finished episode.
+    pub fn step(&mut self, action: usize) -> Result<Transition<'_>, EnvError> {
+        let info = self.core.step_into(action, &mut self.obs)?;
+        Ok(Transition {
+            obs: &self.obs,
+            reward: info.reward,
+            terminated: info.terminated,
+            truncated: info.truncated,
+            info,
+        })
+    }
+
+    pub fn observation(&self) -> &[f32] {
+        &self.obs
+    }
+    pub fn core(&self) -> &EnvCore {
+        &self.core
+    }
+    pub fn map(&self) -> &Arc<GridMap> {
+        self.core.map()
+    }
+    pub fn config(&self) -> &EnvConfig {
+        self.core.config()
+    }
+    pub fn position(&self) -> Cell {
+        self.core.position()
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.core.obs_dim()
+    }
+    pub fn num_actions(&self) -> usize {
+        self.core.num_actions()
+    }
+}

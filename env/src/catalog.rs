@@ -1,0 +1,48 @@
+//! Where a command's map comes from: a built-in name (`paper-1` ...
+//! `paper-4`), a generator spec (`gen:20x20:clusters:seed=7`) or a path to a
+//! map file.
+
+use std::path::Path;
+
+use crate::error::MapError;
+use crate::generate::GenSpec;
+use crate::map::GridMap;
+
+/// The built-in maps: the paper's four training environments (Figs. 4-7).
+pub const BUILTIN: [(&str, &str); 4] = [
+    ("paper-1", include_str!("../maps/paper-1.map")),
+    ("paper-2", include_str!("../maps/paper-2.map")),
+    ("paper-3", include_str!("../maps/paper-3.map")),
+    ("paper-4", include_str!("../maps/paper-4.map")),
+];
+
+/// Resolves a map by name, generator spec or path.
+pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
+    if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == spec) {
+        return GridMap::parse(name, text);
+    }
+    if spec.starts_with("gen:") {
+        return GenSpec::parse(spec)?.generate();
+    }
+    let path = Path::new(spec);
+    if path.exists() {
+        return GridMap::load(path);
+    }
+    Err(MapError::spec(
+        spec,
+        format!(
+            "not a built-in map ({}), not a generator spec (gen:WxH[:DIRT][:LAYOUT][:seed=N]), \
+             and no file by that name",
+            BUILTIN.map(|(n, _)| n).join(", ")
+        ),
+    ))
+}
+
+/// Resolves a comma-separated list of maps, e.g. `paper-1,paper-2`.
+pub fn load_maps(list: &str) -> Result<Vec<GridMap>, MapError> {
+    list.split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(load_map)
+        .collect()
+}

@@ -1,0 +1,63 @@
+//! The env's whole configuration, as it appears in a run's config file.
+
+use serde::{Deserialize, Serialize};
+
+use crate::action::ActionSet;
+use crate::error::EnvError;
+use crate::observation::ObservationLayout;
+use crate::reward::{EpisodeConfig, RewardConfig};
+use crate::sensor::SensorConfig;
+
+/// Everything about the MDP except the map. Unknown fields are refused, so a
+/// misspelt key in a config file is an error rather than a silent default.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// `paper` (Table 1, 8 actions) or `compass` (10 actions).
+    pub action_set: ActionSet,
+    /// `global` (the paper's) or `egocentric:K`.
+    pub observation: ObservationLayout,
+    pub reward: RewardConfig,
+    pub episode: EpisodeConfig,
+    pub sensor: SensorConfig,
+    /// Seconds the sensor takes per sample (press, wind, capture), for the
+    /// trial's time taken. Default 5 s: trial 1 of the paper took 86 s for
+    /// 10.455 m at 0.25 m/s (41.8 s of driving) and 9 samples, about 4.9 s
+    /// each.
+    pub seconds_per_sample: f32,
+    /// The robot's top speed in m/s, for the trial's time taken (0.25, the
+    /// paper's BELUGA).
+    pub max_speed: f32,
+}
+
+impl EnvConfig {
+    pub fn validate(&self) -> Result<(), EnvError> {
+        self.reward.validate()?;
+        self.episode.validate()?;
+        self.sensor.validate()?;
+        if !(self.seconds_per_sample.is_finite() && self.seconds_per_sample >= 0.0) {
+            return Err(EnvError::config(
+                "seconds_per_sample",
+                "must be a finite number >= 0",
+            ));
+        }
+        if !(self.max_speed.is_finite() && self.max_speed > 0.0) {
+            return Err(EnvError::config("max_speed", "must be a positive number"));
+        }
+        Ok(())
+    }
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            action_set: ActionSet::default(),
+            observation: ObservationLayout::default(),
+            reward: RewardConfig::default(),
+            episode: EpisodeConfig::default(),
+            sensor: SensorConfig::default(),
+            seconds_per_sample: 5.0,
+            max_speed: 0.25,
+        }
+    }
+}

@@ -1,0 +1,36 @@
+//! auditrl-env: the simulated world of the paper (sections 4.1, 5 and 6).
+//!
+//! - [`map`]: the grid, its dirt and the map-file format; [`catalog`]:
+//!   built-in maps, generator specs and files by name.
+//! - [`dirt`], [`generate`]: dirt models and the seeded map generator.
+//! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
+//!   the MDP's pieces; [`audit_env`]: one robot; [`vec_env`]: a batch.
+//! - [`trial`]: the trial table and metrics of Tables 3-6.
+
+pub mod action;
+pub mod audit_env;
+pub mod catalog;
+pub mod config;
+pub mod dirt;
+pub mod error;
+pub mod generate;
+pub mod map;
+pub mod observation;
+pub mod reward;
+pub mod sensor;
+pub mod trial;
+pub mod vec_env;
+
+pub use action::{Action, ActionSet};
+pub use audit_env::{AuditEnv, EnvCore, StepInfo, Transition};
+pub use catalog::{load_map, load_maps};
+pub use config::EnvConfig;
+pub use dirt::DirtModel;
+pub use error::{EnvError, MapError};
+pub use generate::{GenSpec, Layout};
+pub use map::{Cell, GridMap};
+pub use observation::{sampled_value, ObservationLayout};
+pub use reward::{EpisodeConfig, RewardConfig, RewardTerms};
+pub use sensor::SensorConfig;
+pub use trial::{Decision, Outcome, Trial, WaypointRecord};
+pub use vec_env::VecEnv;

@@ -1,0 +1,174 @@
+//! N envs stepped as one batch, for training.
+//!
+//! All observations live in one contiguous row-major `n x obs_dim` f32
+//! buffer; a step writes only what changed in each env's row, and nothing is
+//! allocated per step. An env whose episode ends is reset at once (its row
+//! then holds the new episode's first observation, as in Stable-Baselines3);
+//! the observation it ended on is kept in `final_observations`, so that a
+//! learner can bootstrap a truncated episode from it.
+
+use std::sync::Arc;
+
+use crate::audit_env::{EnvCore, StepInfo};
+use crate::config::EnvConfig;
+use crate::error::EnvError;
+use crate::map::GridMap;
+
+#[derive(Debug, Clone)]
+pub struct VecEnv {
+    envs: Vec<EnvCore>,
+    obs_dim: usize,
+    num_actions: usize,
+    obs: Vec<f32>,
+    final_obs: Vec<f32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    infos: Vec<Option<StepInfo>>,
+}
+
+impl VecEnv {
+    /// `n` envs; env `i` runs on `maps[i % maps.len()]`. Every map must give
+    /// observations of the same size (same map size for `global`).
+    pub fn new(maps: &[Arc<GridMap>], n: usize, config: EnvConfig) -> Result<Self, EnvError> {
+        if maps.is_empty() || n == 0 {
+            return Err(EnvError::config(
+                "num_envs",
+                "needs at least one map and one env",
+            ));
+        }
+        let envs = (0..n)
+            .map(|i| EnvCore::new(maps[i % maps.len()].clone(), config))
+            .collect::<Result<Vec<_>, _>>()?;
+        let obs_dim = envs[0].obs_dim();
+        if let Some((i, e)) = envs
+            .iter()
+            .enumerate()
+            .find(|(_, e)| e.obs_dim() != obs_dim)
+        {
+            return Err(EnvError::Batch {
+                index: i,
+                message: format!(
+                    "map {} gives {}-float observations but map {} gives {obs_dim}; \
+                     use maps of one size or an egocentric observation",
+                    e.map().name,
+                    e.obs_dim(),
+                    envs[0].map().name
+                ),
+            });
+        }
+        let num_actions = envs[0].num_actions();
+        let mut v = Self {
+            obs: vec![0.0; n * obs_dim],
+            final_obs: vec![0.0; n * obs_dim],
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            infos: vec![None; n],
+            envs,
+            obs_dim,
+            num_actions,
+        };
+        v.reset(0);
+        Ok(v)
+    }
+
+    /// Resets every env; env `i`'s sensor noise is seeded from `(seed, i)`.
+    pub fn reset(&mut self, seed: u64) {
+        let d = self.obs_dim;
+        for (i, (env, row)) in self
+            .envs
+            .iter_mut()
+            .zip(self.obs.chunks_exact_mut(d))
+            .enumerate()
+        {
+            env.reset_into(Some(env_seed(seed, i)), row);
+        }
+        self.rewards.fill(0.0);
+        self.terminated.fill(false);
+        self.truncated.fill(false);
+        self.infos.fill(None);
+    }
+
+    /// Steps every env with its action. Actions are checked first: on an
+    /// error no env has moved.
+    pub fn step(&mut self, actions: &[usize]) -> Result<(), EnvError> {
+        if actions.len() != self.envs.len() {
+            return Err(EnvError::config(
+                "actions",
+                format!("{} actions for {} envs", actions.len(), self.envs.len()),
+            ));
+        }
+        if let Some(i) = actions.iter().position(|&a| a >= self.num_actions) {
+            return Err(EnvError::Batch {
+                index: i,
+                message: format!(
+                    "action {} is out of range (0 to {})",
+                    actions[i],
+                    self.num_actions - 1
+                ),
+            });
+        }
+        let d = self.obs_dim;
+        for (i, (env, row)) in self
+            .envs
+            .iter_mut()
+            .zip(self.obs.chunks_exact_mut(d))
+            .enumerate()
+        {
+            let info = env.step_into(actions[i], row)?;
+            self.rewards[i] = info.reward;
+            self.terminated[i] = info.terminated;
+            self.truncated[i] = info.truncated;
+            self.infos[i] = Some(info);
+            if info.done() {
+                self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
+                env.reset_into(None, row);
+            }
+        }
+        Ok(())
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+    /// `num_envs x obs_dim`, row-major: the observation each env acts on next.
+    pub fn observations(&self) -> &[f32] {
+        &self.obs
+    }
+    /// Row `i` is the observation env `i` ended its episode on, valid where
+    /// the last step terminated or truncated it.
+    pub fn final_observations(&self) -> &[f32] {
+        &self.final_obs
+    }
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards
+    }
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+    pub fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+    /// The last step's info per env (`None` before the first step).
+    pub fn infos(&self) -> &[Option<StepInfo>] {
+        &self.infos
+    }
+    pub fn envs(&self) -> &[EnvCore] {
+        &self.envs
+    }
+}
+
+/// A well-mixed seed for env `i` of a batch seeded with `seed` (SplitMix64).
+pub fn env_seed(seed: u64, i: usize) -> u64 {
+    let mut z = seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}

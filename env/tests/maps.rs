@@ -1,0 +1,239 @@
+//! Map format, built-in maps, the generator and bad input.
+
+use auditrl_env::action::ActionSet;
+use auditrl_env::audit_env::check_reachable;
+use auditrl_env::{load_map, Cell, GenSpec, GridMap, MapError};
+
+#[test]
+fn paper_maps_are_seven_by_seven_and_reachable_with_the_paper_actions() {
+    for name in ["paper-1", "paper-2", "paper-3", "paper-4"] {
+        let m = load_map(name).unwrap();
+        assert_eq!((m.rows(), m.cols()), (7, 7), "{name}");
+        assert_eq!(m.start(), Cell::new(1, 1), "{name}");
+        assert_eq!(m.name, name);
+        // Outer walls.
+        for c in m.cells() {
+            let edge = c.row == 0 || c.col == 0 || c.row == 6 || c.col == 6;
+            if edge {
+                assert!(m.is_obstacle(c), "{name} {c}");
+            }
+        }
+        // Interior obstacles exist.
+        assert!(m.free_cells().count() < 25, "{name}");
+        check_reachable(&m, ActionSet::Paper).unwrap();
+        // Dirt sits next to walls and obstacles: every dirty cell touches one.
+        let dirty: Vec<_> = m.dirty_cells(0.0).collect();
+        assert!(
+            dirty.len() >= 5,
+            "{name}: reward cap 10 needs 5 dirty cells"
+        );
+        for c in dirty {
+            assert!(
+                m.obstacle_neighbours(c) > 0,
+                "{name}: dirty {c} is in the open"
+            );
+        }
+    }
+}
+
+#[test]
+fn map_text_round_trips() {
+    for name in ["paper-1", "paper-2", "paper-3", "paper-4"] {
+        let m = load_map(name).unwrap();
+        let again = GridMap::parse(name, &m.to_text()).unwrap();
+        assert_eq!(m, again, "{name}");
+    }
+}
+
+#[test]
+fn dirt_characters_read_as_levels() {
+    let m = GridMap::parse("t", "S19*\n....\n").unwrap();
+    assert_eq!(m.dirt(Cell::new(0, 0)), 0.0);
+    assert_eq!(m.dirt(Cell::new(0, 1)), 0.1);
+    assert_eq!(m.dirt(Cell::new(0, 2)), 0.9);
+    assert_eq!(m.dirt(Cell::new(0, 3)), 1.0);
+    assert_eq!(m.cell_centre(Cell::new(0, 3)), (3.5, 1.5));
+}
+
+fn parse_err(text: &str) -> String {
+    GridMap::parse("bad.map", text).unwrap_err().to_string()
+}
+
+#[test]
+fn rows_of_unequal_length_name_line_and_column() {
+    let e = parse_err("; comment\nS..\n..\n");
+    assert!(e.starts_with("bad.map:3:3:"), "{e}");
+    assert!(e.contains("2 cells") && e.contains("has 3"), "{e}");
+}
+
+#[test]
+fn unknown_character_names_line_and_column() {
+    let e = parse_err("S..\n.x.\n");
+    assert!(e.starts_with("bad.map:2:2:"), "{e}");
+    assert!(e.contains("'x'"), "{e}");
+}
+
+#[test]
+fn missing_or_second_start_is_refused() {
+    assert!(parse_err("...\n...\n").contains("no start"));
+    let e = parse_err("S..\n..S\n");
+    assert!(
+        e.starts_with("bad.map:2:3:") && e.contains("second start"),
+        "{e}"
+    );
+}
+
+#[test]
+fn empty_map_is_refused() {
+    assert!(parse_err("; only a comment\n").contains("no rows"));
+}
+
+#[test]
+fn no_free_cell_and_start_on_obstacle_are_refused() {
+    let e = GridMap::new("m", 1, 2, vec![true, true], vec![0.0; 2], Cell::new(0, 0))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no free cell"), "{e}");
+    let e = GridMap::new("m", 1, 2, vec![true, false], vec![0.0; 2], Cell::new(0, 0))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("on an obstacle"), "{e}");
+}
+
+#[test]
+fn dirt_outside_unit_interval_is_refused() {
+    let e = GridMap::new("m", 1, 2, vec![false; 2], vec![0.0, 1.5], Cell::new(0, 0))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("1.5") && e.contains("outside [0, 1]"), "{e}");
+    let e = GridMap::new(
+        "m",
+        1,
+        2,
+        vec![false; 2],
+        vec![0.0, f32::NAN],
+        Cell::new(0, 0),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("outside [0, 1]"), "{e}");
+}
+
+#[test]
+fn unreachable_cells_are_refused() {
+    let e = parse_err("S#.\n.#.\n");
+    assert!(e.contains("cannot be reached"), "{e}");
+    // Reachable by compass moves but not by the paper's (no west move).
+    let m = GridMap::parse("west.map", ".S\n..\n").unwrap();
+    let e = check_reachable(&m, ActionSet::Paper)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("paper action set") && e.contains("compass"),
+        "{e}"
+    );
+    check_reachable(&m, ActionSet::Compass).unwrap();
+}
+
+#[test]
+fn unknown_map_name_and_missing_file_are_clear() {
+    let e = load_map("paper-9").unwrap_err().to_string();
+    assert!(e.contains("paper-9") && e.contains("paper-1"), "{e}");
+    let e = GridMap::load(std::path::Path::new("/no/such/file.map"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("/no/such/file.map"), "{e}");
+}
+
+#[test]
+fn map_files_load_from_a_path() {
+    let dir = std::env::temp_dir().join(format!("auditrl-maps-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("room.map");
+    std::fs::write(&p, "; a room\n#####\n#S.3#\n#####\n").unwrap();
+    let m = load_map(p.to_str().unwrap()).unwrap();
+    assert_eq!(m.name, "room");
+    assert_eq!(m.dirt(Cell::new(1, 3)), 0.3);
+    std::fs::write(&p, "#####\n#S.3#\n####\n").unwrap();
+    let e = load_map(p.to_str().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("room.map:3:"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn generator_is_deterministic_and_seed_dependent() {
+    for layout in ["open", "rooms", "corridors"] {
+        for dirt in ["near-obstacles", "clusters", "uniform"] {
+            let spec = format!("gen:20x15:{dirt}:{layout}:seed=7");
+            let a = load_map(&spec).unwrap();
+            let b = load_map(&spec).unwrap();
+            assert_eq!(a, b, "{spec}");
+            let c = load_map(&spec.replace("seed=7", "seed=8")).unwrap();
+            assert_ne!(a, c, "{spec}");
+            assert_eq!((a.rows(), a.cols()), (15, 20));
+        }
+    }
+}
+
+#[test]
+fn generated_maps_are_connected_walled_and_round_trip() {
+    for seed in 0..30 {
+        for layout in ["open", "rooms", "corridors"] {
+            let spec = format!("gen:12x10:clusters:{layout}:seed={seed}");
+            let m = load_map(&spec).unwrap();
+            // validate() checks every free cell is reachable from the start.
+            m.validate().unwrap();
+            check_reachable(&m, ActionSet::Compass).unwrap();
+            assert_eq!(m.start(), Cell::new(1, 1));
+            for c in m.cells() {
+                if c.row == 0 || c.col == 0 || c.row == 9 || c.col == 11 {
+                    assert!(m.is_obstacle(c), "{spec}: edge {c} open");
+                }
+            }
+            assert!(
+                m.free_cells().count() >= 10,
+                "{spec}: too little free space"
+            );
+            let again = GridMap::parse(&spec, &m.to_text()).unwrap();
+            assert_eq!(m.obstacles(), again.obstacles(), "{spec}");
+            assert_eq!(m.dirt_levels(), again.dirt_levels(), "{spec}");
+        }
+    }
+}
+
+#[test]
+fn rooms_layout_makes_rooms_and_dirt_models_differ() {
+    let open = load_map("gen:20x20:open:obstacles=0:seed=1").unwrap();
+    let rooms = load_map("gen:20x20:rooms:obstacles=0:seed=1").unwrap();
+    assert_eq!(open.free_cells().count(), 18 * 18);
+    assert!(rooms.free_cells().count() < 18 * 18 - 20);
+    let near = load_map("gen:20x20:near-obstacles:seed=3").unwrap();
+    // Near-obstacle dirt: a dirty cell is far more often next to an obstacle.
+    let dirty: Vec<_> = near.dirty_cells(0.0).collect();
+    let touching = dirty
+        .iter()
+        .filter(|&&c| near.obstacle_neighbours(c) > 0)
+        .count();
+    assert!(
+        touching * 10 >= dirty.len() * 8,
+        "{touching}/{}",
+        dirty.len()
+    );
+}
+
+#[test]
+fn generator_spec_errors_name_the_part() {
+    for (spec, needle) in [
+        ("gen:20", "WxH"),
+        ("gen:2x20", "3 to"),
+        ("gen:20x20:sparkly", "sparkly"),
+        ("gen:20x20:seed=x", "seed"),
+        ("gen:20x20:obstacles=0.9", "obstacles"),
+    ] {
+        let e = load_map(spec).unwrap_err();
+        assert!(matches!(e, MapError::Spec { .. }), "{spec}");
+        assert!(e.to_string().contains(needle), "{spec}: {e}");
+    }
+    let s = GenSpec::parse("gen:20x20:clusters:seed=7").unwrap();
+    assert_eq!(GenSpec::parse(&s.spec()).unwrap(), s);
+}

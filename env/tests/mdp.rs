@@ -1,0 +1,413 @@
+//! The MDP: every reward case through real steps, termination, truncation,
+//! both action sets, both observation layouts against hand-written vectors,
+//! the vectorised env, and bad input.
+
+use std::sync::Arc;
+
+use auditrl_env::{
+    ActionSet, AuditEnv, Cell, EnvConfig, EnvError, GridMap, ObservationLayout, Trial, VecEnv,
+};
+
+/// 3 x 3, no outer walls, so moves can leave the map:
+/// ```text
+/// S1.
+/// .#2
+/// ...
+/// ```
+fn tiny() -> Arc<GridMap> {
+    Arc::new(GridMap::parse("tiny", "S1.\n.#2\n...\n").unwrap())
+}
+
+fn env(config: EnvConfig) -> AuditEnv {
+    AuditEnv::new(tiny(), config).unwrap()
+}
+
+// Paper action indices: a = 2p + S; p: 0 stay, 1 left (north), 2 forward
+// (east), 3 right (south).
+const STAY: usize = 0;
+const STAY_SAMPLE: usize = 1;
+const LEFT: usize = 2;
+const FORWARD: usize = 4;
+const FORWARD_SAMPLE: usize = 5;
+const RIGHT: usize = 6;
+const RIGHT_SAMPLE: usize = 7;
+
+#[test]
+fn every_reward_case_through_real_steps() {
+    let mut e = env(EnvConfig::default());
+    e.reset(Some(0));
+    // Forward onto the 0.1 cell and sample: dirty + unique = +2.
+    let t = e.step(FORWARD_SAMPLE).unwrap();
+    assert_eq!(t.info.waypoint, Cell::new(0, 1));
+    assert_eq!(
+        (t.reward, t.info.terms.dirt, t.info.terms.unique),
+        (2.0, 1.0, 1.0)
+    );
+    assert_eq!(t.info.score, Some(0.1));
+    assert!(t.info.unique && t.info.truly_dirty && !t.info.collided);
+    // Sample it again: dirty (+1) but a repeat (-1) = 0.
+    let t = e.step(STAY_SAMPLE).unwrap();
+    assert_eq!(
+        (t.reward, t.info.terms.dirt, t.info.terms.unique),
+        (0.0, 1.0, -1.0)
+    );
+    assert!(!t.info.unique);
+    // Left = north from row 0: off the map, -10, the robot stays.
+    let t = e.step(LEFT).unwrap();
+    assert_eq!((t.reward, t.info.collided), (-10.0, true));
+    assert_eq!(t.info.waypoint, Cell::new(0, 1));
+    // Right = south into the obstacle at (1, 1): -10.
+    let t = e.step(RIGHT).unwrap();
+    assert_eq!((t.reward, t.info.collided), (-10.0, true));
+    // Forward to (0, 2), clean, sample: clean unique = +1.
+    let t = e.step(FORWARD_SAMPLE).unwrap();
+    assert_eq!(
+        (t.reward, t.info.terms.dirt, t.info.terms.unique),
+        (1.0, 0.0, 1.0)
+    );
+    assert!(!t.info.truly_dirty);
+    // Clean repeat: -1.
+    let t = e.step(STAY_SAMPLE).unwrap();
+    assert_eq!(t.reward, -1.0);
+    // Idle steps: 0.
+    let t = e.step(STAY).unwrap();
+    assert_eq!((t.reward, t.info.score), (0.0, None));
+    // Forward off the east edge: -10.
+    assert_eq!(e.step(FORWARD).unwrap().reward, -10.0);
+    let t = e.step(RIGHT_SAMPLE).unwrap();
+    assert_eq!(t.info.waypoint, Cell::new(1, 2));
+    assert_eq!(t.reward, 2.0);
+    assert_eq!(
+        t.info.episode_reward,
+        2.0 + 0.0 - 10.0 - 10.0 + 1.0 - 1.0 + 0.0 - 10.0 + 2.0
+    );
+}
+
+#[test]
+fn clean_sample_option_costs_type_one_errors() {
+    let mut c = EnvConfig::default();
+    c.reward.clean_sample = -2.0;
+    let mut e = env(c);
+    e.step(FORWARD).unwrap();
+    let t = e.step(FORWARD_SAMPLE).unwrap();
+    assert_eq!((t.reward, t.info.terms.clean_sample), (-1.0, -2.0));
+}
+
+#[test]
+fn terminates_at_the_reward_cap_and_truncates_at_the_step_limit() {
+    let mut c = EnvConfig::default();
+    c.episode.max_reward = 4.0;
+    let mut e = env(c);
+    let t = e.step(FORWARD_SAMPLE).unwrap();
+    assert!(!t.terminated && !t.truncated);
+    e.step(FORWARD).unwrap();
+    let t = e.step(RIGHT_SAMPLE).unwrap();
+    assert!(t.terminated && !t.truncated, "4 reached");
+    assert!(matches!(e.step(STAY), Err(EnvError::EpisodeOver)));
+    e.reset(None);
+    assert_eq!(e.position(), Cell::new(0, 0));
+
+    let mut c = EnvConfig::default();
+    c.episode.max_steps = 3;
+    let mut e = env(c);
+    assert!(!e.step(STAY).unwrap().truncated);
+    assert!(!e.step(STAY).unwrap().truncated);
+    let t = e.step(STAY).unwrap();
+    assert!(t.truncated && !t.terminated);
+    // The paper's limits by default.
+    let d = EnvConfig::default();
+    assert_eq!((d.episode.max_reward, d.episode.max_steps), (10.0, 35));
+}
+
+#[test]
+fn termination_wins_over_truncation_on_the_same_step() {
+    let mut c = EnvConfig::default();
+    c.episode.max_reward = 2.0;
+    c.episode.max_steps = 1;
+    let mut e = env(c);
+    let t = e.step(FORWARD_SAMPLE).unwrap();
+    assert!(t.terminated && !t.truncated);
+}
+
+#[test]
+fn compass_moves_and_west() {
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    let mut e = env(c);
+    assert_eq!(e.num_actions(), 10);
+    // p: 0 stay, 1 N, 2 E, 3 S, 4 W.
+    assert!(e.step(2).unwrap().info.collided, "north off the map");
+    assert_eq!(e.step(4).unwrap().info.waypoint, Cell::new(0, 1));
+    assert_eq!(e.step(8).unwrap().info.waypoint, Cell::new(0, 0), "west");
+    assert!(e.step(8).unwrap().info.collided, "west off the map");
+    assert_eq!(e.step(6).unwrap().info.waypoint, Cell::new(1, 0), "south");
+    assert!(e.step(4).unwrap().info.collided, "east into the obstacle");
+    let t = e.step(9).unwrap();
+    assert!(t.info.collided && t.info.action.sample);
+}
+
+#[test]
+fn action_out_of_range_is_an_error_naming_the_set() {
+    let mut e = env(EnvConfig::default());
+    let msg = e.step(8).unwrap_err().to_string();
+    assert!(
+        msg.contains("action 8") && msg.contains("paper") && msg.contains("0 to 7"),
+        "{msg}"
+    );
+    // Nothing changed.
+    assert_eq!(e.position(), Cell::new(0, 0));
+    assert_eq!(e.core().steps(), 0);
+}
+
+#[test]
+fn global_observation_matches_hand_written_vector() {
+    let mut e = env(EnvConfig::default());
+    let obs = e.reset(Some(0)).to_vec();
+    #[rustfmt::skip]
+    let expect0 = vec![
+        0., 0., 0.,  0., 1., 0.,  0., 0., 0., // obstacles
+        0., 0., 0.,  0., 0., 0.,  0., 0., 0., // sampled
+        0., 0.,                               // col / 2, row / 2
+    ];
+    assert_eq!(obs, expect0);
+    e.step(FORWARD_SAMPLE).unwrap(); // (0,1), score 0.1
+    e.step(FORWARD).unwrap(); // (0,2)
+    e.step(RIGHT_SAMPLE).unwrap(); // (1,2), score 0.2
+    #[rustfmt::skip]
+    let expect = vec![
+        0., 0., 0.,  0., 1., 0.,  0., 0., 0.,
+        0., 0.55, 0.,  0., 0., 0.6,  0., 0., 0.,
+        1.0, 0.5,
+    ];
+    assert_eq!(e.observation(), &expect[..]);
+    // A sampled clean cell shows as 0.5, not as unsampled 0.
+    e.step(RIGHT).unwrap(); // (2,2)
+    let t = e.step(STAY_SAMPLE).unwrap();
+    assert_eq!(t.obs[9 + 8], 0.5);
+    // The paper's 7x7 maps give the paper's 100 floats.
+    let p = AuditEnv::new(
+        Arc::new(auditrl_env::load_map("paper-1").unwrap()),
+        EnvConfig::default(),
+    )
+    .unwrap();
+    assert_eq!(p.obs_dim(), 100);
+}
+
+#[test]
+fn egocentric_observation_matches_hand_written_vector() {
+    let c = EnvConfig {
+        observation: ObservationLayout::Egocentric { k: 3 },
+        ..EnvConfig::default()
+    };
+    let mut e = env(c);
+    assert_eq!(e.obs_dim(), 2 * 9 + 2);
+    #[rustfmt::skip]
+    let at_start = vec![
+        1., 1., 1.,  1., 0., 0.,  1., 0., 1., // window obstacles (off-map = 1)
+        0., 0., 0.,  0., 0., 0.,  0., 0., 0., // window sampled
+        0., 0.,
+    ];
+    assert_eq!(e.reset(Some(0)), &at_start[..]);
+    let t = e.step(FORWARD_SAMPLE).unwrap(); // at (0,1), sampled 0.1
+    #[rustfmt::skip]
+    let expect = vec![
+        1., 1., 1.,  0., 0., 0.,  0., 1., 0.,
+        0., 0., 0.,  0., 0.55, 0.,  0., 0., 0.,
+        0.5, 0.,
+    ];
+    assert_eq!(t.obs, &expect[..]);
+    // Staying and sampling again changes nothing; moving re-centres.
+    let t = e.step(STAY_SAMPLE).unwrap();
+    assert_eq!(t.obs, &expect[..]);
+    e.step(FORWARD).unwrap(); // (0,2)
+    let t = e.step(RIGHT).unwrap(); // (1,2)
+    #[rustfmt::skip]
+    let expect = vec![
+        0., 0., 1.,  1., 0., 1.,  0., 0., 1.,
+        0.55, 0., 0.,  0., 0., 0.,  0., 0., 0.,
+        1.0, 0.5,
+    ];
+    assert_eq!(t.obs, &expect[..]);
+    // A 7 window on a 3x3 map: a frame of off-map obstacles.
+    let c = EnvConfig {
+        observation: ObservationLayout::Egocentric { k: 7 },
+        ..EnvConfig::default()
+    };
+    let e = env(c);
+    assert_eq!(e.obs_dim(), 100);
+    let o = e.observation();
+    assert_eq!(o[..49].iter().filter(|&&v| v == 1.0).count(), 49 - 8);
+}
+
+#[test]
+fn incremental_observations_equal_full_rewrites() {
+    // After any sequence, the incrementally kept observation equals one
+    // written from scratch (a fresh env replaying the same actions, read
+    // right after each step, is compared against `write_full`).
+    use auditrl_env::observation::ObservationEncoder;
+    use rand::{Rng, SeedableRng};
+    let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
+    for layout in [
+        ObservationLayout::Global,
+        ObservationLayout::Egocentric { k: 5 },
+    ] {
+        let c = EnvConfig {
+            observation: layout,
+            action_set: ActionSet::Compass,
+            ..EnvConfig::default()
+        };
+        let mut e = AuditEnv::new(map.clone(), c).unwrap();
+        let enc = ObservationEncoder::new(layout, &map);
+        let mut full = vec![0.0; e.obs_dim()];
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
+        for _ in 0..2000 {
+            if e.core().is_done() {
+                e.reset(None);
+            }
+            e.step(rng.random_range(0..10)).unwrap();
+            enc.write_full(e.core().sampled_channel(), e.position(), &mut full);
+            assert_eq!(e.observation(), &full[..], "{layout}");
+        }
+    }
+}
+
+#[test]
+fn unknown_config_field_and_bad_values_are_refused() {
+    let e = toml::from_str::<EnvConfig>("[reward]\ndirtt = 2.0\n").unwrap_err();
+    assert!(e.to_string().contains("dirtt"), "{e}");
+    let e = toml::from_str::<EnvConfig>("observation = \"egocentric:4\"\n").unwrap_err();
+    assert!(e.to_string().contains("odd"), "{e}");
+    let e = toml::from_str::<EnvConfig>("action_set = \"hex\"\n").unwrap_err();
+    assert!(e.to_string().contains("hex"), "{e}");
+    let c: EnvConfig =
+        toml::from_str("action_set = \"compass\"\n[reward]\ncollision = -5.0\n").unwrap();
+    assert_eq!(
+        (c.action_set, c.reward.collision, c.reward.dirt),
+        (ActionSet::Compass, -5.0, 1.0)
+    );
+    let mut c = EnvConfig::default();
+    c.episode.max_steps = 0;
+    let e = AuditEnv::new(tiny(), c).unwrap_err().to_string();
+    assert!(e.contains("episode.max_steps"), "{e}");
+    // Round trip of the resolved config through TOML and JSON.
+    let d = EnvConfig::default();
+    assert_eq!(
+        toml::from_str::<EnvConfig>(&toml::to_string(&d).unwrap()).unwrap(),
+        d
+    );
+    assert_eq!(
+        serde_json::from_str::<EnvConfig>(&serde_json::to_string(&d).unwrap()).unwrap(),
+        d
+    );
+}
+
+#[test]
+fn vec_env_matches_single_envs_and_resets_automatically() {
+    let maps: Vec<_> = ["paper-1", "paper-2", "paper-3"]
+        .iter()
+        .map(|n| Arc::new(auditrl_env::load_map(n).unwrap()))
+        .collect();
+    let c = EnvConfig::default();
+    let n = 5;
+    let mut v = VecEnv::new(&maps, n, c).unwrap();
+    v.reset(42);
+    let mut singles: Vec<AuditEnv> = (0..n)
+        .map(|i| {
+            let mut e = AuditEnv::new(maps[i % 3].clone(), c).unwrap();
+            e.reset(Some(auditrl_env::vec_env::env_seed(42, i)));
+            e
+        })
+        .collect();
+    let d = v.obs_dim();
+    let mut dones = 0;
+    for t in 0..300 {
+        let actions: Vec<usize> = (0..n).map(|i| (t * 7 + i * 3) % 8).collect();
+        v.step(&actions).unwrap();
+        for (i, e) in singles.iter_mut().enumerate() {
+            let tr = e.step(actions[i]).unwrap();
+            let (r, term, trunc, obs) = (tr.reward, tr.terminated, tr.truncated, tr.obs.to_vec());
+            assert_eq!(v.rewards()[i], r);
+            assert_eq!((v.terminated()[i], v.truncated()[i]), (term, trunc));
+            if term || trunc {
+                dones += 1;
+                assert_eq!(&v.final_observations()[i * d..(i + 1) * d], &obs[..]);
+                let first = e.reset(None).to_vec();
+                assert_eq!(&v.observations()[i * d..(i + 1) * d], &first[..]);
+            } else {
+                assert_eq!(&v.observations()[i * d..(i + 1) * d], &obs[..]);
+            }
+        }
+    }
+    assert!(dones > 10);
+    // A bad action in the batch: an error naming the env, and nothing moved.
+    let before = v.observations().to_vec();
+    let e = v.step(&[0, 0, 99, 0, 0]).unwrap_err().to_string();
+    assert!(e.contains("env 2") && e.contains("99"), "{e}");
+    assert_eq!(v.observations(), &before[..]);
+    assert!(v.step(&[0, 0]).is_err());
+}
+
+#[test]
+fn vec_env_refuses_maps_of_different_observation_size() {
+    let a = Arc::new(auditrl_env::load_map("paper-1").unwrap());
+    let b = Arc::new(auditrl_env::load_map("gen:9x9:seed=1").unwrap());
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    let e = VecEnv::new(&[a.clone(), b.clone()], 2, c)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("egocentric"), "{e}");
+    let c = EnvConfig {
+        observation: ObservationLayout::Egocentric { k: 5 },
+        ..c
+    };
+    assert!(VecEnv::new(&[a, b], 2, c).is_ok());
+}
+
+#[test]
+fn trial_of_a_hand_made_episode() {
+    let map = tiny();
+    let c = EnvConfig::default();
+    let mut e = AuditEnv::new(map.clone(), c).unwrap();
+    let mut trial = Trial::new(&map, &c);
+    // (0,1) dirty sampled: Success; (0,2) clean skipped: Success;
+    // (1,2) dirty skipped: Type-II; (2,2) clean sampled: Type-I;
+    // (2,1) clean, blocked move south (off map), skipped: Success.
+    for a in [FORWARD_SAMPLE, FORWARD, RIGHT, RIGHT_SAMPLE] {
+        trial.record(&e.step(a).unwrap().info);
+    }
+    let t = e.step(RIGHT).unwrap(); // south off the map from (2,2)
+    trial.record(&t.info);
+    use auditrl_env::Outcome::*;
+    let outcomes: Vec<_> = trial.waypoints.iter().map(|w| w.outcome).collect();
+    assert_eq!(outcomes, vec![Success, Success, TypeII, TypeI, Success]);
+    assert_eq!(trial.successes(), 3);
+    assert_eq!((trial.type_i_errors(), trial.type_ii_errors()), (1, 1));
+    assert_eq!(trial.decision_accuracy(), Some(0.6));
+    // Dirty cells on the map: (0,1) and (1,2); one sampled.
+    assert_eq!(trial.recall(), Some(0.5));
+    assert_eq!(trial.precision(), Some(0.5));
+    // Path: 1 + 1 + 1 + 1 + 0 metres.
+    assert!((trial.path_length_m - 4.0).abs() < 1e-9);
+    // 4 m at 0.25 m/s + 2 samples x 5 s.
+    assert!((trial.time_taken_s() - 26.0).abs() < 1e-9);
+    assert_eq!(trial.waypoints[0].location, (1.5, 2.5));
+    let md = trial.to_markdown();
+    assert!(
+        md.contains("| W2 | (2.50, 1.50) | Not sample | Type-II error |"),
+        "{md}"
+    );
+    assert!(md.contains("Accuracy of decision | 60.0 %"), "{md}");
+    let csv = trial.to_csv();
+    assert_eq!(csv.lines().count(), 6);
+    assert!(csv
+        .lines()
+        .nth(1)
+        .unwrap()
+        .starts_with("0,0,1,1.500,2.500,Sample,Success,0.100,false"));
+    assert!(csv.lines().nth(5).unwrap().ends_with(",true"));
+}
