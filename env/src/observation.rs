@@ -76,7 +76,7 @@ impl std::str::FromStr for ObservationLayout {
                     format!("{s:?}: the window size after `egocentric:` must be a whole number"),
                 )
             })?;
-            if k == 0 || k % 2 == 0 || k > 255 {
+            if k == 0 || k.is_multiple_of(2) || k > 255 {
                 return Err(EnvError::config(
                     "observation",
                     format!("{s:?}: the window size must be odd, 1 to 255"),

@@ -1,1 +1,6 @@
-//! placeholder
+//! auditrl-experiments: the `auditrl` command line (one file per command
+//! under `commands/`) and its reports.
+
+pub mod cli;
+pub mod commands;
+pub mod config;

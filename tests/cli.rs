@@ -1,0 +1,135 @@
+//! End-to-end: the `auditrl` binary as a user runs it.
+
+use std::process::Command;
+
+fn auditrl(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_auditrl"))
+        .args(args)
+        .env("AUDITRL_LOG", "warn")
+        .output()
+        .expect("run auditrl");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn demo_prints_a_trial_table() {
+    let (ok, out, err) = auditrl(&["demo", "--seed", "3"]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("| Waypoint | Location on map (m) | Decision | Result |"),
+        "{out}"
+    );
+    assert!(out.contains("Accuracy of decision"), "{out}");
+    assert!(out.contains("recall"), "{out}");
+    // Same seed, same trial.
+    let (_, again, _) = auditrl(&["demo", "--seed", "3"]);
+    assert_eq!(out, again);
+}
+
+#[test]
+fn env_show_prints_the_map() {
+    let (ok, out, err) = auditrl(&["env", "show", "paper-1"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("7 rows x 7 cols"), "{out}");
+    assert!(out.contains("#S3456#"), "{out}");
+    let (ok, out, _) = auditrl(&["env", "show", "gen:15x12:clusters:rooms:seed=5"]);
+    assert!(ok);
+    assert!(out.contains("12 rows x 15 cols"), "{out}");
+}
+
+#[test]
+fn env_step_prints_one_json_line_per_transition() {
+    let (ok, out, err) = auditrl(&["env", "step", "paper-1", "--actions", "5,5,2,0"]);
+    assert!(ok, "{err}");
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 4);
+    // Forward (east) onto 0.3 and sample: +2; again onto 0.4: +2; left =
+    // north into the wall: -10.
+    assert_eq!(lines[0]["reward"], 2.0);
+    assert_eq!(lines[0]["position"]["col"], 2);
+    assert_eq!(lines[0]["info"]["score"], 0.3);
+    assert_eq!(lines[1]["info"]["episode_reward"], 4.0);
+    assert_eq!(lines[2]["reward"], -10.0);
+    assert_eq!(lines[2]["info"]["collided"], true);
+    assert_eq!(lines[3]["step"], 4);
+    for key in [
+        "step",
+        "position",
+        "action",
+        "reward",
+        "terminated",
+        "truncated",
+        "info",
+    ] {
+        assert!(lines[0].get(key).is_some(), "{key}");
+    }
+}
+
+#[test]
+fn bad_input_is_a_clear_error_not_a_panic() {
+    let dir = std::env::temp_dir().join(format!("auditrl-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad_map = dir.join("bad.map");
+    std::fs::write(&bad_map, "#####\n#S.?#\n#####\n").unwrap();
+    let bad_cfg = dir.join("env.toml");
+    std::fs::write(&bad_cfg, "[reward]\ndirty = 1.0\n").unwrap();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec!["env".into(), "show".into(), "paper-7".into()],
+            "paper-7",
+        ),
+        (
+            vec!["env".into(), "show".into(), bad_map.display().to_string()],
+            "bad.map:2:4",
+        ),
+        (
+            vec![
+                "env".into(),
+                "step".into(),
+                "paper-1".into(),
+                "--actions".into(),
+                "8".into(),
+            ],
+            "out of range",
+        ),
+        (
+            vec![
+                "env".into(),
+                "step".into(),
+                "paper-1".into(),
+                "--actions".into(),
+                "1".into(),
+                "--env-config".into(),
+                bad_cfg.display().to_string(),
+            ],
+            "dirty",
+        ),
+        (
+            vec![
+                "env".into(),
+                "step".into(),
+                "paper-1".into(),
+                "--actions".into(),
+                "1".into(),
+                "--observation".into(),
+                "egocentric:6".into(),
+            ],
+            "odd",
+        ),
+    ];
+    for (args, needle) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (ok, _, err) = auditrl(&args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
