@@ -1,3 +1,18 @@
-//! auditrl-agents: actor-critic networks, rollouts and on-policy algorithms.
-//! (Grows with issue 3; the env crate is all it needs so far.)
-pub use auditrl_env as env;
+//! auditrl-agents: the paper's RL engine (sections 4.2, 4.3, 5; Fig. 3;
+//! Table 2; Algorithm 2) on candle, CPU.
+//!
+//! - [`network`]: the actor-critic of Fig. 3; [`init`]: orthogonal init;
+//!   [`kernels`]: fused CPU kernels; [`optim`]: Adam + gradient clipping.
+
+pub mod buffer;
+pub mod distribution;
+pub mod error;
+pub mod init;
+pub mod kernels;
+pub mod learner;
+pub mod network;
+pub mod optim;
+
+pub use error::{AgentError, Result};
+pub use network::{ActorCritic, NetworkConfig};
+pub use optim::{Adam, AdamConfig};

@@ -63,8 +63,8 @@ impl SensorConfig {
     }
 }
 
-/// One standard normal draw (Box-Muller); the sensor needs nothing more.
-fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
+/// One standard normal draw (Box-Muller).
+pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R) -> f32 {
     let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1], so ln is finite
     let u2: f64 = rng.random::<f64>();
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32

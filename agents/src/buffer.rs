@@ -1,0 +1,207 @@
+//! The rollout buffer and GAE (Schulman et al. 2016), shared by every
+//! on-policy algorithm (Stable-Baselines3's `RolloutBuffer`).
+//!
+//! Storage is time-major: index `t * num_envs + e`. A step that **truncated**
+//! (hit the step limit) has `gamma * V(s_final)` added to its reward, where
+//! `s_final` is the observation the episode ended on, and is then treated as
+//! an episode end: the return bootstraps through truncation. A step that
+//! **terminated** (reached the reward cap) is an end with no bootstrap.
+
+use serde::{Deserialize, Serialize};
+
+/// GAE settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GaeConfig {
+    pub gamma: f32,
+    pub lambda: f32,
+}
+
+#[derive(Debug, Clone)]
+pub struct RolloutBuffer {
+    pub num_steps: usize,
+    pub num_envs: usize,
+    pub obs_dim: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<u32>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// The step ended its episode (terminated or truncated).
+    pub dones: Vec<bool>,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
+    len: usize,
+}
+
+impl RolloutBuffer {
+    pub fn new(num_steps: usize, num_envs: usize, obs_dim: usize) -> Self {
+        let n = num_steps * num_envs;
+        Self {
+            num_steps,
+            num_envs,
+            obs_dim,
+            obs: vec![0.0; n * obs_dim],
+            actions: vec![0; n],
+            log_probs: vec![0.0; n],
+            values: vec![0.0; n],
+            rewards: vec![0.0; n],
+            dones: vec![false; n],
+            advantages: vec![0.0; n],
+            returns: vec![0.0; n],
+            len: 0,
+        }
+    }
+
+    /// Number of transitions in a full buffer.
+    pub fn capacity(&self) -> usize {
+        self.num_steps * self.num_envs
+    }
+
+    /// Steps stored so far (0 to `num_steps`).
+    pub fn steps_stored(&self) -> usize {
+        self.len
+    }
+
+    pub fn clear(&mut self) {
+        self.len = 0;
+    }
+
+    /// Row `t` of the observations, for the policy to fill before acting.
+    pub fn obs_row_mut(&mut self, t: usize) -> &mut [f32] {
+        let d = self.num_envs * self.obs_dim;
+        &mut self.obs[t * d..(t + 1) * d]
+    }
+
+    /// Records step `t` of every env (observations already written by
+    /// `obs_row_mut`). `rewards` already include any truncation bootstrap.
+    pub fn push(
+        &mut self,
+        actions: &[u32],
+        log_probs: &[f32],
+        values: &[f32],
+        rewards: &[f32],
+        dones: &[bool],
+    ) {
+        let t = self.len;
+        assert!(t < self.num_steps, "rollout buffer is full");
+        let r = t * self.num_envs..(t + 1) * self.num_envs;
+        self.actions[r.clone()].copy_from_slice(actions);
+        self.log_probs[r.clone()].copy_from_slice(log_probs);
+        self.values[r.clone()].copy_from_slice(values);
+        self.rewards[r.clone()].copy_from_slice(rewards);
+        self.dones[r].copy_from_slice(dones);
+        self.len += 1;
+    }
+
+    /// GAE advantages and returns (`advantages + values`), given the value
+    /// of the observation after the last step.
+    ///
+    /// `delta_t = r_t + gamma V(s_{t+1}) (1 - done_t) - V(s_t)`,
+    /// `A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}`.
+    pub fn compute_gae(&mut self, last_values: &[f32], cfg: GaeConfig) {
+        let n = self.num_envs;
+        let steps = self.len;
+        for e in 0..n {
+            let mut next_adv = 0.0f32;
+            let mut next_value = last_values[e];
+            for t in (0..steps).rev() {
+                let i = t * n + e;
+                let not_done = if self.dones[i] { 0.0 } else { 1.0 };
+                let delta = self.rewards[i] + cfg.gamma * next_value * not_done - self.values[i];
+                next_adv = delta + cfg.gamma * cfg.lambda * not_done * next_adv;
+                self.advantages[i] = next_adv;
+                self.returns[i] = next_adv + self.values[i];
+                next_value = self.values[i];
+            }
+        }
+    }
+
+    /// Number of transitions stored.
+    pub fn len(&self) -> usize {
+        self.len * self.num_envs
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_by_hand_with_termination_and_truncation() {
+        // One env, 4 steps; step 1 terminates, step 3 is the last stored.
+        let mut b = RolloutBuffer::new(4, 1, 1);
+        let g = GaeConfig {
+            gamma: 0.9,
+            lambda: 0.5,
+        };
+        let v = [1.0, 2.0, 3.0, 4.0];
+        let r = [1.0, 2.0, 0.5, 1.0];
+        let d = [false, true, false, false];
+        for t in 0..4 {
+            b.push(&[0], &[0.0], &[v[t]], &[r[t]], &[d[t]]);
+        }
+        b.compute_gae(&[10.0], g);
+        // Hand computation, backwards:
+        // t3: delta = 1 + 0.9*10 - 4 = 6; A3 = 6
+        // t2: delta = 0.5 + 0.9*4 - 3 = 1.1; A2 = 1.1 + 0.45*6 = 3.8
+        // t1 (terminated): delta = 2 - 2 = 0; A1 = 0
+        // t0: delta = 1 + 0.9*2 - 1 = 1.8; A0 = 1.8 + 0.45*0 = 1.8
+        let want = [1.8, 0.0, 3.8, 6.0];
+        for t in 0..4 {
+            assert!(
+                (b.advantages[t] - want[t]).abs() < 1e-6,
+                "A{t} {}",
+                b.advantages[t]
+            );
+            assert!((b.returns[t] - (want[t] + v[t])).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn truncation_bootstraps_through_the_reward() {
+        // A truncated step with the bootstrap folded into its reward
+        // (r + gamma V(s_final)) and done = true gives the same advantage as
+        // a step that continues into s_final with that value.
+        let g = GaeConfig {
+            gamma: 0.99,
+            lambda: 0.95,
+        };
+        let v_final = 5.0;
+        let mut trunc = RolloutBuffer::new(1, 1, 1);
+        trunc.push(&[0], &[0.0], &[2.0], &[1.0 + 0.99 * v_final], &[true]);
+        trunc.compute_gae(&[123.0], g); // the next episode's value is ignored
+        let mut cont = RolloutBuffer::new(1, 1, 1);
+        cont.push(&[0], &[0.0], &[2.0], &[1.0], &[false]);
+        cont.compute_gae(&[v_final], g);
+        assert!((trunc.advantages[0] - cont.advantages[0]).abs() < 1e-6);
+        assert!((trunc.advantages[0] - (1.0 + 0.99 * 5.0 - 2.0)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn envs_are_independent() {
+        let mut b = RolloutBuffer::new(2, 2, 1);
+        let g = GaeConfig {
+            gamma: 1.0,
+            lambda: 1.0,
+        };
+        b.push(
+            &[0, 0],
+            &[0.0; 2],
+            &[0.0, 0.0],
+            &[1.0, 10.0],
+            &[false, true],
+        );
+        b.push(
+            &[0, 0],
+            &[0.0; 2],
+            &[0.0, 0.0],
+            &[2.0, 20.0],
+            &[false, false],
+        );
+        b.compute_gae(&[0.0, 0.0], g);
+        assert_eq!(b.advantages, vec![3.0, 10.0, 2.0, 20.0]);
+    }
+}

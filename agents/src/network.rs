@@ -1,0 +1,318 @@
+//! The actor-critic network of Fig. 3: observation -> 512 -> 512 -> 512,
+//! tanh, then one head of `1 + |A|` outputs: output 0 is the value V(s), the
+//! rest are the logits of pi(a|s) (softmax gives the probabilities).
+//!
+//! Weights live in a candle `VarMap` (`hidden.{i}.weight`, `hidden.{i}.bias`,
+//! `head.weight`, `head.bias`; weights are `out x in`, as in `candle_nn::Linear`)
+//! and are saved as safetensors. `Module::forward` is the plain candle
+//! forward pass (and the reference that the tests differentiate with candle's
+//! autograd); training uses `forward_train` / `backward`, the same maths with
+//! fused in-place kernels and no autograd graph.
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::VarMap;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{AgentError, Result};
+use crate::init::orthogonal;
+use crate::kernels::{bias_add_, bias_tanh_, tanh_backward_};
+
+/// The network's shape.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    /// Widths of the tanh hidden layers. Default `[512, 512, 512]` (Fig. 3).
+    pub hidden: Vec<usize>,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            hidden: vec![512, 512, 512],
+        }
+    }
+}
+
+impl NetworkConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.hidden.is_empty() || self.hidden.iter().any(|&w| w == 0 || w > 1 << 16) {
+            return Err(AgentError::config(
+                "network.hidden",
+                format!(
+                    "needs one or more widths of 1 to 65536, got {:?}",
+                    self.hidden
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Number of parameters for this observation and action count.
+    pub fn parameter_count(&self, obs_dim: usize, num_actions: usize) -> usize {
+        let mut n = 0;
+        let mut prev = obs_dim;
+        for &w in self
+            .hidden
+            .iter()
+            .chain(std::iter::once(&(num_actions + 1)))
+        {
+            n += prev * w + w;
+            prev = w;
+        }
+        n
+    }
+}
+
+/// One dense layer: `y = x W^T + b`.
+#[derive(Debug, Clone)]
+struct Dense {
+    w: Var,
+    b: Var,
+}
+
+/// Activations kept by `forward_train` for `backward`: the input and the
+/// output of every hidden layer.
+pub struct Activations {
+    hs: Vec<Tensor>,
+}
+
+/// The actor-critic network.
+pub struct ActorCritic {
+    config: NetworkConfig,
+    obs_dim: usize,
+    num_actions: usize,
+    varmap: VarMap,
+    layers: Vec<Dense>,
+    device: Device,
+}
+
+impl std::fmt::Debug for ActorCritic {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ActorCritic")
+            .field("config", &self.config)
+            .field("obs_dim", &self.obs_dim)
+            .field("num_actions", &self.num_actions)
+            .finish()
+    }
+}
+
+impl ActorCritic {
+    /// A new network with orthogonal weights (gain sqrt(2) on hidden layers,
+    /// 0.01 on the logits rows of the head, 1 on its value row) and zero
+    /// biases: CleanRL's and SB3's PPO initialisation.
+    pub fn new<R: Rng + ?Sized>(
+        config: &NetworkConfig,
+        obs_dim: usize,
+        num_actions: usize,
+        rng: &mut R,
+    ) -> Result<Self> {
+        config.validate()?;
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let mut layers = Vec::new();
+        let mut prev = obs_dim;
+        let mut data = varmap.data().lock().expect("fresh VarMap");
+        for (i, &width) in config.hidden.iter().enumerate() {
+            let w = orthogonal(width, prev, 2f32.sqrt(), rng);
+            layers.push(Self::dense(
+                &mut data,
+                &format!("hidden.{i}"),
+                w,
+                width,
+                prev,
+                &device,
+            )?);
+            prev = width;
+        }
+        // Head: row 0 is the value (gain 1), rows 1.. the logits (gain 0.01).
+        let mut w = orthogonal(1, prev, 1.0, rng);
+        w.extend(orthogonal(num_actions, prev, 0.01, rng));
+        layers.push(Self::dense(
+            &mut data,
+            "head",
+            w,
+            num_actions + 1,
+            prev,
+            &device,
+        )?);
+        drop(data);
+        Ok(Self {
+            config: config.clone(),
+            obs_dim,
+            num_actions,
+            varmap,
+            layers,
+            device,
+        })
+    }
+
+    fn dense(
+        data: &mut std::collections::HashMap<String, Var>,
+        name: &str,
+        w: Vec<f32>,
+        out: usize,
+        inp: usize,
+        device: &Device,
+    ) -> Result<Dense> {
+        let w = Var::from_vec(w, (out, inp), device)?;
+        let b = Var::zeros(out, DType::F32, device)?;
+        data.insert(format!("{name}.weight"), w.clone());
+        data.insert(format!("{name}.bias"), b.clone());
+        Ok(Dense { w, b })
+    }
+
+    pub fn config(&self) -> &NetworkConfig {
+        &self.config
+    }
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    pub fn num_actions(&self) -> usize {
+        self.num_actions
+    }
+    pub fn device(&self) -> &Device {
+        &self.device
+    }
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// The parameters in a fixed order: each layer's weight, then its bias.
+    pub fn parameters(&self) -> Vec<Var> {
+        self.layers
+            .iter()
+            .flat_map(|l| [l.w.clone(), l.b.clone()])
+            .collect()
+    }
+
+    /// Parameter names, in the order of `parameters`.
+    pub fn parameter_names(&self) -> Vec<String> {
+        let n = self.layers.len();
+        (0..n)
+            .flat_map(|i| {
+                let base = if i + 1 == n {
+                    "head".to_string()
+                } else {
+                    format!("hidden.{i}")
+                };
+                [format!("{base}.weight"), format!("{base}.bias")]
+            })
+            .collect()
+    }
+
+    /// A tensor of `rows` observations of `obs_dim` floats.
+    pub fn batch(&self, obs: &[f32], rows: usize) -> Result<Tensor> {
+        Ok(Tensor::from_slice(obs, (rows, self.obs_dim), &self.device)?)
+    }
+
+    /// The forward pass with fused kernels, keeping activations for
+    /// `backward`. Returns `B x (1 + |A|)`.
+    pub fn forward_train(&self, x: &Tensor) -> Result<(Tensor, Activations)> {
+        let mut hs = Vec::with_capacity(self.layers.len());
+        let mut h = x.detach();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            let z = h.matmul(&l.w.as_tensor().detach().t()?)?;
+            if i < last {
+                bias_tanh_(&z, &l.b.as_tensor().detach())?;
+            } else {
+                bias_add_(&z, &l.b.as_tensor().detach())?;
+            }
+            hs.push(h);
+            h = z;
+        }
+        Ok((h, Activations { hs }))
+    }
+
+    /// Gradients of the loss with respect to every parameter (in the order
+    /// of `parameters`), given its gradient `d_out` (`B x (1 + |A|)`) with
+    /// respect to the network's output.
+    pub fn backward(&self, acts: &Activations, d_out: Tensor) -> Result<Vec<Tensor>> {
+        let n = self.layers.len();
+        let mut grads = vec![None; 2 * n];
+        let mut d = d_out;
+        for i in (0..n).rev() {
+            let h_prev = &acts.hs[i];
+            grads[2 * i] = Some(d.t()?.matmul(h_prev)?);
+            grads[2 * i + 1] = Some(d.sum(0)?);
+            if i > 0 {
+                let dh = d.matmul(&self.layers[i].w.as_tensor().detach())?;
+                tanh_backward_(&dh, h_prev)?;
+                d = dh;
+            }
+        }
+        Ok(grads.into_iter().map(|g| g.expect("every layer")).collect())
+    }
+
+    /// Saves the weights as safetensors.
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        self.varmap
+            .save(path)
+            .map_err(|e| AgentError::checkpoint(path, e.to_string()))
+    }
+
+    /// Loads weights saved by `save` into this network (same shape).
+    pub fn load(&mut self, path: &std::path::Path) -> Result<()> {
+        let tensors = candle_core::safetensors::load(path, &self.device)
+            .map_err(|e| AgentError::checkpoint(path, format!("cannot read weights: {e}")))?;
+        let params = self.parameters();
+        for (name, var) in self.parameter_names().iter().zip(&params) {
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| AgentError::checkpoint(path, format!("no tensor `{name}`")))?;
+            if t.dims() != var.dims() {
+                return Err(AgentError::checkpoint(
+                    path,
+                    format!(
+                        "`{name}` has shape {:?}, the network needs {:?}",
+                        t.dims(),
+                        var.dims()
+                    ),
+                ));
+            }
+            if t.dtype() != DType::F32 {
+                return Err(AgentError::checkpoint(path, format!("`{name}` is not f32")));
+            }
+            var.set(t)?;
+        }
+        if tensors.len() != params.len() {
+            return Err(AgentError::checkpoint(
+                path,
+                format!(
+                    "{} tensors, the network has {}",
+                    tensors.len(),
+                    params.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// All weights as one flat vector (for tests and checks).
+    pub fn flat_parameters(&self) -> Result<Vec<f32>> {
+        let mut out = Vec::new();
+        for p in self.parameters() {
+            out.extend(p.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+        }
+        Ok(out)
+    }
+}
+
+impl Module for ActorCritic {
+    /// The plain candle forward pass, `B x (1 + |A|)`: `[:, 0]` the value,
+    /// `[:, 1..]` the logits.
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let mut h = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            h = h
+                .matmul(&l.w.as_tensor().t()?)?
+                .broadcast_add(l.b.as_tensor())?;
+            if i < last {
+                h = h.tanh()?;
+            }
+        }
+        Ok(h)
+    }
+}

@@ -1,0 +1,178 @@
+//! The fused forward/backward against candle's own autograd, and Adam
+//! against a scalar reference.
+
+use auditrl_agents::optim::{clip_scale, global_norm};
+use auditrl_agents::{ActorCritic, Adam, AdamConfig, NetworkConfig};
+use candle_core::{Module, Tensor};
+use rand::SeedableRng;
+
+fn net(hidden: Vec<usize>, obs: usize, actions: usize, seed: u64) -> ActorCritic {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    ActorCritic::new(&NetworkConfig { hidden }, obs, actions, &mut rng).unwrap()
+}
+
+fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}");
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!(
+            (x - y).abs() <= tol * (1.0 + y.abs()),
+            "{what}[{i}]: {x} vs {y}"
+        );
+    }
+}
+
+#[test]
+fn fused_forward_equals_candle_forward() {
+    let n = net(vec![32, 16], 10, 4, 1);
+    let x: Vec<f32> = (0..70)
+        .map(|i| ((i * 37 % 23) as f32 - 11.0) / 7.0)
+        .collect();
+    let xt = n.batch(&x, 7).unwrap();
+    let reference = n
+        .forward(&xt)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let (fused, _) = n.forward_train(&xt).unwrap();
+    close(
+        &fused.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        &reference,
+        1e-5,
+        "out",
+    );
+    assert_eq!(fused.dims(), &[7, 5]);
+}
+
+#[test]
+fn fused_backward_equals_candle_autograd() {
+    let n = net(vec![24, 24, 12], 9, 3, 2);
+    // Orthogonal init makes biases zero; give them values so their
+    // gradients are tested on a general point.
+    for p in n.parameters() {
+        if p.dims().len() == 1 {
+            let v: Vec<f32> = (0..p.elem_count())
+                .map(|i| 0.1 * ((i % 5) as f32 - 2.0))
+                .collect();
+            p.set(&Tensor::from_vec(v, p.dims(), n.device()).unwrap())
+                .unwrap();
+        }
+    }
+    let b = 6;
+    let x: Vec<f32> = (0..b * 9)
+        .map(|i| ((i * 13 % 17) as f32 - 8.0) / 5.0)
+        .collect();
+    let xt = n.batch(&x, b).unwrap();
+    // A loss that is a fixed linear function of the outputs plus a square.
+    let c: Vec<f32> = (0..b * 4)
+        .map(|i| ((i * 7 % 11) as f32 - 5.0) / 3.0)
+        .collect();
+    let ct = Tensor::from_vec(c.clone(), (b, 4), n.device()).unwrap();
+    let out = n.forward(&xt).unwrap();
+    let loss = ((&out * &ct).unwrap().sum_all().unwrap()
+        + out.sqr().unwrap().sum_all().unwrap() * 0.5)
+        .unwrap();
+    let grads = loss.backward().unwrap();
+    // d loss / d out = c + out.
+    let (fo, acts) = n.forward_train(&xt).unwrap();
+    let d_out = (&fo + &ct).unwrap();
+    let fused = n.backward(&acts, d_out).unwrap();
+    for ((p, name), g) in n.parameters().iter().zip(n.parameter_names()).zip(&fused) {
+        let want = grads
+            .get(p.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let got = g.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(g.dims(), p.dims(), "{name}");
+        close(&got, &want, 1e-4, &name);
+    }
+}
+
+#[test]
+fn adam_matches_a_scalar_reference_and_clipping_scales() {
+    let n = net(vec![4], 3, 2, 3);
+    let params = n.parameters();
+    let before = n.flat_parameters().unwrap();
+    let grads: Vec<Tensor> = params
+        .iter()
+        .map(|p| {
+            let v: Vec<f32> = (0..p.elem_count())
+                .map(|i| (i as f32 - 3.0) * 0.5)
+                .collect();
+            Tensor::from_vec(v, p.dims(), n.device()).unwrap()
+        })
+        .collect();
+    let flat_g: Vec<f32> = grads
+        .iter()
+        .flat_map(|g| g.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        .collect();
+    let norm = global_norm(&grads).unwrap();
+    let want_norm = flat_g
+        .iter()
+        .map(|&g| (g as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!((norm - want_norm).abs() < 1e-9);
+    let scale = clip_scale(norm, Some(0.5));
+    assert!((scale * norm - 0.5).abs() < 1e-5);
+    assert_eq!(clip_scale(norm, Some(norm * 2.0)), 1.0);
+    assert_eq!(clip_scale(norm, None), 1.0);
+    let cfg = AdamConfig::default();
+    let mut adam = Adam::new(&params, cfg);
+    let lr = 0.01;
+    adam.step(&params, &grads, lr, scale).unwrap();
+    adam.step(&params, &grads, lr, scale).unwrap();
+    let after = n.flat_parameters().unwrap();
+    // Scalar Adam, two steps, in f64.
+    for i in 0..before.len() {
+        let g = flat_g[i] as f64 * scale;
+        let (mut m, mut v, mut w) = (0.0f64, 0.0f64, before[i] as f64);
+        for t in 1..=2 {
+            m = cfg.beta1 * m + (1.0 - cfg.beta1) * g;
+            v = cfg.beta2 * v + (1.0 - cfg.beta2) * g * g;
+            let mh = m / (1.0 - cfg.beta1.powi(t));
+            let vh = v / (1.0 - cfg.beta2.powi(t));
+            w -= lr * mh / (vh.sqrt() + cfg.eps);
+        }
+        assert!(
+            (after[i] as f64 - w).abs() < 1e-5,
+            "param {i}: {} vs {w}",
+            after[i]
+        );
+    }
+    assert_eq!(adam.t, 2);
+}
+
+#[test]
+fn weights_save_and_load_exactly_and_refuse_other_shapes() {
+    let dir = std::env::temp_dir().join(format!("auditrl-net-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.safetensors");
+    let a = net(vec![8, 8], 5, 4, 7);
+    a.save(&path).unwrap();
+    let mut b = net(vec![8, 8], 5, 4, 8);
+    assert_ne!(a.flat_parameters().unwrap(), b.flat_parameters().unwrap());
+    b.load(&path).unwrap();
+    assert_eq!(a.flat_parameters().unwrap(), b.flat_parameters().unwrap());
+    let mut c = net(vec![8, 8], 6, 4, 8);
+    let e = c.load(&path).unwrap_err().to_string();
+    assert!(e.contains("hidden.0.weight") && e.contains("shape"), "{e}");
+    std::fs::write(&path, b"not a safetensors file").unwrap();
+    let e = b.load(&path).unwrap_err().to_string();
+    assert!(e.contains("model.safetensors"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn paper_network_has_582k_parameters() {
+    let c = NetworkConfig::default();
+    assert_eq!(
+        c.parameter_count(100, 8),
+        100 * 512 + 512 + 2 * (512 * 512 + 512) + 512 * 9 + 9
+    );
+    assert_eq!(c.parameter_count(100, 8), 581_641); // "582k" in DESIGN.md, rounded
+}
