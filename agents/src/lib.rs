@@ -4,6 +4,8 @@
 //! - [`network`]: the actor-critic of Fig. 3; [`init`]: orthogonal init;
 //!   [`kernels`]: fused CPU kernels; [`optim`]: Adam + gradient clipping.
 
+pub mod algorithm;
+pub mod algorithms;
 pub mod buffer;
 pub mod distribution;
 pub mod error;

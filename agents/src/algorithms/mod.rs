@@ -1,0 +1,3 @@
+//! One file per on-policy algorithm.
+
+pub mod ppo;
