@@ -7,6 +7,7 @@
 pub mod algorithm;
 pub mod algorithms;
 pub mod buffer;
+pub mod checkpoint;
 pub mod distribution;
 pub mod error;
 pub mod init;
@@ -14,6 +15,8 @@ pub mod kernels;
 pub mod learner;
 pub mod network;
 pub mod optim;
+pub mod policy;
+pub mod trainer;
 
 pub use error::{AgentError, Result};
 pub use network::{ActorCritic, NetworkConfig};

@@ -220,6 +220,72 @@ impl EnvCore {
     }
 }
 
+/// An env's episode state, enough to restore it exactly (for resuming
+/// training from a checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct EnvSnapshot {
+    pub position: Cell,
+    /// Sampled-channel values of the sampled cells, by row-major index.
+    pub sampled: Vec<(u32, f32)>,
+    pub steps: u32,
+    pub episode_reward: f32,
+    pub done: bool,
+    /// The sensor-noise stream: seed and position in it.
+    pub rng_seed: [u8; 32],
+    pub rng_word_pos: u128,
+}
+
+impl EnvCore {
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            position: self.pos,
+            sampled: self
+                .sampled
+                .iter()
+                .enumerate()
+                .filter(|(_, &v)| v > 0.0)
+                .map(|(i, &v)| (i as u32, v))
+                .collect(),
+            steps: self.steps,
+            episode_reward: self.episode_reward,
+            done: self.done,
+            rng_seed: self.rng.get_seed(),
+            rng_word_pos: self.rng.get_word_pos(),
+        }
+    }
+
+    /// Restores a snapshot taken on an env of the same map and writes its
+    /// observation.
+    pub fn restore(&mut self, s: &EnvSnapshot, obs: &mut [f32]) -> Result<(), EnvError> {
+        let bad = |m: String| EnvError::config("env snapshot", m);
+        if !self.map.contains(s.position) || self.map.is_obstacle(s.position) {
+            return Err(bad(format!(
+                "position {} is not a free cell of {}",
+                s.position, self.map.name
+            )));
+        }
+        self.sampled.fill(0.0);
+        for &(i, v) in &s.sampled {
+            let i = i as usize;
+            if i >= self.sampled.len() || !(0.5..=1.0).contains(&v) {
+                return Err(bad(format!(
+                    "sampled cell {i} = {v} does not fit {}",
+                    self.map.name
+                )));
+            }
+            self.sampled[i] = v;
+        }
+        self.pos = s.position;
+        self.steps = s.steps;
+        self.episode_reward = s.episode_reward;
+        self.done = s.done;
+        self.rng = ChaCha8Rng::from_seed(s.rng_seed);
+        self.rng.set_word_pos(s.rng_word_pos);
+        self.encoder.write_full(&self.sampled, self.pos, obs);
+        Ok(())
+    }
+}
+
 /// Refuses a map on which some free cell cannot be reached from the start
 /// with this action set (the paper set has no west move).
 pub fn check_reachable(map: &GridMap, set: ActionSet) -> Result<(), EnvError> {

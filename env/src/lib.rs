@@ -22,7 +22,7 @@ pub mod trial;
 pub mod vec_env;
 
 pub use action::{Action, ActionSet};
-pub use audit_env::{AuditEnv, EnvCore, StepInfo, Transition};
+pub use audit_env::{AuditEnv, EnvCore, EnvSnapshot, StepInfo, Transition};
 pub use catalog::{load_map, load_maps};
 pub use config::EnvConfig;
 pub use dirt::DirtModel;

@@ -9,7 +9,7 @@
 
 use std::sync::Arc;
 
-use crate::audit_env::{EnvCore, StepInfo};
+use crate::audit_env::{EnvCore, EnvSnapshot, StepInfo};
 use crate::config::EnvConfig;
 use crate::error::EnvError;
 use crate::map::GridMap;
@@ -160,6 +160,36 @@ impl VecEnv {
     pub fn infos(&self) -> &[Option<StepInfo>] {
         &self.infos
     }
+    /// Every env's episode state.
+    pub fn snapshot(&self) -> Vec<EnvSnapshot> {
+        self.envs.iter().map(EnvCore::snapshot).collect()
+    }
+
+    /// Restores `snapshot` (one per env, same maps) and rewrites the
+    /// observations.
+    pub fn restore(&mut self, snapshot: &[EnvSnapshot]) -> Result<(), EnvError> {
+        if snapshot.len() != self.envs.len() {
+            return Err(EnvError::config(
+                "env snapshot",
+                format!("{} envs saved, {} running", snapshot.len(), self.envs.len()),
+            ));
+        }
+        let d = self.obs_dim;
+        for (i, ((env, row), s)) in self
+            .envs
+            .iter_mut()
+            .zip(self.obs.chunks_exact_mut(d))
+            .zip(snapshot)
+            .enumerate()
+        {
+            env.restore(s, row).map_err(|e| EnvError::Batch {
+                index: i,
+                message: e.to_string(),
+            })?;
+        }
+        Ok(())
+    }
+
     pub fn envs(&self) -> &[EnvCore] {
         &self.envs
     }

@@ -411,3 +411,36 @@ fn trial_of_a_hand_made_episode() {
         .starts_with("0,0,1,1.500,2.500,Sample,Success,0.100,false"));
     assert!(csv.lines().nth(5).unwrap().ends_with(",true"));
 }
+
+#[test]
+fn vec_env_snapshot_restores_exactly() {
+    use rand::{Rng, SeedableRng};
+    let maps: Vec<_> = ["paper-1", "paper-4"]
+        .iter()
+        .map(|n| Arc::new(auditrl_env::load_map(n).unwrap()))
+        .collect();
+    let mut c = EnvConfig::default();
+    c.sensor.noise_sigma = 0.2;
+    let mut a = VecEnv::new(&maps, 4, c).unwrap();
+    a.reset(5);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(1);
+    let mut act = |_: usize| -> Vec<usize> { (0..4).map(|_| rng.random_range(0..8)).collect() };
+    for t in 0..50 {
+        a.step(&act(t)).unwrap();
+    }
+    let snap = a.snapshot();
+    let mut b = VecEnv::new(&maps, 4, c).unwrap();
+    b.restore(&snap).unwrap();
+    assert_eq!(a.observations(), b.observations());
+    for t in 0..200 {
+        let acts = act(t);
+        a.step(&acts).unwrap();
+        b.step(&acts).unwrap();
+        assert_eq!(a.observations(), b.observations());
+        assert_eq!(a.rewards(), b.rewards());
+    }
+    let mut wrong = snap.clone();
+    wrong[1].position = Cell::new(0, 0);
+    let e = b.restore(&wrong).unwrap_err().to_string();
+    assert!(e.contains("env 1") && e.contains("not a free cell"), "{e}");
+}

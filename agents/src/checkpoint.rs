@@ -1,0 +1,273 @@
+//! Checkpoints: one directory per checkpoint,
+//!
+//! ```text
+//! RUN/checkpoints/update-000042/
+//!     model.safetensors      the network's weights
+//!     optimizer.safetensors  Adam's moments (m.NAME, v.NAME)
+//!     config.json            format, the run's whole TrainConfig (network,
+//!                            env, action set, observation layout, algorithm,
+//!                            hyperparameters, seed), obs/action sizes,
+//!                            updates and env steps done
+//!     state.json             Adam's step count, every env's episode state
+//! RUN/checkpoints/latest     the name of the newest complete checkpoint
+//! ```
+//!
+//! A checkpoint is written into `update-N.tmp/` and renamed into place only
+//! when complete, and `latest` is replaced by rename, so a crash mid-write
+//! leaves the last good checkpoint in force.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use auditrl_env::{EnvSnapshot, VecEnv};
+use candle_core::Tensor;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{AgentError, Result};
+use crate::learner::Learner;
+use crate::network::ActorCritic;
+use crate::trainer::{load_maps, TrainConfig, TrainState, Trainer};
+
+pub const FORMAT: &str = "auditrl-checkpoint";
+pub const VERSION: u32 = 1;
+/// Checkpoints kept per run (the newest ones).
+pub const KEEP: usize = 3;
+
+/// `config.json` of a checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointConfig {
+    pub format: String,
+    pub version: u32,
+    pub obs_dim: usize,
+    pub num_actions: usize,
+    pub algorithm: String,
+    pub state: TrainState,
+    pub train: TrainConfig,
+}
+
+/// `state.json` of a checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ResumeState {
+    adam_t: u64,
+    envs: Vec<EnvSnapshot>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {
+    move |e| AgentError::io(path, e)
+}
+
+/// Writes a file whole, then renames it over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(io(path))
+}
+
+/// Saves a checkpoint of the trainer under `run_dir/checkpoints/` and
+/// returns its directory.
+pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
+    let root = run_dir.join("checkpoints");
+    std::fs::create_dir_all(&root).map_err(io(&root))?;
+    let name = format!("update-{:06}", trainer.state.update);
+    let dir = root.join(&name);
+    let tmp = root.join(format!("{name}.tmp"));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    let learner = trainer.learner();
+    let net = &learner.net;
+    check_finite(net)?;
+    net.save(&tmp.join("model.safetensors"))?;
+    let mut moments = HashMap::new();
+    for ((name, m), v) in net
+        .parameter_names()
+        .iter()
+        .zip(&learner.adam.m)
+        .zip(&learner.adam.v)
+    {
+        moments.insert(
+            format!("m.{name}"),
+            Tensor::from_slice(m, m.len(), net.device())?,
+        );
+        moments.insert(
+            format!("v.{name}"),
+            Tensor::from_slice(v, v.len(), net.device())?,
+        );
+    }
+    let opt = tmp.join("optimizer.safetensors");
+    candle_core::safetensors::save(&moments, &opt)
+        .map_err(|e| AgentError::checkpoint(&opt, e.to_string()))?;
+    let config = CheckpointConfig {
+        format: FORMAT.into(),
+        version: VERSION,
+        obs_dim: net.obs_dim(),
+        num_actions: net.num_actions(),
+        algorithm: trainer.config.algorithm.name().into(),
+        state: TrainState {
+            wall_seconds: trainer.wall_seconds(),
+            ..trainer.state.clone()
+        },
+        train: trainer.config.clone(),
+    };
+    let json = serde_json::to_vec_pretty(&config).expect("config serialises");
+    std::fs::write(tmp.join("config.json"), json).map_err(io(&tmp))?;
+    let state = ResumeState {
+        adam_t: learner.adam.t,
+        envs: trainer.venv().snapshot(),
+    };
+    std::fs::write(
+        tmp.join("state.json"),
+        serde_json::to_vec(&state).expect("state serialises"),
+    )
+    .map_err(io(&tmp))?;
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(io(&dir))?;
+    }
+    std::fs::rename(&tmp, &dir).map_err(io(&dir))?;
+    write_atomic(&root.join("latest"), name.as_bytes())?;
+    prune(&root, KEEP);
+    Ok(dir)
+}
+
+/// Refuses to save weights that are not finite.
+fn check_finite(net: &ActorCritic) -> Result<()> {
+    for (name, p) in net.parameter_names().iter().zip(net.parameters()) {
+        let bad = crate::kernels::with_slice(p.as_tensor(), |s| s.iter().any(|v| !v.is_finite()))?;
+        if bad {
+            return Err(AgentError::NonFinite(format!(
+                "weights `{name}` hold NaN or infinity"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Removes all but the newest `keep` complete checkpoints.
+fn prune(root: &Path, keep: usize) {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    let mut names: Vec<String> = entries
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("update-") && !n.ends_with(".tmp"))
+        .collect();
+    names.sort();
+    let drop = names.len().saturating_sub(keep);
+    for n in &names[..drop] {
+        let _ = std::fs::remove_dir_all(root.join(n));
+    }
+}
+
+/// The checkpoint directory that `path` names: a checkpoint directory
+/// itself, or a run directory (its latest checkpoint).
+pub fn resolve(path: &Path) -> Result<PathBuf> {
+    if path.join("config.json").is_file() {
+        return Ok(path.to_path_buf());
+    }
+    let latest = path.join("checkpoints").join("latest");
+    if latest.is_file() {
+        let name = std::fs::read_to_string(&latest).map_err(io(&latest))?;
+        let dir = path.join("checkpoints").join(name.trim());
+        if dir.join("config.json").is_file() {
+            return Ok(dir);
+        }
+        return Err(AgentError::checkpoint(
+            &latest,
+            format!("names {}, which is not a checkpoint", dir.display()),
+        ));
+    }
+    Err(AgentError::checkpoint(
+        path,
+        "not a checkpoint directory (no config.json) nor a run directory (no checkpoints/latest)",
+    ))
+}
+
+/// Reads and checks `config.json`.
+pub fn read_config(dir: &Path) -> Result<CheckpointConfig> {
+    let p = dir.join("config.json");
+    let text = std::fs::read_to_string(&p).map_err(io(&p))?;
+    let c: CheckpointConfig = serde_json::from_str(&text)
+        .map_err(|e| AgentError::checkpoint(&p, format!("malformed: {e}")))?;
+    if c.format != FORMAT || c.version != VERSION {
+        return Err(AgentError::checkpoint(
+            &p,
+            format!(
+                "format {:?} version {}, expected {FORMAT:?} version {VERSION}",
+                c.format, c.version
+            ),
+        ));
+    }
+    c.train
+        .validate()
+        .map_err(|e| AgentError::checkpoint(&p, e.to_string()))?;
+    Ok(c)
+}
+
+/// Builds the network a checkpoint describes and loads its weights.
+pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic> {
+    // The init is overwritten by the saved weights.
+    let mut init = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+    let mut net = ActorCritic::new(
+        &config.train.network,
+        config.obs_dim,
+        config.num_actions,
+        &mut init,
+    )?;
+    net.load(&dir.join("model.safetensors"))?;
+    Ok(net)
+}
+
+/// Restores a trainer from a checkpoint (or a run directory's latest).
+pub fn resume(path: &Path) -> Result<Trainer> {
+    let dir = resolve(path)?;
+    let config = read_config(&dir)?;
+    let net = load_network(&dir, &config)?;
+    let train = config.train.clone();
+    let maps = load_maps(&train.maps)?;
+    let mut venv = VecEnv::new(&maps, train.num_envs, train.env)?;
+    if venv.obs_dim() != config.obs_dim || venv.num_actions() != config.num_actions {
+        return Err(AgentError::checkpoint(
+            &dir,
+            format!(
+                "the checkpoint's network takes {} floats and {} actions, its env gives {} and {}",
+                config.obs_dim,
+                config.num_actions,
+                venv.obs_dim(),
+                venv.num_actions()
+            ),
+        ));
+    }
+    let sp = dir.join("state.json");
+    let text = std::fs::read_to_string(&sp).map_err(io(&sp))?;
+    let state: ResumeState = serde_json::from_str(&text)
+        .map_err(|e| AgentError::checkpoint(&sp, format!("malformed: {e}")))?;
+    venv.restore(&state.envs)
+        .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
+    let mut learner = Learner::new(net, train.adam, train.max_grad_norm);
+    let op = dir.join("optimizer.safetensors");
+    let moments = candle_core::safetensors::load(&op, learner.net.device())
+        .map_err(|e| AgentError::checkpoint(&op, format!("cannot read: {e}")))?;
+    let names = learner.net.parameter_names();
+    for (i, name) in names.iter().enumerate() {
+        for (which, slot) in [("m", &mut learner.adam.m[i]), ("v", &mut learner.adam.v[i])] {
+            let key = format!("{which}.{name}");
+            let t = moments
+                .get(&key)
+                .ok_or_else(|| AgentError::checkpoint(&op, format!("no tensor `{key}`")))?;
+            let v = t.flatten_all()?.to_vec1::<f32>()?;
+            if v.len() != slot.len() {
+                return Err(AgentError::checkpoint(
+                    &op,
+                    format!("`{key}` has {} values, needs {}", v.len(), slot.len()),
+                ));
+            }
+            *slot = v;
+        }
+    }
+    learner.adam.t = state.adam_t;
+    Ok(Trainer::assemble(train, venv, learner, config.state))
+}

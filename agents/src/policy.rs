@@ -1,0 +1,191 @@
+//! Inference for evaluation and deployment: a policy loaded from a
+//! checkpoint, acting greedily (the paper's Algorithm 2: the most probable
+//! action) or by sampling pi(a|s).
+//!
+//! A greedy policy is deterministic in its observation, and some actions
+//! leave the observation unchanged (stay without sampling, a blocked move,
+//! sampling a cell already sampled): then it would repeat the same action
+//! forever. [`LoopGuard`] breaks such loops: when the observation is the
+//! same as before the last action, that action is excluded and the next most
+//! probable untried one is taken, until the observation changes.
+
+use std::path::Path;
+
+use auditrl_env::EnvConfig;
+use rand::Rng;
+
+use crate::checkpoint::{self, CheckpointConfig};
+use crate::distribution::{argmax, log_softmax, sample};
+use crate::error::{AgentError, Result};
+use crate::network::ActorCritic;
+
+/// How to pick an action from pi(a|s).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ActMode {
+    /// argmax pi(a|s) (Algorithm 2).
+    Greedy,
+    /// a ~ pi(a|s).
+    Sample,
+}
+
+pub struct Policy {
+    pub net: ActorCritic,
+    pub config: CheckpointConfig,
+}
+
+/// One decision: the action, its probability and the state's value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decision {
+    pub action: usize,
+    pub probability: f32,
+    pub value: f32,
+}
+
+impl Policy {
+    /// Loads a checkpoint directory or a run directory's latest checkpoint.
+    pub fn load(path: &Path) -> Result<Self> {
+        let dir = checkpoint::resolve(path)?;
+        let config = checkpoint::read_config(&dir)?;
+        let net = checkpoint::load_network(&dir, &config)?;
+        Ok(Self { net, config })
+    }
+
+    /// The env settings the policy was trained with.
+    pub fn env_config(&self) -> &EnvConfig {
+        &self.config.train.env
+    }
+
+    /// Refuses an env whose observation layout, size or action set differ
+    /// from the policy's.
+    pub fn check_env(&self, env: &EnvConfig, obs_dim: usize) -> Result<()> {
+        let mine = self.env_config();
+        let mismatch = |what: &str, a: String, b: String| {
+            Err(AgentError::config(
+                what,
+                format!("the policy was trained with {a}, the env has {b}"),
+            ))
+        };
+        if mine.action_set != env.action_set {
+            return mismatch(
+                "action_set",
+                mine.action_set.name().into(),
+                env.action_set.name().into(),
+            );
+        }
+        if mine.observation != env.observation {
+            return mismatch(
+                "observation",
+                mine.observation.to_string(),
+                env.observation.to_string(),
+            );
+        }
+        if obs_dim != self.config.obs_dim {
+            return mismatch(
+                "observation",
+                format!("{}-float observations", self.config.obs_dim),
+                format!("{obs_dim}-float observations (a map of another size?)"),
+            );
+        }
+        Ok(())
+    }
+
+    /// Log-probabilities and value of one observation.
+    pub fn evaluate(&self, obs: &[f32]) -> Result<(Vec<f32>, f32)> {
+        if obs.len() != self.config.obs_dim {
+            return Err(AgentError::config(
+                "observation",
+                format!(
+                    "{} floats, the policy takes {}",
+                    obs.len(),
+                    self.config.obs_dim
+                ),
+            ));
+        }
+        let x = self.net.batch(obs, 1)?;
+        let (out, _) = self.net.forward_train(&x)?;
+        let out = out.flatten_all()?.to_vec1::<f32>()?;
+        let mut logp = vec![0.0; out.len() - 1];
+        log_softmax(&out[1..], &mut logp);
+        Ok((logp, out[0]))
+    }
+
+    /// One action for one observation.
+    pub fn act<R: Rng + ?Sized>(
+        &self,
+        obs: &[f32],
+        mode: ActMode,
+        rng: &mut R,
+    ) -> Result<Decision> {
+        let (logp, value) = self.evaluate(obs)?;
+        let action = match mode {
+            ActMode::Greedy => argmax(&logp),
+            ActMode::Sample => sample(&logp, rng),
+        };
+        Ok(Decision {
+            action,
+            probability: logp[action].exp(),
+            value,
+        })
+    }
+}
+
+/// Breaks the loops of a greedy policy whose observation does not change.
+#[derive(Debug, Clone, Default)]
+pub struct LoopGuard {
+    last_obs: Vec<f32>,
+    tried: Vec<usize>,
+}
+
+impl LoopGuard {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The most probable action not yet tried from this same observation.
+    pub fn choose(&mut self, obs: &[f32], logp: &[f32]) -> usize {
+        if obs != self.last_obs.as_slice() {
+            self.last_obs.clear();
+            self.last_obs.extend_from_slice(obs);
+            self.tried.clear();
+        }
+        if self.tried.len() >= logp.len() {
+            self.tried.clear();
+        }
+        let mut best = None;
+        for (a, &lp) in logp.iter().enumerate() {
+            if self.tried.contains(&a) {
+                continue;
+            }
+            if best.is_none_or(|b: usize| lp > logp[b]) {
+                best = Some(a);
+            }
+        }
+        let a = best.unwrap_or(0);
+        self.tried.push(a);
+        a
+    }
+
+    /// Whether the guard overrode the plain argmax on its last choice.
+    pub fn overriding(&self) -> bool {
+        self.tried.len() > 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loop_guard_tries_the_next_best_action_while_nothing_changes() {
+        let mut g = LoopGuard::new();
+        let logp = [-2.0, -0.1, -1.0, -3.0];
+        let obs = [0.0, 1.0];
+        assert_eq!(g.choose(&obs, &logp), 1);
+        assert!(!g.overriding());
+        assert_eq!(g.choose(&obs, &logp), 2);
+        assert!(g.overriding());
+        assert_eq!(g.choose(&obs, &logp), 0);
+        // The observation changed: argmax again.
+        assert_eq!(g.choose(&[1.0, 1.0], &logp), 1);
+    }
+}

@@ -1,0 +1,382 @@
+//! The rollout loop shared by every on-policy algorithm (SB3's
+//! `OnPolicyAlgorithm.collect_rollouts` + `learn`): act in a `VecEnv`, fill
+//! the rollout buffer, compute GAE, hand the rollout to the algorithm.
+//!
+//! Determinism: the network is initialised from `seed`; update `k` draws its
+//! actions and minibatch order from its own stream `(seed, k)`. With the env
+//! states, the weights and Adam's state saved in a checkpoint, a resumed run
+//! continues exactly as an unbroken one (same seed, same thread count).
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use auditrl_env::vec_env::env_seed;
+use auditrl_env::{load_map, EnvConfig, GridMap, VecEnv};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algorithm::{AlgorithmConfig, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithms::ppo::PpoConfig;
+use crate::buffer::{GaeConfig, RolloutBuffer};
+use crate::distribution::{log_softmax, sample};
+use crate::error::{AgentError, Result};
+use crate::learner::Learner;
+use crate::network::{ActorCritic, NetworkConfig};
+use crate::optim::AdamConfig;
+
+/// Everything a training run is made of. Unknown fields are refused.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Seeds the network's initialisation, the envs and every update's
+    /// action sampling and minibatch shuffling.
+    pub seed: u64,
+    /// Maps the envs cycle through (names, generator specs or files).
+    pub maps: Vec<String>,
+    /// Env steps to train for (summed over envs).
+    pub total_steps: u64,
+    /// Parallel envs (Table 2's `num_workers`: 20).
+    pub num_envs: usize,
+    /// Steps per env per rollout; a rollout is `num_envs * num_steps`
+    /// transitions. Default 64: a few episodes of at most 35 steps per env.
+    pub num_steps: usize,
+    /// Adam's learning rate. Default 2.5e-4 (CleanRL); Table 2's 1e-3 is the
+    /// `paper` profile.
+    pub learning_rate: f64,
+    /// Anneal the learning rate linearly to 0 over the run (CleanRL: true).
+    pub anneal_lr: bool,
+    /// Discount (Table 2: 0.99).
+    pub gamma: f32,
+    /// GAE lambda (CleanRL, SB3: 0.95).
+    pub gae_lambda: f32,
+    /// Global gradient-norm clip (CleanRL, SB3: 0.5); `None` for none.
+    pub max_grad_norm: Option<f64>,
+    pub adam: AdamConfig,
+    pub network: NetworkConfig,
+    pub env: EnvConfig,
+    pub algorithm: AlgorithmConfig,
+    /// Write a checkpoint every this many updates (and at the end).
+    pub checkpoint_every: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            maps: ["paper-1", "paper-2", "paper-3", "paper-4"]
+                .map(String::from)
+                .to_vec(),
+            total_steps: 200_000,
+            num_envs: 20,
+            num_steps: 64,
+            learning_rate: 2.5e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            max_grad_norm: Some(0.5),
+            adam: AdamConfig::default(),
+            network: NetworkConfig::default(),
+            env: EnvConfig::default(),
+            algorithm: AlgorithmConfig::default(),
+            checkpoint_every: 25,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Table 2 of the paper where it applies to PPO: lr 1e-3 (not annealed,
+    /// as RLlib's default), 16 SGD epochs, minibatch 128, clip 0.2, gamma
+    /// 0.99, 20 workers. `learning_starts` and `buffer_size` are off-policy
+    /// settings PPO does not use.
+    pub fn paper() -> Self {
+        Self {
+            learning_rate: 1e-3,
+            anneal_lr: false,
+            algorithm: AlgorithmConfig::Ppo(PpoConfig::paper()),
+            ..Self::default()
+        }
+    }
+
+    /// A named profile: `default` or `paper`.
+    pub fn profile(name: &str) -> Result<Self> {
+        match name {
+            "default" => Ok(Self::default()),
+            "paper" => Ok(Self::paper()),
+            other => Err(AgentError::config(
+                "profile",
+                format!("unknown profile {other:?}; expected default or paper"),
+            )),
+        }
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.maps.is_empty() {
+            return Err(AgentError::config("maps", "needs at least one map"));
+        }
+        if self.num_envs == 0 || self.num_steps == 0 {
+            return Err(AgentError::config(
+                "num_envs",
+                "num_envs and num_steps must be at least 1",
+            ));
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return Err(AgentError::config("learning_rate", "must be positive"));
+        }
+        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
+            return Err(AgentError::config(
+                "gamma",
+                "gamma and gae_lambda must be in [0, 1]",
+            ));
+        }
+        if let Some(c) = self.max_grad_norm {
+            if !(c > 0.0) {
+                return Err(AgentError::config("max_grad_norm", "must be positive"));
+            }
+        }
+        self.network.validate()?;
+        self.env.validate()?;
+        self.algorithm.validate()
+    }
+
+    /// Transitions per rollout.
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    /// Updates needed for `total_steps` (the last may overshoot).
+    pub fn num_updates(&self) -> u64 {
+        self.total_steps.div_ceil(self.batch_size() as u64).max(1)
+    }
+}
+
+/// Where a run stands; saved in checkpoints.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Updates done.
+    pub update: u64,
+    /// Env steps done.
+    pub env_steps: u64,
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Wall-clock seconds spent before this process (resumed runs).
+    pub wall_seconds: f64,
+}
+
+/// One row of `metrics.csv`.
+#[derive(Debug, Clone)]
+pub struct UpdateRecord {
+    pub update: u64,
+    pub env_steps: u64,
+    pub wall_seconds: f64,
+    /// Env steps per second of this update (rollout and learning).
+    pub steps_per_second: f64,
+    pub learning_rate: f64,
+    /// Episodes that ended in this rollout, and their rewards.
+    pub episodes: usize,
+    pub reward_mean: f64,
+    pub reward_min: f64,
+    pub reward_max: f64,
+    pub stats: UpdateStats,
+}
+
+pub struct Trainer {
+    pub config: TrainConfig,
+    pub state: TrainState,
+    venv: VecEnv,
+    learner: Learner,
+    algo: Box<dyn OnPolicyAlgorithm>,
+    buffer: RolloutBuffer,
+    started: Instant,
+    // Rollout scratch.
+    actions: Vec<usize>,
+    actions_u32: Vec<u32>,
+    log_probs: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    dones: Vec<bool>,
+    final_rows: Vec<f32>,
+}
+
+/// Loads the maps of a config.
+pub fn load_maps(specs: &[String]) -> Result<Vec<Arc<GridMap>>> {
+    specs
+        .iter()
+        .map(|s| {
+            load_map(s)
+                .map(Arc::new)
+                .map_err(|e| AgentError::Env(e.into()))
+        })
+        .collect()
+}
+
+impl Trainer {
+    /// A fresh run.
+    pub fn new(config: TrainConfig) -> Result<Self> {
+        config.validate()?;
+        let maps = load_maps(&config.maps)?;
+        let mut venv = VecEnv::new(&maps, config.num_envs, config.env)?;
+        venv.reset(config.seed);
+        let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let net = ActorCritic::new(
+            &config.network,
+            venv.obs_dim(),
+            venv.num_actions(),
+            &mut init_rng,
+        )?;
+        let learner = Learner::new(net, config.adam, config.max_grad_norm);
+        Ok(Self::assemble(config, venv, learner, TrainState::default()))
+    }
+
+    /// Puts a run together from its parts (a fresh run or a checkpoint).
+    pub(crate) fn assemble(
+        config: TrainConfig,
+        venv: VecEnv,
+        learner: Learner,
+        state: TrainState,
+    ) -> Self {
+        let n = config.num_envs;
+        Self {
+            buffer: RolloutBuffer::new(config.num_steps, n, venv.obs_dim()),
+            algo: config.algorithm.build(),
+            actions: vec![0; n],
+            actions_u32: vec![0; n],
+            log_probs: vec![0.0; n],
+            values: vec![0.0; n],
+            rewards: vec![0.0; n],
+            dones: vec![false; n],
+            final_rows: Vec::new(),
+            started: Instant::now(),
+            config,
+            state,
+            venv,
+            learner,
+        }
+    }
+
+    pub fn learner(&self) -> &Learner {
+        &self.learner
+    }
+    pub fn venv(&self) -> &VecEnv {
+        &self.venv
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.state.update >= self.config.num_updates()
+    }
+
+    /// Seconds of training so far, this process and before.
+    pub fn wall_seconds(&self) -> f64 {
+        self.state.wall_seconds + self.started.elapsed().as_secs_f64()
+    }
+
+    /// This update's learning rate (linear annealing to 0 if enabled).
+    pub fn learning_rate(&self) -> f64 {
+        let lr = self.config.learning_rate;
+        if self.config.anneal_lr {
+            lr * (1.0 - self.state.update as f64 / self.config.num_updates() as f64)
+        } else {
+            lr
+        }
+    }
+
+    /// One rollout and one update.
+    pub fn run_update(&mut self) -> Result<UpdateRecord> {
+        let t0 = Instant::now();
+        let lr = self.learning_rate();
+        let mut rng = ChaCha8Rng::seed_from_u64(env_seed(
+            self.config.seed ^ 0x5EED_0F_A0D17,
+            self.state.update as usize,
+        ));
+        let (n, d) = (self.config.num_envs, self.venv.obs_dim());
+        let width = self.venv.num_actions() + 1;
+        let gamma = self.config.gamma;
+        let mut logp = vec![0.0f32; width - 1];
+        let mut finished: Vec<f32> = Vec::new();
+        self.buffer.clear();
+        for t in 0..self.config.num_steps {
+            self.buffer
+                .obs_row_mut(t)
+                .copy_from_slice(self.venv.observations());
+            let out = self.learner.outputs(self.venv.observations(), n)?;
+            for e in 0..n {
+                let row = &out[e * width..(e + 1) * width];
+                log_softmax(&row[1..], &mut logp);
+                let a = sample(&logp, &mut rng);
+                self.actions[e] = a;
+                self.actions_u32[e] = a as u32;
+                self.log_probs[e] = logp[a];
+                self.values[e] = row[0];
+            }
+            self.venv.step(&self.actions)?;
+            self.rewards.copy_from_slice(self.venv.rewards());
+            // Truncated episodes bootstrap from the value of the observation
+            // they ended on.
+            let truncated: Vec<usize> = (0..n).filter(|&e| self.venv.truncated()[e]).collect();
+            if !truncated.is_empty() {
+                self.final_rows.clear();
+                for &e in &truncated {
+                    self.final_rows
+                        .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
+                }
+                let v = self.learner.outputs(&self.final_rows, truncated.len())?;
+                for (k, &e) in truncated.iter().enumerate() {
+                    self.rewards[e] += gamma * v[k * width];
+                }
+            }
+            for e in 0..n {
+                self.dones[e] = self.venv.terminated()[e] || self.venv.truncated()[e];
+                if self.dones[e] {
+                    if let Some(info) = self.venv.infos()[e] {
+                        finished.push(info.episode_reward);
+                    }
+                }
+            }
+            self.buffer.push(
+                &self.actions_u32,
+                &self.log_probs,
+                &self.values,
+                &self.rewards,
+                &self.dones,
+            );
+        }
+        let out = self.learner.outputs(self.venv.observations(), n)?;
+        let last: Vec<f32> = (0..n).map(|e| out[e * width]).collect();
+        self.buffer.compute_gae(
+            &last,
+            GaeConfig {
+                gamma,
+                lambda: self.config.gae_lambda,
+            },
+        );
+        let stats = self
+            .algo
+            .update(&mut self.learner, &self.buffer, lr, &mut rng)?;
+        let steps = self.buffer.len() as u64;
+        self.state.update += 1;
+        self.state.env_steps += steps;
+        self.state.episodes += finished.len() as u64;
+        let (mean, min, max) = if finished.is_empty() {
+            (f64::NAN, f64::NAN, f64::NAN)
+        } else {
+            let sum: f64 = finished.iter().map(|&r| r as f64).sum();
+            (
+                sum / finished.len() as f64,
+                finished.iter().copied().fold(f32::INFINITY, f32::min) as f64,
+                finished.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64,
+            )
+        };
+        Ok(UpdateRecord {
+            update: self.state.update,
+            env_steps: self.state.env_steps,
+            wall_seconds: self.wall_seconds(),
+            steps_per_second: steps as f64 / t0.elapsed().as_secs_f64(),
+            learning_rate: lr,
+            episodes: finished.len(),
+            reward_mean: mean,
+            reward_min: min,
+            reward_max: max,
+            stats,
+        })
+    }
+}

@@ -1,0 +1,166 @@
+//! Training end to end on a tiny map: reward rises, checkpoints round-trip
+//! exactly, and a resumed run ends with the same weights as an unbroken one.
+
+use auditrl_agents::algorithm::AlgorithmConfig;
+use auditrl_agents::algorithms::ppo::PpoConfig;
+use auditrl_agents::checkpoint;
+use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_agents::trainer::{TrainConfig, Trainer};
+use auditrl_agents::NetworkConfig;
+
+fn tiny_map_file() -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join("auditrl-agents-tests");
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("tiny.map");
+    // 3 x 3 room; dirt on three cells next to walls.
+    std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
+    p
+}
+
+fn tiny_config(seed: u64, total_steps: u64) -> TrainConfig {
+    let mut c = TrainConfig {
+        seed,
+        maps: vec![tiny_map_file().display().to_string()],
+        total_steps,
+        num_envs: 8,
+        num_steps: 32,
+        learning_rate: 1e-3,
+        network: NetworkConfig {
+            hidden: vec![64, 64],
+        },
+        algorithm: AlgorithmConfig::Ppo(PpoConfig {
+            minibatch_size: 64,
+            ..PpoConfig::default()
+        }),
+        checkpoint_every: 0,
+        ..TrainConfig::default()
+    };
+    // Three dirty cells: the reward cap is 6.
+    c.env.episode.max_reward = 6.0;
+    c.env.episode.max_steps = 20;
+    c
+}
+
+fn temp_run(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("auditrl-run-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn reward_clearly_rises_on_a_tiny_map() {
+    let mut t = Trainer::new(tiny_config(1, 12_288)).unwrap();
+    let mut curve = Vec::new();
+    while !t.is_done() {
+        let r = t.run_update().unwrap();
+        assert!(
+            r.stats
+                .iter()
+                .all(|(k, v)| k == &"explained_variance" || v.is_finite()),
+            "{:?}",
+            r.stats
+        );
+        curve.push(r.reward_mean);
+    }
+    let first = curve[..3].iter().sum::<f64>() / 3.0;
+    let last = curve[curve.len() - 3..].iter().sum::<f64>() / 3.0;
+    // A random policy collides often (about -70 a episode here); the trained
+    // one has learnt to stop colliding.
+    assert!(
+        last > first + 30.0,
+        "mean episode reward {first:.2} -> {last:.2}: {curve:?}"
+    );
+}
+
+#[test]
+fn resumed_run_ends_with_the_same_weights_as_an_unbroken_one() {
+    let cfg = tiny_config(7, 2048);
+    let mut unbroken = Trainer::new(cfg.clone()).unwrap();
+    while !unbroken.is_done() {
+        unbroken.run_update().unwrap();
+    }
+    let run = temp_run("resume");
+    let mut first = Trainer::new(cfg).unwrap();
+    for _ in 0..3 {
+        first.run_update().unwrap();
+    }
+    let ck = checkpoint::save(&first, &run).unwrap();
+    drop(first);
+    let mut resumed = checkpoint::resume(&run).unwrap();
+    assert_eq!(resumed.state.update, 3);
+    while !resumed.is_done() {
+        resumed.run_update().unwrap();
+    }
+    assert_eq!(
+        resumed.learner().net.flat_parameters().unwrap(),
+        unbroken.learner().net.flat_parameters().unwrap()
+    );
+    assert_eq!(resumed.learner().adam, unbroken.learner().adam);
+    assert_eq!(resumed.state.env_steps, unbroken.state.env_steps);
+    assert!(ck.ends_with("update-000003"));
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn checkpoint_round_trip_is_exact_and_bad_checkpoints_are_refused() {
+    let run = temp_run("roundtrip");
+    let mut t = Trainer::new(tiny_config(3, 512)).unwrap();
+    t.run_update().unwrap();
+    let dir = checkpoint::save(&t, &run).unwrap();
+    let p = Policy::load(&run).unwrap();
+    assert_eq!(
+        p.net.flat_parameters().unwrap(),
+        t.learner().net.flat_parameters().unwrap()
+    );
+    let obs = t.venv().observations()[..p.config.obs_dim].to_vec();
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+    let a = p.act(&obs, ActMode::Greedy, &mut rng).unwrap();
+    assert!(a.action < 8 && a.probability > 0.0);
+    // Another observation layout is refused.
+    let mut other = p.env_config().clone();
+    other.observation = auditrl_env::ObservationLayout::Egocentric { k: 5 };
+    let e = p.check_env(&other, 52).unwrap_err().to_string();
+    assert!(e.contains("observation"), "{e}");
+    let mut other = p.env_config().clone();
+    other.action_set = auditrl_env::ActionSet::Compass;
+    assert!(p
+        .check_env(&other, p.config.obs_dim)
+        .unwrap_err()
+        .to_string()
+        .contains("action_set"));
+    // A corrupt weights file names the file.
+    std::fs::write(dir.join("model.safetensors"), b"garbage").unwrap();
+    let e = Policy::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("model.safetensors"), "{e}");
+    // A malformed config names the file.
+    std::fs::write(dir.join("config.json"), b"{\"format\": 3}").unwrap();
+    let e = Policy::load(&dir).err().unwrap().to_string();
+    assert!(e.contains("config.json") && e.contains("malformed"), "{e}");
+    // Not a checkpoint at all.
+    let e = Policy::load(&run.join("nothing"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("not a checkpoint"), "{e}");
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn a_crash_mid_write_leaves_the_last_good_checkpoint() {
+    let run = temp_run("crash");
+    let mut t = Trainer::new(tiny_config(4, 1024)).unwrap();
+    t.run_update().unwrap();
+    checkpoint::save(&t, &run).unwrap();
+    let good = t.learner().net.flat_parameters().unwrap();
+    // A half-written next checkpoint: its directory is still `.tmp`.
+    let half = run.join("checkpoints").join("update-000002.tmp");
+    std::fs::create_dir_all(&half).unwrap();
+    std::fs::write(half.join("model.safetensors"), b"partial").unwrap();
+    let p = Policy::load(&run).unwrap();
+    assert_eq!(p.net.flat_parameters().unwrap(), good);
+    // The next real save replaces the leftover.
+    t.run_update().unwrap();
+    checkpoint::save(&t, &run).unwrap();
+    assert!(!half.exists());
+    std::fs::remove_dir_all(&run).unwrap();
+}
