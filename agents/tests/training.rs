@@ -8,10 +8,11 @@ use auditrl_agents::policy::{ActMode, Policy};
 use auditrl_agents::trainer::{TrainConfig, Trainer};
 use auditrl_agents::NetworkConfig;
 
-fn tiny_map_file() -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join("auditrl-agents-tests");
+fn tiny_map_file(seed: u64) -> std::path::PathBuf {
+    // One file per test (by seed): tests run in parallel.
+    let dir = std::env::temp_dir().join(format!("auditrl-agents-tests-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join("tiny.map");
+    let p = dir.join(format!("tiny-{seed}.map"));
     // 3 x 3 room; dirt on three cells next to walls.
     std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
     p
@@ -20,7 +21,7 @@ fn tiny_map_file() -> std::path::PathBuf {
 fn tiny_config(seed: u64, total_steps: u64) -> TrainConfig {
     let mut c = TrainConfig {
         seed,
-        maps: vec![tiny_map_file().display().to_string()],
+        maps: vec![tiny_map_file(seed).display().to_string()],
         total_steps,
         num_envs: 8,
         num_steps: 32,
