@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::init::orthogonal;
-use crate::kernels::{bias_add_, bias_tanh_, tanh_backward_};
+use crate::kernels::{bias_add_, bias_tanh_, column_sums, tanh_backward_, with_slice};
 
 /// The network's shape.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -235,7 +235,9 @@ impl ActorCritic {
         for i in (0..n).rev() {
             let h_prev = &acts.hs[i];
             grads[2 * i] = Some(d.t()?.matmul(h_prev)?);
-            grads[2 * i + 1] = Some(d.sum(0)?);
+            let mut db = vec![0.0f32; d.dim(1)?];
+            with_slice(&d, |s| column_sums(s, &mut db))?;
+            grads[2 * i + 1] = Some(Tensor::from_vec(db, d.dim(1)?, &self.device)?);
             if i > 0 {
                 let dh = d.matmul(&self.layers[i].w.as_tensor().detach())?;
                 tanh_backward_(&dh, h_prev)?;

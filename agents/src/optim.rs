@@ -11,7 +11,7 @@ use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
-use crate::kernels::{with_slice, zip_mut};
+use crate::kernels::{simd_fn, sum_of_squares, with_slice, zip_mut};
 
 /// Adam's settings (Kingma & Ba 2015).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -48,9 +48,7 @@ pub struct Adam {
 pub fn global_norm(grads: &[Tensor]) -> Result<f64> {
     let mut sum = 0.0f64;
     for g in grads {
-        sum += with_slice(g, |s| {
-            s.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
-        })?;
+        sum += with_slice(g, sum_of_squares)?;
     }
     Ok(sum.sqrt())
 }
@@ -114,19 +112,45 @@ impl Adam {
             .zip(self.m.iter_mut().zip(self.v.iter_mut()))
         {
             let state = RefCell::new((m, v));
+            let k = AdamStep {
+                b1,
+                b2,
+                eps,
+                grad_scale: gs,
+                step_size,
+                inv_sqrt_bc2,
+            };
             zip_mut("adam", p.as_tensor(), g, |w, g| {
                 let mut st = state.borrow_mut();
                 let (m, v) = &mut *st;
-                for i in 0..w.len() {
-                    let gi = g[i] * gs;
-                    let mi = b1 * m[i] + (1.0 - b1) * gi;
-                    let vi = b2 * v[i] + (1.0 - b2) * gi * gi;
-                    m[i] = mi;
-                    v[i] = vi;
-                    w[i] -= step_size * mi / (vi.sqrt() * inv_sqrt_bc2 + eps);
-                }
+                adam_kernel(&k, w, g, m, v);
             })?;
         }
         Ok(())
+    }
+}
+
+/// The constants of one Adam step.
+struct AdamStep {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    grad_scale: f32,
+    step_size: f32,
+    inv_sqrt_bc2: f32,
+}
+
+simd_fn! {
+    fn adam_kernel(k: &AdamStep, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let n = w.len().min(g.len()).min(m.len()).min(v.len());
+        let (w, g, m, v) = (&mut w[..n], &g[..n], &mut m[..n], &mut v[..n]);
+        for (((w, &g), m), v) in w.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+            let gi = g * k.grad_scale;
+            let mi = k.b1 * *m + (1.0 - k.b1) * gi;
+            let vi = k.b2 * *v + (1.0 - k.b2) * gi * gi;
+            *m = mi;
+            *v = vi;
+            *w -= k.step_size * mi / (vi.sqrt() * k.inv_sqrt_bc2 + k.eps);
+        }
     }
 }

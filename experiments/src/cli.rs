@@ -16,8 +16,20 @@ pub struct Cli {
     /// Log filter (tracing's env-filter syntax), e.g. `info` or `auditrl=debug`.
     #[arg(long, global = true, default_value = "info", env = "AUDITRL_LOG")]
     pub log: String,
+    /// CPU threads for candle's matrix products (sets RAYON_NUM_THREADS).
+    /// Default 1: on this network at minibatch 128, more threads were slower.
+    #[arg(long, global = true, env = "AUDITRL_THREADS", default_value_t = 1)]
+    pub threads: usize,
     #[command(subcommand)]
     pub command: Command,
+}
+
+/// The thread count candle will use (read back from RAYON_NUM_THREADS).
+pub fn threads() -> usize {
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1)
 }
 
 #[derive(Debug, Subcommand)]
@@ -34,6 +46,9 @@ pub enum Command {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    // candle sizes its matmul parallelism from RAYON_NUM_THREADS, read at
+    // each call; set it before any tensor work, while single-threaded.
+    std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string());
     init_logging(&cli.log);
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),

@@ -13,6 +13,24 @@ pub enum BenchCommand {
     /// Env steps per second of a VecEnv with random actions, observations
     /// included, on one thread.
     Env(EnvBenchArgs),
+    /// GEMM rate through candle, PPO update throughput (forward + backward +
+    /// Adam, minibatch 128) against the roofline, and end-to-end training
+    /// env steps/s with the paper's settings.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct TrainBenchArgs {
+    /// Seconds per measurement.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Minibatch size of the update measurement (Table 2: 128).
+    #[arg(long, default_value_t = 128)]
+    pub minibatch: usize,
+    /// Updates of end-to-end training to time (paper settings: 20 envs,
+    /// 16 epochs, minibatch 128, rollout 64 steps per env).
+    #[arg(long, default_value_t = 4)]
+    pub updates: u64,
 }
 
 #[derive(Debug, Args)]
@@ -39,6 +57,7 @@ pub struct EnvBenchArgs {
 pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Env(a) => bench_env(a),
+        BenchCommand::Train(a) => bench_train(a),
     }
 }
 
@@ -102,4 +121,131 @@ pub fn steps_per_second(
     let (steps, took) = run(Duration::from_secs_f64(seconds))?;
     std::hint::black_box(v.observations());
     Ok(steps as f64 / took.as_secs_f64())
+}
+
+fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
+    use auditrl_agents::algorithms::ppo::{ppo_loss, PpoBatch, PpoConfig};
+    use auditrl_agents::learner::Learner;
+    use auditrl_agents::trainer::{TrainConfig, Trainer};
+    use auditrl_agents::{ActorCritic, AdamConfig, NetworkConfig};
+    use candle_core::{Device, Tensor};
+
+    if cfg!(debug_assertions) {
+        tracing::warn!("a debug build: figures mean nothing; use cargo run --release");
+    }
+    let threads = crate::cli::threads();
+    println!(
+        "bench train: {threads} thread(s) (RAYON_NUM_THREADS), paper network 100-512-512-512-9"
+    );
+    let net_cfg = NetworkConfig::default();
+    let (obs_dim, na, mb) = (100usize, 8usize, a.minibatch);
+    // 1. GEMM rate through candle on the network's shapes.
+    let dev = Device::Cpu;
+    let shapes = [
+        (mb, 100, 512),
+        (mb, 512, 512),
+        (mb, 512, 9),
+        (512, mb, 512),
+        (mb, 512, 100),
+    ];
+    println!("\n| GEMM (m x k x n) | GFLOP/s |");
+    println!("|---|---|");
+    let mut rate_512 = 0.0;
+    for &(m, k, n) in &shapes {
+        let x = Tensor::randn(0f32, 1.0, (m, k), &dev)?;
+        let w = Tensor::randn(0f32, 1.0, (n, k), &dev)?;
+        let wt = w.t()?;
+        let flops = 2.0 * (m * k * n) as f64;
+        // Best of three runs: the rate this machine can give, less noise
+        // from the other core. Includes candle's allocation of the output.
+        let mut gflops = 0.0f64;
+        for _ in 0..3 {
+            let (iters, took) = time_for(a.seconds / 15.0, || {
+                std::hint::black_box(x.matmul(&wt).map(|_| ()))
+            })?;
+            gflops = gflops.max(flops * iters as f64 / took / 1e9);
+        }
+        if (m, k, n) == (mb, 512, 512) {
+            rate_512 = gflops;
+        }
+        println!("| {m} x {k} x {n} | {gflops:.1} |");
+    }
+    // 2. PPO update throughput on random data.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let net = ActorCritic::new(&net_cfg, obs_dim, na, &mut rng)?;
+    let mut learner = Learner::new(net, AdamConfig::default(), Some(0.5));
+    let obs: Vec<f32> = (0..mb * obs_dim)
+        .map(|i| ((i * 7919) % 13) as f32 / 13.0)
+        .collect();
+    let actions: Vec<u32> = (0..mb).map(|i| (i % na) as u32).collect();
+    let old_lp = vec![(1.0 / na as f32).ln(); mb];
+    let zeros = vec![0.0f32; mb];
+    let adv: Vec<f32> = (0..mb).map(|i| (i as f32 / mb as f32) - 0.5).collect();
+    let ppo = PpoConfig::default();
+    let batch = PpoBatch {
+        actions: &actions,
+        old_log_probs: &old_lp,
+        old_values: &zeros,
+        advantages: &adv,
+        returns: &adv,
+    };
+    let (iters, took) = time_for(a.seconds, || {
+        learner
+            .gradient_step(&obs, mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
+            .map(|_| ())
+    })?;
+    let samples_per_s = (iters * mb) as f64 / took;
+    // Forward 2 * (in * out) per layer; backward 4 * (in * out), less the
+    // input gradient of the first layer.
+    let mut macs = 0usize;
+    let mut prev = obs_dim;
+    for &w in net_cfg.hidden.iter().chain(std::iter::once(&(na + 1))) {
+        macs += prev * w;
+        prev = w;
+    }
+    let flop_per_sample = (6 * macs - 2 * obs_dim * net_cfg.hidden[0]) as f64;
+    let roofline = rate_512 * 1e9 / flop_per_sample;
+    println!("\n| PPO update (forward + backward + Adam), minibatch {mb} | value |");
+    println!("|---|---|");
+    println!("| samples/s | {samples_per_s:.0} |");
+    println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
+    println!("| roofline at the {mb}x512x512 GEMM rate | {roofline:.0} samples/s |");
+    println!(
+        "| share of roofline | {:.0} % |",
+        100.0 * samples_per_s / roofline
+    );
+    // 3. End-to-end training with the paper's settings.
+    let mut cfg = TrainConfig::paper();
+    cfg.total_steps = a.updates * cfg.batch_size() as u64;
+    cfg.checkpoint_every = 0;
+    let mut trainer = Trainer::new(cfg.clone())?;
+    let t0 = std::time::Instant::now();
+    while !trainer.is_done() {
+        trainer.run_update()?;
+    }
+    let e2e = trainer.state.env_steps as f64 / t0.elapsed().as_secs_f64();
+    println!("\n| end-to-end training (paper profile: {} envs, {} steps per rollout, 16 epochs, minibatch 128) | value |", cfg.num_envs, cfg.num_steps);
+    println!("|---|---|");
+    println!("| env steps/s | {e2e:.0} |");
+    println!(
+        "| updates timed | {} ({} env steps) |",
+        a.updates, trainer.state.env_steps
+    );
+    Ok(())
+}
+
+/// Runs `f` repeatedly for about `seconds` (after one warm-up call); returns
+/// the number of calls and the seconds they took.
+fn time_for<E: Into<anyhow::Error>>(
+    seconds: f64,
+    mut f: impl FnMut() -> Result<(), E>,
+) -> anyhow::Result<(usize, f64)> {
+    f().map_err(Into::into)?;
+    let t0 = Instant::now();
+    let mut n = 0;
+    while t0.elapsed().as_secs_f64() < seconds {
+        f().map_err(Into::into)?;
+        n += 1;
+    }
+    Ok((n, t0.elapsed().as_secs_f64()))
 }
