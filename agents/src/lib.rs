@@ -10,6 +10,7 @@ pub mod buffer;
 pub mod checkpoint;
 pub mod distribution;
 pub mod error;
+pub mod evaluation;
 pub mod init;
 pub mod kernels;
 pub mod learner;

@@ -36,6 +36,10 @@ pub fn threads() -> usize {
 pub enum Command {
     /// The main job: a random-policy trial on paper-1 and its trial table.
     Demo(commands::demo::DemoArgs),
+    /// Train a policy (writes a run directory).
+    Train(commands::train::TrainArgs),
+    /// Evaluate a trained policy: trial tables and a summary.
+    Eval(commands::eval::EvalArgs),
     /// Look at maps and play actions by hand.
     #[command(subcommand)]
     Env(commands::env::EnvCommand),
@@ -52,6 +56,8 @@ pub fn main() -> ExitCode {
     init_logging(&cli.log);
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),
+        Command::Train(a) => commands::train::run(a).map(|_| ()),
+        Command::Eval(a) => commands::eval::run(a),
         Command::Env(c) => commands::env::run(c),
         Command::Bench(c) => commands::bench::run(c),
     };

@@ -3,3 +3,5 @@
 pub mod bench;
 pub mod demo;
 pub mod env;
+pub mod eval;
+pub mod train;

@@ -1,0 +1,113 @@
+//! Evaluation trials: a policy runs whole episodes on maps and each episode
+//! is recorded as a trial (the paper's Tables 3-6 and their metrics).
+
+use std::sync::Arc;
+
+use auditrl_env::{AuditEnv, EnvConfig, GridMap, Trial};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::distribution::{argmax, sample};
+use crate::error::Result;
+use crate::policy::{ActMode, LoopGuard, Policy};
+
+/// How an evaluation picks actions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EvalMode {
+    pub act: ActMode,
+    /// With `Greedy`: break loops where the observation does not change
+    /// (see `LoopGuard`). Off, a greedy policy is exactly Algorithm 2.
+    pub loop_guard: bool,
+}
+
+impl EvalMode {
+    pub fn label(&self) -> &'static str {
+        match (self.act, self.loop_guard) {
+            (ActMode::Sample, _) => "sampled",
+            (ActMode::Greedy, true) => "greedy+guard",
+            (ActMode::Greedy, false) => "greedy",
+        }
+    }
+}
+
+/// One episode of `policy` on `map`, as a trial. Also returns how many
+/// times the loop guard overrode the greedy action.
+pub fn run_trial(
+    policy: &Policy,
+    map: Arc<GridMap>,
+    env_config: EnvConfig,
+    mode: EvalMode,
+    seed: u64,
+) -> Result<(Trial, usize)> {
+    let mut env = AuditEnv::new(map.clone(), env_config)?;
+    policy.check_env(&env_config, env.obs_dim())?;
+    env.reset(Some(seed));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut guard = LoopGuard::new();
+    let mut trial = Trial::new(&map, &env_config);
+    let mut overrides = 0;
+    loop {
+        let obs = env.observation().to_vec();
+        let (logp, _) = policy.evaluate(&obs)?;
+        let action = match (mode.act, mode.loop_guard) {
+            (ActMode::Sample, _) => sample(&logp, &mut rng),
+            (ActMode::Greedy, false) => argmax(&logp),
+            (ActMode::Greedy, true) => {
+                let a = guard.choose(&obs, &logp);
+                overrides += guard.overriding() as usize;
+                a
+            }
+        };
+        let t = env.step(action)?;
+        trial.record(&t.info);
+        if t.terminated || t.truncated {
+            return Ok((trial, overrides));
+        }
+    }
+}
+
+/// Means over trials of the metrics a summary reports.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct TrialSummary {
+    pub trials: usize,
+    pub reward: f64,
+    pub accuracy: f64,
+    pub type_i: f64,
+    pub type_ii: f64,
+    pub recall: f64,
+    pub precision: f64,
+    pub samples: f64,
+    pub collisions: f64,
+    pub path_m: f64,
+    pub time_s: f64,
+}
+
+impl TrialSummary {
+    pub fn of(trials: &[&Trial]) -> Self {
+        let n = trials.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&Trial) -> f64| trials.iter().map(|t| f(t)).sum::<f64>() / n;
+        // Ratios with no denominator (no samples, no dirt) are left out of
+        // their mean rather than counted as 0 or 1.
+        let mean_opt = |f: &dyn Fn(&Trial) -> Option<f64>| {
+            let v: Vec<f64> = trials.iter().filter_map(|t| f(t)).collect();
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
+        Self {
+            trials: trials.len(),
+            reward: mean(&|t| t.total_reward),
+            accuracy: mean_opt(&|t| t.decision_accuracy()),
+            type_i: mean(&|t| t.type_i_errors() as f64),
+            type_ii: mean(&|t| t.type_ii_errors() as f64),
+            recall: mean_opt(&|t| t.recall()),
+            precision: mean_opt(&|t| t.precision()),
+            samples: mean(&|t| t.samples as f64),
+            collisions: mean(&|t| t.collisions() as f64),
+            path_m: mean(&|t| t.path_length_m),
+            time_s: mean(&|t| t.time_taken_s()),
+        }
+    }
+}

@@ -1,0 +1,190 @@
+//! `auditrl eval`: a trained policy's trials on maps, with the paper's trial
+//! tables and a summary (mean reward, decision accuracy, Type-I and Type-II
+//! errors, recall, precision, path length, time).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context as _;
+use auditrl_agents::evaluation::{run_trial, EvalMode, TrialSummary};
+use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_env::{load_map, Trial};
+use clap::Args;
+
+use crate::report::plots::trial_map;
+
+#[derive(Debug, Args, Clone)]
+pub struct EvalArgs {
+    /// A checkpoint directory or a run directory (its latest checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Comma-separated maps; default: the maps the policy trained on.
+    #[arg(long)]
+    pub maps: Option<String>,
+    /// Episodes per map.
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Act greedily (argmax pi, the paper's Algorithm 2), with the loop guard.
+    #[arg(long, conflicts_with = "sample")]
+    pub greedy: bool,
+    /// Act by sampling pi(a|s) (the default).
+    #[arg(long)]
+    pub sample: bool,
+    /// With --greedy: no loop guard (exactly Algorithm 2; may loop until the step limit).
+    #[arg(long)]
+    pub no_loop_guard: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where to write the reports (default: RUN/eval-<mode>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print every trial table, not only the first per map.
+    #[arg(long)]
+    pub all_tables: bool,
+}
+
+pub struct EvalResult {
+    pub mode: EvalMode,
+    pub per_map: Vec<(String, Vec<Trial>)>,
+}
+
+impl EvalResult {
+    pub fn summary(&self) -> TrialSummary {
+        let all: Vec<&Trial> = self.per_map.iter().flat_map(|(_, t)| t).collect();
+        TrialSummary::of(&all)
+    }
+}
+
+pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
+    let policy = Policy::load(&a.checkpoint)?;
+    let mode = EvalMode {
+        act: if a.greedy {
+            ActMode::Greedy
+        } else {
+            ActMode::Sample
+        },
+        loop_guard: !a.no_loop_guard,
+    };
+    let maps = match &a.maps {
+        Some(m) => m.split(',').map(|s| s.trim().to_string()).collect(),
+        None => policy.config.train.maps.clone(),
+    };
+    let env_config = *policy.env_config();
+    let mut per_map = Vec::new();
+    for spec in &maps {
+        let map = Arc::new(load_map(spec)?);
+        let mut trials = Vec::new();
+        for ep in 0..a.episodes.max(1) {
+            let seed = a.seed.wrapping_add(ep as u64);
+            let (trial, _) = run_trial(&policy, map.clone(), env_config, mode, seed)
+                .with_context(|| format!("trial on {spec}"))?;
+            trials.push(trial);
+        }
+        per_map.push((spec.clone(), trials));
+    }
+    Ok(EvalResult { mode, per_map })
+}
+
+/// The summary table, one row per map and one for all.
+pub fn summary_table(r: &EvalResult) -> String {
+    let mut s = String::from(
+        "| map | trials | mean reward | decision accuracy | Type-I | Type-II | recall | precision | samples | collisions | path (m) | time (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let row = |name: &str, t: &TrialSummary| {
+        format!(
+            "| {name} | {} | {:.2} | {} | {:.1} | {:.1} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} |\n",
+            t.trials,
+            t.reward,
+            pct(t.accuracy),
+            t.type_i,
+            t.type_ii,
+            pct(t.recall),
+            pct(t.precision),
+            t.samples,
+            t.collisions,
+            t.path_m,
+            t.time_s
+        )
+    };
+    for (name, trials) in &r.per_map {
+        let refs: Vec<&Trial> = trials.iter().collect();
+        s.push_str(&row(name, &TrialSummary::of(&refs)));
+    }
+    if r.per_map.len() > 1 {
+        s.push_str(&row("**all**", &r.summary()));
+    }
+    s
+}
+
+fn pct(v: f64) -> String {
+    if v.is_finite() {
+        format!("{:.1} %", 100.0 * v)
+    } else {
+        "n/a".into()
+    }
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    let r = evaluate(&a)?;
+    let run_dir = auditrl_agents::checkpoint::resolve(&a.checkpoint)?
+        .parent()
+        .and_then(|p| p.parent())
+        .map(|p| p.to_path_buf())
+        .unwrap_or_else(|| a.checkpoint.clone());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| run_dir.join(format!("eval-{}", r.mode.label())));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    tracing::info!(checkpoint = %a.checkpoint.display(), mode = r.mode.label(), seed = a.seed, episodes = a.episodes, out = %out.display(), "eval");
+    let mut report = format!(
+        "# Evaluation ({}), checkpoint {}\n\n",
+        r.mode.label(),
+        a.checkpoint.display()
+    );
+    for (name, trials) in &r.per_map {
+        let file = name.replace([':', '/', '='], "_");
+        for (i, t) in trials.iter().enumerate() {
+            if i == 0 || a.all_tables {
+                println!("\n## {name}, trial {i} ({})\n", r.mode.label());
+                print!("{}", t.to_markdown());
+                report.push_str(&format!("## {name}, trial {i}\n\n{}\n", t.to_markdown()));
+            }
+            std::fs::write(out.join(format!("trial-{file}-{i}.csv")), t.to_csv())?;
+        }
+        let map = load_map(name)?;
+        let png = out.join(format!("trial-{file}.png"));
+        if let Err(e) = trial_map(
+            &png,
+            &format!("{name}: trial 0 ({})", r.mode.label()),
+            &map,
+            &[("robot", &trials[0])],
+        ) {
+            tracing::warn!("cannot draw {}: {e:#}", png.display());
+        }
+    }
+    let table = summary_table(&r);
+    println!(
+        "\n## Summary ({}, {} episodes per map)\n\n{table}",
+        r.mode.label(),
+        a.episodes
+    );
+    report.push_str(&format!("## Summary\n\n{table}"));
+    std::fs::write(out.join("summary.md"), report)?;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&r.summary())?,
+    )?;
+    // One trial.png for the run: the first map's first trial.
+    if let Some((name, trials)) = r.per_map.first() {
+        let map = load_map(name)?;
+        let _ = trial_map(
+            &out.join("trial.png"),
+            &format!("{name} ({})", r.mode.label()),
+            &map,
+            &[("robot", &trials[0])],
+        );
+    }
+    println!("reports in {}", out.display());
+    Ok(())
+}

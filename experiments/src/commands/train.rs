@@ -1,0 +1,304 @@
+//! `auditrl train`: trains a policy and writes a run directory:
+//!
+//! ```text
+//! RUN/config.toml         the resolved config (profile, file, --set, flags)
+//! RUN/metrics.csv         one row per update: steps, time, rewards, diagnostics
+//! RUN/learning_curve.png  mean episode reward against env steps
+//! RUN/checkpoints/        see auditrl_agents::checkpoint
+//! ```
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use auditrl_agents::checkpoint;
+use auditrl_agents::trainer::{TrainConfig, Trainer, UpdateRecord};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::config::{merge, read_toml, set_dotted};
+use crate::report::plots::{line_chart, Series};
+
+#[derive(Debug, Args, Clone)]
+pub struct TrainArgs {
+    /// A TOML file of TrainConfig fields, over the profile.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// `default` (learns reliably) or `paper` (Table 2: lr 1e-3, 16 epochs).
+    #[arg(long, default_value = "default")]
+    pub profile: String,
+    /// Comma-separated maps (names, generator specs, files).
+    #[arg(long)]
+    pub maps: Option<String>,
+    /// Env steps to train for.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// The run directory (default runs/train-seed<S>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Any config field, e.g. --set algorithm.update_epochs=16 --set env.reward.clean_sample=-1
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Continue the run in this directory (or from this checkpoint).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// No progress bar (logs a line per checkpoint instead).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// The config the flags describe.
+pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let base = TrainConfig::profile(&a.profile)?;
+    let mut table = toml::Table::try_from(&base).context("config as TOML")?;
+    if let Some(p) = &a.config {
+        let over: toml::Table = read_toml(p)?;
+        merge(&mut table, over);
+    }
+    for s in &a.set {
+        set_dotted(&mut table, s)?;
+    }
+    if let Some(m) = &a.maps {
+        table.insert(
+            "maps".into(),
+            toml::Value::Array(
+                m.split(',')
+                    .map(|s| toml::Value::String(s.trim().into()))
+                    .collect(),
+            ),
+        );
+    }
+    if let Some(s) = a.steps {
+        table.insert("total_steps".into(), toml::Value::Integer(s as i64));
+    }
+    if let Some(s) = a.seed {
+        table.insert("seed".into(), toml::Value::Integer(s as i64));
+    }
+    let what = a
+        .config
+        .as_ref()
+        .map(|p| {
+            format!(
+                "config (profile {}, file {}, --set)",
+                a.profile,
+                p.display()
+            )
+        })
+        .unwrap_or_else(|| format!("config (profile {}, --set)", a.profile));
+    let config: TrainConfig = table
+        .try_into()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("{what}: {e}"))?;
+    config.validate().with_context(|| what.clone())?;
+    Ok(config)
+}
+
+/// Runs `train` and returns the run directory.
+pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
+    let (mut trainer, run_dir) = match &a.resume {
+        Some(path) => {
+            let mut t = checkpoint::resume(path)?;
+            if let Some(s) = a.steps {
+                t.config.total_steps = s;
+            }
+            let ck = checkpoint::resolve(path)?;
+            let run_dir = a.out.clone().unwrap_or_else(|| {
+                ck.parent()
+                    .and_then(Path::parent)
+                    .unwrap_or(path)
+                    .to_path_buf()
+            });
+            tracing::info!(from = %ck.display(), update = t.state.update, "resuming");
+            (t, run_dir)
+        }
+        None => {
+            let config = resolve(&a)?;
+            let run_dir = a
+                .out
+                .clone()
+                .unwrap_or_else(|| PathBuf::from(format!("runs/train-seed{}", config.seed)));
+            (Trainer::new(config)?, run_dir)
+        }
+    };
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("cannot create {}", run_dir.display()))?;
+    let resolved = toml::to_string_pretty(&trainer.config)?;
+    checkpoint::write_atomic(&run_dir.join("config.toml"), resolved.as_bytes())?;
+    tracing::info!(
+        seed = trainer.config.seed,
+        threads = crate::cli::threads(),
+        run = %run_dir.display(),
+        config = %serde_json::to_string(&trainer.config)?,
+        "train"
+    );
+    let mut metrics = Metrics::open(&run_dir.join("metrics.csv"), trainer.state.update)?;
+    let total = trainer.config.num_updates() * trainer.config.batch_size() as u64;
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(total)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps ({per_sec}) {msg}",
+        )
+        .expect("template")
+        .progress_chars("=> "),
+    );
+    bar.set_position(trainer.state.env_steps);
+    let every = trainer.config.checkpoint_every;
+    while !trainer.is_done() {
+        let rec = match trainer.run_update() {
+            Ok(r) => r,
+            Err(e) => {
+                bar.abandon();
+                metrics.flush()?;
+                plot_curve(&run_dir, &metrics.curve);
+                return Err(anyhow::Error::new(e).context(format!(
+                    "training stopped at update {}; the last good checkpoint is kept in {}",
+                    trainer.state.update + 1,
+                    run_dir.join("checkpoints").display()
+                )));
+            }
+        };
+        metrics.write(&rec)?;
+        bar.set_position(rec.env_steps);
+        bar.set_message(format!("reward {:.2}", rec.reward_mean));
+        if every > 0 && rec.update % every == 0 && !trainer.is_done() {
+            checkpoint::save(&trainer, &run_dir)?;
+            metrics.flush()?;
+            plot_curve(&run_dir, &metrics.curve);
+            if a.quiet {
+                tracing::info!(
+                    update = rec.update,
+                    steps = rec.env_steps,
+                    reward = rec.reward_mean,
+                    "checkpoint"
+                );
+            }
+        }
+    }
+    bar.finish();
+    let ck = checkpoint::save(&trainer, &run_dir)?;
+    metrics.flush()?;
+    plot_curve(&run_dir, &metrics.curve);
+    let last: Vec<f64> = metrics
+        .curve
+        .iter()
+        .rev()
+        .take(5)
+        .map(|p| p.1)
+        .filter(|v| v.is_finite())
+        .collect();
+    println!(
+        "trained {} env steps in {:.0} s; mean episode reward over the last {} updates {:.2}; checkpoint {}",
+        trainer.state.env_steps,
+        trainer.wall_seconds(),
+        last.len(),
+        last.iter().sum::<f64>() / last.len().max(1) as f64,
+        ck.display()
+    );
+    Ok(run_dir)
+}
+
+fn plot_curve(run_dir: &Path, curve: &[(f64, f64)]) {
+    let s = Series {
+        name: "mean episode reward".into(),
+        points: curve.to_vec(),
+        band: None,
+    };
+    let path = run_dir.join("learning_curve.png");
+    if let Err(e) = line_chart(
+        &path,
+        "Learning curve",
+        "env steps",
+        "mean episode reward",
+        &[s],
+    ) {
+        tracing::warn!("cannot draw {}: {e:#}", path.display());
+    }
+}
+
+/// `metrics.csv`, appended to; on resume, rows after the checkpoint are
+/// dropped first (they belong to the lost part of the run).
+struct Metrics {
+    file: std::io::BufWriter<std::fs::File>,
+    header_written: bool,
+    curve: Vec<(f64, f64)>,
+}
+
+const BASE_COLUMNS: &str = "update,env_steps,wall_seconds,steps_per_second,learning_rate,episodes,reward_mean,reward_min,reward_max";
+
+impl Metrics {
+    fn open(path: &Path, keep_through_update: u64) -> anyhow::Result<Self> {
+        let mut kept = String::new();
+        let mut curve = Vec::new();
+        if keep_through_update > 0 {
+            if let Ok(old) = std::fs::read_to_string(path) {
+                for (i, line) in old.lines().enumerate() {
+                    let cols: Vec<&str> = line.split(',').collect();
+                    let keep = i == 0
+                        || cols
+                            .first()
+                            .and_then(|u| u.parse::<u64>().ok())
+                            .is_some_and(|u| u <= keep_through_update);
+                    if keep {
+                        kept.push_str(line);
+                        kept.push('\n');
+                        if i > 0 {
+                            if let (Some(x), Some(y)) = (
+                                cols.get(1).and_then(|v| v.parse().ok()),
+                                cols.get(6).and_then(|v| v.parse().ok()),
+                            ) {
+                                curve.push((x, y));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        checkpoint::write_atomic(path, kept.as_bytes())?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(path)
+            .with_context(|| format!("cannot open {}", path.display()))?;
+        Ok(Self {
+            file: std::io::BufWriter::new(file),
+            header_written: !kept.is_empty(),
+            curve,
+        })
+    }
+
+    fn write(&mut self, r: &UpdateRecord) -> anyhow::Result<()> {
+        if !self.header_written {
+            let extra: Vec<&str> = r.stats.iter().map(|(k, _)| *k).collect();
+            writeln!(self.file, "{BASE_COLUMNS},{}", extra.join(","))?;
+            self.header_written = true;
+        }
+        write!(
+            self.file,
+            "{},{},{:.3},{:.1},{:.6e},{},{:.4},{:.4},{:.4}",
+            r.update,
+            r.env_steps,
+            r.wall_seconds,
+            r.steps_per_second,
+            r.learning_rate,
+            r.episodes,
+            r.reward_mean,
+            r.reward_min,
+            r.reward_max
+        )?;
+        for (_, v) in &r.stats {
+            write!(self.file, ",{v:.6}")?;
+        }
+        writeln!(self.file)?;
+        self.curve.push((r.env_steps as f64, r.reward_mean));
+        Ok(())
+    }
+
+    fn flush(&mut self) -> anyhow::Result<()> {
+        self.file.flush()?;
+        Ok(())
+    }
+}

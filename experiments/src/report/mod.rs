@@ -1,0 +1,3 @@
+//! Reports: plots (PNG) and tables.
+
+pub mod plots;

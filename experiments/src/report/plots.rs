@@ -1,0 +1,254 @@
+//! PNG plots with plotters: learning curves and trial paths on the map.
+//!
+//! Text needs a TrueType font; plotters is built without its system font
+//! loader, so the first font found among `FONT_PATHS` (DejaVu Sans, from
+//! Debian's fonts-dejavu-core, or the file named by AUDITRL_FONT) is
+//! registered once. Without one, plots are drawn without text and a warning
+//! says so.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use anyhow::Context as _;
+use auditrl_env::{Cell, Decision, GridMap, Outcome, Trial};
+use plotters::prelude::*;
+
+const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers a font for plotters once; false if none was found.
+fn font_ready() -> bool {
+    static READY: OnceLock<bool> = OnceLock::new();
+    *READY.get_or_init(|| {
+        let candidates = std::env::var("AUDITRL_FONT")
+            .ok()
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(|s| s.to_string()));
+        for p in candidates {
+            if let Ok(bytes) = std::fs::read(&p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return true;
+                }
+            }
+        }
+        tracing::warn!(
+            "no TrueType font found (looked for {}; set AUDITRL_FONT): plots have no text",
+            FONT_PATHS.join(", ")
+        );
+        false
+    })
+}
+
+/// One line of a line chart, with an optional band (lower, upper) around it.
+pub struct Series {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    pub band: Option<Vec<(f64, f64, f64)>>,
+}
+
+/// A line chart of one or more series.
+pub fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> anyhow::Result<()> {
+    let text = font_ready();
+    let finite = |v: f64| v.is_finite();
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .chain(series.iter().flat_map(|s| {
+            s.band
+                .iter()
+                .flatten()
+                .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
+        }))
+        .filter(|&(x, y)| finite(x) && finite(y))
+        .collect();
+    let (x0, x1) = bounds(pts.iter().map(|p| p.0));
+    let (y0, y1) = bounds(pts.iter().map(|p| p.1));
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(16);
+    if text {
+        builder
+            .caption(title, ("sans-serif", 22))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    }
+    let mut chart = builder.build_cartesian_2d(x0..x1, y0..y1)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(y_label)
+            .label_style(("sans-serif", 14))
+            .draw()?;
+    } else {
+        chart.configure_mesh().disable_mesh().draw()?;
+    }
+    for (i, s) in series.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        if let Some(band) = &s.band {
+            let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
+            poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
+            poly.retain(|&(x, y)| finite(x) && finite(y));
+            chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
+        }
+        let line: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|&(x, y)| finite(x) && finite(y))
+            .collect();
+        let drawn = chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
+        if text {
+            drawn.label(s.name.clone()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        }
+    }
+    if text && series.len() > 1 {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn bounds(it: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for v in it {
+        lo = lo.min(v);
+        hi = hi.max(v);
+    }
+    if !lo.is_finite() || !hi.is_finite() {
+        return (0.0, 1.0);
+    }
+    if hi - lo < 1e-9 {
+        return (lo - 0.5, hi + 0.5);
+    }
+    let pad = 0.05 * (hi - lo);
+    (lo - pad, hi + pad)
+}
+
+/// Colour of a cell: obstacles dark, dirt from cream (clean) to brown.
+fn cell_colour(map: &GridMap, c: Cell) -> RGBColor {
+    if map.is_obstacle(c) {
+        return RGBColor(60, 60, 60);
+    }
+    let d = map.dirt(c) as f64;
+    let lerp = |a: f64, b: f64| (a + (b - a) * d) as u8;
+    RGBColor(lerp(250.0, 140.0), lerp(248.0, 90.0), lerp(235.0, 40.0))
+}
+
+/// One or more robots' trials drawn on the map: cells shaded by dirt, each
+/// path from the start, samples marked by result (green: dirty sample, red:
+/// Type-I), skipped dirty waypoints (Type-II) as orange squares.
+pub fn trial_map(
+    path: &Path,
+    title: &str,
+    map: &GridMap,
+    trials: &[(&str, &Trial)],
+) -> anyhow::Result<()> {
+    let text = font_ready();
+    let cs = map.cell_size as f64;
+    let (w, h) = (map.cols() as f64 * cs, map.rows() as f64 * cs);
+    let px = 640.0 / w.max(h);
+    let root = BitMapBackend::new(
+        path,
+        (
+            (w * px) as u32 + 60,
+            (h * px) as u32 + if text { 90 } else { 40 },
+        ),
+    )
+    .into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder.caption(title, ("sans-serif", 20));
+    }
+    let mut chart = builder.build_cartesian_2d(0.0..w, 0.0..h)?;
+    chart.draw_series(map.cells().map(|c| {
+        let (x, y) = map.cell_centre(c);
+        let (x, y) = (x as f64, y as f64);
+        Rectangle::new(
+            [(x - cs / 2.0, y - cs / 2.0), (x + cs / 2.0, y + cs / 2.0)],
+            cell_colour(map, c).filled(),
+        )
+    }))?;
+    let (sx, sy) = map.cell_centre(map.start());
+    for (i, (name, trial)) in trials.iter().enumerate() {
+        let colour = Palette99::pick(i + 1).to_rgba();
+        let mut line = vec![(sx as f64, sy as f64)];
+        line.extend(
+            trial
+                .waypoints
+                .iter()
+                .map(|w| (w.location.0 as f64, w.location.1 as f64)),
+        );
+        let drawn = chart.draw_series(LineSeries::new(line, colour.stroke_width(3)))?;
+        if text && trials.len() > 1 {
+            drawn.label(name.to_string()).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+            });
+        }
+        let r = (0.18 * cs * px) as i32;
+        for wp in &trial.waypoints {
+            let p = (wp.location.0 as f64, wp.location.1 as f64);
+            match (wp.decision, wp.outcome) {
+                (Decision::Sample, Outcome::Success) => {
+                    chart.draw_series(std::iter::once(Circle::new(
+                        p,
+                        r,
+                        RGBColor(30, 160, 60).filled(),
+                    )))?;
+                }
+                (Decision::Sample, _) => {
+                    chart.draw_series(std::iter::once(Cross::new(
+                        p,
+                        r,
+                        RGBColor(210, 30, 30).stroke_width(3),
+                    )))?;
+                }
+                (Decision::NotSample, Outcome::TypeII) => {
+                    let d = 0.15 * cs;
+                    chart.draw_series(std::iter::once(Rectangle::new(
+                        [(p.0 - d, p.1 - d), (p.0 + d, p.1 + d)],
+                        RGBColor(240, 140, 0).stroke_width(2),
+                    )))?;
+                }
+                _ => {}
+            }
+        }
+    }
+    chart.draw_series(std::iter::once(TriangleMarker::new(
+        (sx as f64, sy as f64),
+        (0.25 * cs * px) as i32,
+        RGBColor(20, 60, 200).filled(),
+    )))?;
+    if text && trials.len() > 1 {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
