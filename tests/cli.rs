@@ -16,21 +16,6 @@ fn auditrl(args: &[&str]) -> (bool, String, String) {
 }
 
 #[test]
-fn demo_prints_a_trial_table() {
-    let (ok, out, err) = auditrl(&["demo", "--seed", "3"]);
-    assert!(ok, "{err}");
-    assert!(
-        out.contains("| Waypoint | Location on map (m) | Decision | Result |"),
-        "{out}"
-    );
-    assert!(out.contains("Accuracy of decision"), "{out}");
-    assert!(out.contains("recall"), "{out}");
-    // Same seed, same trial.
-    let (_, again, _) = auditrl(&["demo", "--seed", "3"]);
-    assert_eq!(out, again);
-}
-
-#[test]
 fn env_show_prints_the_map() {
     let (ok, out, err) = auditrl(&["env", "show", "paper-1"]);
     assert!(ok, "{err}");
@@ -131,5 +116,32 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         assert!(err.contains(needle), "{args:?}: {err}");
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn demo_trains_evaluates_and_prints_the_summary() {
+    let dir = std::env::temp_dir().join(format!("auditrl-demo-{}", std::process::id()));
+    let out_dir = dir.display().to_string();
+    let (ok, out, err) = auditrl(&[
+        "demo",
+        "--steps",
+        "1280",
+        "--episodes",
+        "1",
+        "--out",
+        &out_dir,
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("| Waypoint | Location on map (m) | Decision | Result |"),
+        "{out}"
+    );
+    assert!(out.contains("| random policy |"), "{out}");
+    assert!(
+        out.contains("| PPO, sampled |") && out.contains("| PPO, greedy+guard |"),
+        "{out}"
+    );
+    assert!(dir.join("checkpoints/latest").is_file());
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -101,9 +101,9 @@ impl RolloutBuffer {
     pub fn compute_gae(&mut self, last_values: &[f32], cfg: GaeConfig) {
         let n = self.num_envs;
         let steps = self.len;
-        for e in 0..n {
+        for (e, &last) in last_values.iter().enumerate().take(n) {
             let mut next_adv = 0.0f32;
-            let mut next_value = last_values[e];
+            let mut next_value = last;
             for t in (0..steps).rev() {
                 let i = t * n + e;
                 let not_done = if self.dones[i] { 0.0 } else { 1.0 };

@@ -41,8 +41,10 @@ pub struct TrainConfig {
     /// Steps per env per rollout; a rollout is `num_envs * num_steps`
     /// transitions. Default 64: a few episodes of at most 35 steps per env.
     pub num_steps: usize,
-    /// Adam's learning rate. Default 2.5e-4 (CleanRL); Table 2's 1e-3 is the
-    /// `paper` profile.
+    /// Adam's learning rate. Default 5e-4, annealed: measured on the paper
+    /// maps, CleanRL's 2.5e-4 reached a mean reward of 5 only near 100k
+    /// steps and 1e-3 (Table 2) was unstable (see the issue notes). The
+    /// `paper` profile keeps Table 2's 1e-3.
     pub learning_rate: f64,
     /// Anneal the learning rate linearly to 0 over the run (CleanRL: true).
     pub anneal_lr: bool,
@@ -70,7 +72,7 @@ impl Default for TrainConfig {
             total_steps: 200_000,
             num_envs: 20,
             num_steps: 64,
-            learning_rate: 2.5e-4,
+            learning_rate: 5e-4,
             anneal_lr: true,
             gamma: 0.99,
             gae_lambda: 0.95,
@@ -130,7 +132,7 @@ impl TrainConfig {
             ));
         }
         if let Some(c) = self.max_grad_norm {
-            if !(c > 0.0) {
+            if c.is_nan() || c <= 0.0 {
                 return Err(AgentError::config("max_grad_norm", "must be positive"));
             }
         }
@@ -285,7 +287,7 @@ impl Trainer {
         let t0 = Instant::now();
         let lr = self.learning_rate();
         let mut rng = ChaCha8Rng::seed_from_u64(env_seed(
-            self.config.seed ^ 0x5EED_0F_A0D17,
+            self.config.seed ^ 0x05EE_D0FA_0D17,
             self.state.update as usize,
         ));
         let (n, d) = (self.config.num_envs, self.venv.obs_dim());

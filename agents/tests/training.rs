@@ -118,11 +118,11 @@ fn checkpoint_round_trip_is_exact_and_bad_checkpoints_are_refused() {
     let a = p.act(&obs, ActMode::Greedy, &mut rng).unwrap();
     assert!(a.action < 8 && a.probability > 0.0);
     // Another observation layout is refused.
-    let mut other = p.env_config().clone();
+    let mut other = *p.env_config();
     other.observation = auditrl_env::ObservationLayout::Egocentric { k: 5 };
     let e = p.check_env(&other, 52).unwrap_err().to_string();
     assert!(e.contains("observation"), "{e}");
-    let mut other = p.env_config().clone();
+    let mut other = *p.env_config();
     other.action_set = auditrl_env::ActionSet::Compass;
     assert!(p
         .check_env(&other, p.config.obs_dim)
@@ -163,5 +163,35 @@ fn a_crash_mid_write_leaves_the_last_good_checkpoint() {
     t.run_update().unwrap();
     checkpoint::save(&t, &run).unwrap();
     assert!(!half.exists());
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn non_finite_weights_stop_training_and_keep_the_last_good_checkpoint() {
+    let run = temp_run("nan");
+    let mut t = Trainer::new(tiny_config(5, 4096)).unwrap();
+    t.run_update().unwrap();
+    checkpoint::save(&t, &run).unwrap();
+    let good = t.learner().net.flat_parameters().unwrap();
+    // Poison one weight, as a diverging run would.
+    let p = &t.learner().params()[0];
+    let mut v = p
+        .as_tensor()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    v[3] = f32::NAN;
+    p.set(&candle_core::Tensor::from_vec(v, p.dims(), p.device()).unwrap())
+        .unwrap();
+    let e = t
+        .run_update()
+        .expect_err("a NaN weight must stop training")
+        .to_string();
+    assert!(e.contains("diverged"), "{e}");
+    let e = checkpoint::save(&t, &run).unwrap_err().to_string();
+    assert!(e.contains("NaN"), "{e}");
+    let p = Policy::load(&run).unwrap();
+    assert_eq!(p.net.flat_parameters().unwrap(), good);
     std::fs::remove_dir_all(&run).unwrap();
 }

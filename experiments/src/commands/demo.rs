@@ -1,30 +1,108 @@
-//! `auditrl demo`: the README's main job. For now a random-policy trial on
-//! paper-1 with its trial table; training and a fleet come with later issues.
+//! `auditrl demo`: the README's main job. Trains a policy on the four paper
+//! maps, evaluates it (sampled and greedy) against a random policy, and
+//! prints the summaries and one trial table.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 
+use auditrl_agents::evaluation::TrialSummary;
 use auditrl_env::{load_map, AuditEnv, EnvConfig, GridMap, Trial};
 use clap::Args;
 use rand::{Rng, SeedableRng};
 
+use super::eval::{self, EvalArgs};
+use super::train::{self, TrainArgs};
+
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Seed of the random policy.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// The map of the trial.
-    #[arg(long, default_value = "paper-1")]
-    pub map: String,
+    /// Env steps of training.
+    #[arg(long, default_value_t = 300_000)]
+    pub steps: u64,
+    /// The run directory.
+    #[arg(long, default_value = "runs/demo")]
+    pub out: PathBuf,
+    /// Evaluation episodes per map (sampled policy).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
 }
 
+const MAPS: &str = "paper-1,paper-2,paper-3,paper-4";
+
 pub fn run(a: DemoArgs) -> anyhow::Result<()> {
+    println!(
+        "auditrl demo: train PPO on {MAPS} for {} env steps (seed {}), then evaluate.\n",
+        a.steps, a.seed
+    );
+    let run_dir = train::run(TrainArgs {
+        config: None,
+        profile: "default".into(),
+        maps: Some(MAPS.into()),
+        steps: Some(a.steps),
+        seed: Some(a.seed),
+        out: Some(a.out.clone()),
+        set: Vec::new(),
+        resume: None,
+        quiet: false,
+    })?;
+    // A random policy for context.
     let config = EnvConfig::default();
-    tracing::info!(seed = a.seed, map = %a.map, config = %serde_json::to_string(&config)?, "demo");
-    let map = Arc::new(load_map(&a.map)?);
-    let trial = random_trial(map, config, a.seed)?;
-    println!("Random-policy trial on {} (seed {}):\n", a.map, a.seed);
-    print!("{}", trial.to_markdown());
-    println!("\n{}", trial.summary_line());
+    let mut random = Vec::new();
+    for spec in MAPS.split(',') {
+        let map = Arc::new(load_map(spec)?);
+        for ep in 0..a.episodes {
+            random.push(random_trial(map.clone(), config, a.seed + ep as u64)?);
+        }
+    }
+    let refs: Vec<&Trial> = random.iter().collect();
+    let rnd = TrialSummary::of(&refs);
+    let mut rows = vec![("random policy".to_string(), rnd)];
+    for greedy in [false, true] {
+        let args = EvalArgs {
+            checkpoint: run_dir.clone(),
+            maps: Some(MAPS.into()),
+            episodes: if greedy { 1 } else { a.episodes },
+            greedy,
+            sample: !greedy,
+            no_loop_guard: false,
+            seed: a.seed,
+            out: None,
+            all_tables: false,
+        };
+        let r = eval::evaluate(&args)?;
+        if greedy {
+            let (name, trials) = &r.per_map[0];
+            println!("\nTrial table of the greedy policy on {name} (the paper's Tables 3-6):\n");
+            print!("{}", trials[0].to_markdown());
+        }
+        rows.push((format!("PPO, {}", r.mode.label()), r.summary()));
+    }
+    println!("\nSummary over {MAPS} (decision accuracy is eq. 9; read it next to recall and precision):\n");
+    println!("| policy | trials | mean reward | decision accuracy | Type-I | Type-II | recall | precision | path (m) | time (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for (name, t) in rows {
+        let pct = |v: f64| {
+            if v.is_finite() {
+                format!("{:.1} %", 100.0 * v)
+            } else {
+                "n/a".into()
+            }
+        };
+        println!(
+            "| {name} | {} | {:.2} | {} | {:.1} | {:.1} | {} | {} | {:.1} | {:.0} |",
+            t.trials,
+            t.reward,
+            pct(t.accuracy),
+            t.type_i,
+            t.type_ii,
+            pct(t.recall),
+            pct(t.precision),
+            t.path_m,
+            t.time_s
+        );
+    }
+    println!("\nRun directory: {} (config.toml, metrics.csv, learning_curve.png, checkpoints/, eval reports)", run_dir.display());
     Ok(())
 }
 

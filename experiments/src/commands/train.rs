@@ -123,7 +123,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
     };
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
-    let resolved = toml::to_string_pretty(&trainer.config)?;
+    let resolved = toml::to_string(&trainer.config)?;
     checkpoint::write_atomic(&run_dir.join("config.toml"), resolved.as_bytes())?;
     tracing::info!(
         seed = trainer.config.seed,

@@ -1,0 +1,152 @@
+//! End-to-end: `auditrl train`, `--resume` and `auditrl eval` as a user runs
+//! them, on a tiny map with a small network.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn auditrl(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_auditrl"))
+        .args(args)
+        .env("AUDITRL_LOG", "warn")
+        .output()
+        .expect("run auditrl");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("auditrl-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn tiny_map(dir: &Path) -> String {
+    let p = dir.join("tiny.map");
+    std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
+    p.display().to_string()
+}
+
+const SMALL: &[&str] = &[
+    "--set",
+    "network.hidden=[32, 32]",
+    "--set",
+    "num_envs=4",
+    "--set",
+    "num_steps=32",
+    "--set",
+    "checkpoint_every=4",
+    "--quiet",
+];
+
+fn rows(p: &Path) -> Vec<String> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect()
+}
+
+#[test]
+fn train_writes_a_run_directory_and_resume_continues_it() {
+    let d = scratch("train");
+    let map = tiny_map(&d);
+    let run = d.join("run");
+    let run_s = run.display().to_string();
+    let mut args = vec![
+        "train", "--maps", &map, "--steps", "1024", "--seed", "3", "--out", &run_s,
+    ];
+    args.extend_from_slice(SMALL);
+    let (ok, out, err) = auditrl(&args);
+    assert!(ok, "{err}");
+    assert!(out.contains("trained 1024 env steps"), "{out}");
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "learning_curve.png",
+        "checkpoints/latest",
+    ] {
+        assert!(run.join(f).is_file(), "{f} missing");
+    }
+    let cfg = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(
+        cfg.contains("seed = 3") && cfg.contains("hidden = [32, 32]"),
+        "{cfg}"
+    );
+    let m = rows(&run.join("metrics.csv"));
+    assert_eq!(m.len(), 1 + 8, "{m:?}");
+    for col in [
+        "env_steps",
+        "reward_mean",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "approx_kl",
+        "clip_fraction",
+        "explained_variance",
+    ] {
+        assert!(m[0].contains(col), "{col} not in {}", m[0]);
+    }
+    // Resume to 2048 steps: the run continues where it stopped.
+    let (ok, _, err) = auditrl(&["train", "--resume", &run_s, "--steps", "2048", "--quiet"]);
+    assert!(ok, "{err}");
+    let m = rows(&run.join("metrics.csv"));
+    assert_eq!(m.len(), 1 + 16, "{m:?}");
+    assert!(m[16].starts_with("16,2048,"), "{}", m[16]);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn eval_prints_trial_tables_and_a_summary() {
+    let d = scratch("eval");
+    let map = tiny_map(&d);
+    let run = d.join("run");
+    let run_s = run.display().to_string();
+    let mut args = vec!["train", "--maps", &map, "--steps", "512", "--out", &run_s];
+    args.extend_from_slice(SMALL);
+    let (ok, _, err) = auditrl(&args);
+    assert!(ok, "{err}");
+    for mode in ["--sample", "--greedy"] {
+        let (ok, out, err) = auditrl(&["eval", "--checkpoint", &run_s, "--episodes", "2", mode]);
+        assert!(ok, "{err}");
+        assert!(
+            out.contains("| Waypoint | Location on map (m) | Decision | Result |"),
+            "{out}"
+        );
+        assert!(
+            out.contains("decision accuracy")
+                && out.contains("recall")
+                && out.contains("precision"),
+            "{out}"
+        );
+    }
+    assert!(run.join("eval-sampled/summary.md").is_file());
+    assert!(run.join("eval-greedy+guard/trial.png").is_file());
+    // A map of another size does not fit a global-observation policy.
+    let (ok, _, err) = auditrl(&["eval", "--checkpoint", &run_s, "--maps", "paper-1"]);
+    assert!(!ok);
+    assert!(err.contains("observation"), "{err}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn bad_train_config_names_the_field() {
+    let d = scratch("badcfg");
+    let cfg = d.join("train.toml");
+    std::fs::write(&cfg, "[algorithm]\nname = \"ppo\"\nupdate_epoch = 3\n").unwrap();
+    let (ok, _, err) = auditrl(&["train", "--config", cfg.to_str().unwrap(), "--steps", "10"]);
+    assert!(!ok);
+    assert!(
+        err.contains("update_epoch") && err.contains("train.toml"),
+        "{err}"
+    );
+    let (ok, _, err) = auditrl(&["train", "--set", "learning_rate=-1", "--steps", "10"]);
+    assert!(!ok);
+    assert!(err.contains("learning_rate"), "{err}");
+    let (ok, _, err) = auditrl(&["eval", "--checkpoint", d.to_str().unwrap()]);
+    assert!(!ok && err.contains("not a checkpoint"), "{err}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
