@@ -19,7 +19,8 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use auditrl_env::{EnvSnapshot, VecEnv};
+use auditrl_env::vec_env::VecEnvSnapshot;
+use auditrl_env::VecEnv;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
@@ -51,7 +52,7 @@ pub struct CheckpointConfig {
 #[serde(deny_unknown_fields)]
 struct ResumeState {
     adam_t: u64,
-    envs: Vec<EnvSnapshot>,
+    envs: VecEnvSnapshot,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {

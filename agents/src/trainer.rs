@@ -11,7 +11,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use auditrl_env::vec_env::env_seed;
-use auditrl_env::{load_map, EnvConfig, GridMap, VecEnv};
+use auditrl_env::{expand_spec, load_map, EnvConfig, GridMap, VecEnv};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

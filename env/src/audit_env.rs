@@ -236,6 +236,17 @@ pub struct EnvSnapshot {
 }
 
 impl EnvCore {
+    /// Moves this env onto the map of `proto` (an env built for it with the
+    /// same config), keeping its own sensor-noise stream. The episode must
+    /// then be reset.
+    pub fn switch_map(&mut self, proto: &EnvCore) {
+        self.map = proto.map.clone();
+        self.encoder = proto.encoder.clone();
+        self.truly_dirty.clone_from(&proto.truly_dirty);
+        self.sampled.resize(proto.sampled.len(), 0.0);
+        self.done = true;
+    }
+
     pub fn snapshot(&self) -> EnvSnapshot {
         EnvSnapshot {
             position: self.pos,

@@ -38,11 +38,45 @@ pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
     ))
 }
 
-/// Resolves a comma-separated list of maps, e.g. `paper-1,paper-2`.
+/// Expands a seed range in a generator spec, `gen:10x10:seed=100..120`,
+/// into one spec per seed (the end excluded); any other spec is itself.
+pub fn expand_spec(spec: &str) -> Result<Vec<String>, MapError> {
+    if !spec.starts_with("gen:") {
+        return Ok(vec![spec.to_string()]);
+    }
+    let parts: Vec<&str> = spec.split(':').collect();
+    let Some(i) = parts
+        .iter()
+        .position(|p| p.starts_with("seed=") && p.contains(".."))
+    else {
+        return Ok(vec![spec.to_string()]);
+    };
+    let range = &parts[i]["seed=".len()..];
+    let (a, b) = range
+        .split_once("..")
+        .and_then(|(a, b)| Some((a.parse::<u64>().ok()?, b.parse::<u64>().ok()?)))
+        .filter(|(a, b)| a < b && b - a <= 100_000)
+        .ok_or_else(|| {
+            MapError::spec(spec, format!("seed range {range:?} is not A..B with A < B"))
+        })?;
+    Ok((a..b)
+        .map(|seed| {
+            let mut p = parts.clone();
+            let s = format!("seed={seed}");
+            p[i] = &s;
+            p.join(":")
+        })
+        .collect())
+}
+
+/// Resolves a comma-separated list of maps, e.g. `paper-1,paper-2` or
+/// `gen:10x10:clusters:seed=0..20`.
 pub fn load_maps(list: &str) -> Result<Vec<GridMap>, MapError> {
-    list.split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-        .map(load_map)
-        .collect()
+    let mut maps = Vec::new();
+    for spec in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        for one in expand_spec(spec)? {
+            maps.push(load_map(&one)?);
+        }
+    }
+    Ok(maps)
 }

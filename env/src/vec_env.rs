@@ -6,6 +6,11 @@
 //! then holds the new episode's first observation, as in Stable-Baselines3);
 //! the observation it ended on is kept in `final_observations`, so that a
 //! learner can bootstrap a truncated episode from it.
+//!
+//! With more maps than envs, an env moves on to another map at each reset
+//! (env `i`'s `k`-th episode runs on map `(i + k * n) mod maps`), so that
+//! every map of a large training pool is used; with at most as many maps as
+//! envs, env `i` stays on map `i mod maps`.
 
 use std::sync::Arc;
 
@@ -17,6 +22,11 @@ use crate::map::GridMap;
 #[derive(Debug, Clone)]
 pub struct VecEnv {
     envs: Vec<EnvCore>,
+    /// One env per map, when there are more maps than envs (else empty).
+    pool: Vec<EnvCore>,
+    /// The map index and episode count of each env.
+    map_index: Vec<usize>,
+    episodes: Vec<u64>,
     obs_dim: usize,
     num_actions: usize,
     obs: Vec<f32>,
@@ -37,12 +47,24 @@ impl VecEnv {
                 "needs at least one map and one env",
             ));
         }
+        let rotate = maps.len() > n;
+        let pool = if rotate {
+            maps.iter()
+                .map(|m| EnvCore::new(m.clone(), config))
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            Vec::new()
+        };
         let envs = (0..n)
-            .map(|i| EnvCore::new(maps[i % maps.len()].clone(), config))
+            .map(|i| match pool.get(i) {
+                Some(p) => Ok(p.clone()),
+                None => EnvCore::new(maps[i % maps.len()].clone(), config),
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let obs_dim = envs[0].obs_dim();
         if let Some((i, e)) = envs
             .iter()
+            .chain(&pool)
             .enumerate()
             .find(|(_, e)| e.obs_dim() != obs_dim)
         {
@@ -65,6 +87,9 @@ impl VecEnv {
             terminated: vec![false; n],
             truncated: vec![false; n],
             infos: vec![None; n],
+            map_index: (0..n).map(|i| i % maps.len()).collect(),
+            episodes: vec![0; n],
+            pool,
             envs,
             obs_dim,
             num_actions,
@@ -123,6 +148,13 @@ impl VecEnv {
             self.infos[i] = Some(info);
             if info.done() {
                 self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
+                if !self.pool.is_empty() {
+                    self.episodes[i] += 1;
+                    let n = self.rewards.len();
+                    let m = (i as u64 + self.episodes[i] * n as u64) % self.pool.len() as u64;
+                    self.map_index[i] = m as usize;
+                    env.switch_map(&self.pool[m as usize]);
+                }
                 env.reset_into(None, row);
             }
         }
@@ -161,38 +193,68 @@ impl VecEnv {
         &self.infos
     }
     /// Every env's episode state.
-    pub fn snapshot(&self) -> Vec<EnvSnapshot> {
-        self.envs.iter().map(EnvCore::snapshot).collect()
+    pub fn snapshot(&self) -> VecEnvSnapshot {
+        VecEnvSnapshot {
+            envs: self.envs.iter().map(EnvCore::snapshot).collect(),
+            map_index: self.map_index.clone(),
+            episodes: self.episodes.clone(),
+        }
     }
 
-    /// Restores `snapshot` (one per env, same maps) and rewrites the
+    /// Restores a snapshot (same maps, same number of envs) and rewrites the
     /// observations.
-    pub fn restore(&mut self, snapshot: &[EnvSnapshot]) -> Result<(), EnvError> {
-        if snapshot.len() != self.envs.len() {
+    pub fn restore(&mut self, snapshot: &VecEnvSnapshot) -> Result<(), EnvError> {
+        let n = self.envs.len();
+        if snapshot.envs.len() != n || snapshot.map_index.len() != n || snapshot.episodes.len() != n
+        {
             return Err(EnvError::config(
                 "env snapshot",
-                format!("{} envs saved, {} running", snapshot.len(), self.envs.len()),
+                format!("{} envs saved, {n} running", snapshot.envs.len()),
             ));
         }
         let d = self.obs_dim;
+        let rows = self.obs.chunks_exact_mut(d);
         for (i, ((env, row), s)) in self
             .envs
             .iter_mut()
-            .zip(self.obs.chunks_exact_mut(d))
-            .zip(snapshot)
+            .zip(rows)
+            .zip(&snapshot.envs)
             .enumerate()
         {
+            let m = snapshot.map_index[i];
+            if !self.pool.is_empty() {
+                let proto = self.pool.get(m).ok_or_else(|| EnvError::Batch {
+                    index: i,
+                    message: format!("map {m} is not among the {} maps", self.pool.len()),
+                })?;
+                env.switch_map(proto);
+            }
             env.restore(s, row).map_err(|e| EnvError::Batch {
                 index: i,
                 message: e.to_string(),
             })?;
         }
+        self.map_index.clone_from(&snapshot.map_index);
+        self.episodes.clone_from(&snapshot.episodes);
         Ok(())
+    }
+
+    /// Which map (index into the maps given to `new`) each env is on.
+    pub fn map_indices(&self) -> &[usize] {
+        &self.map_index
     }
 
     pub fn envs(&self) -> &[EnvCore] {
         &self.envs
     }
+}
+
+/// The episode state of a whole `VecEnv`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VecEnvSnapshot {
+    pub envs: Vec<EnvSnapshot>,
+    pub map_index: Vec<usize>,
+    pub episodes: Vec<u64>,
 }
 
 /// A well-mixed seed for env `i` of a batch seeded with `seed` (SplitMix64).

@@ -237,3 +237,24 @@ fn generator_spec_errors_name_the_part() {
     let s = GenSpec::parse("gen:20x20:clusters:seed=7").unwrap();
     assert_eq!(GenSpec::parse(&s.spec()).unwrap(), s);
 }
+
+#[test]
+fn seed_ranges_expand_to_one_map_per_seed() {
+    let specs = auditrl_env::expand_spec("gen:10x10:clusters:seed=3..6").unwrap();
+    assert_eq!(
+        specs,
+        vec![
+            "gen:10x10:clusters:seed=3",
+            "gen:10x10:clusters:seed=4",
+            "gen:10x10:clusters:seed=5"
+        ]
+    );
+    let maps = auditrl_env::load_maps("paper-1, gen:8x8:seed=0..2").unwrap();
+    assert_eq!(maps.len(), 3);
+    assert_ne!(maps[1], maps[2]);
+    assert!(auditrl_env::expand_spec("gen:8x8:seed=5..2").is_err());
+    assert_eq!(
+        auditrl_env::expand_spec("paper-2").unwrap(),
+        vec!["paper-2"]
+    );
+}

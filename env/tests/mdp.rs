@@ -440,7 +440,50 @@ fn vec_env_snapshot_restores_exactly() {
         assert_eq!(a.rewards(), b.rewards());
     }
     let mut wrong = snap.clone();
-    wrong[1].position = Cell::new(0, 0);
+    wrong.envs[1].position = Cell::new(0, 0);
     let e = b.restore(&wrong).unwrap_err().to_string();
     assert!(e.contains("env 1") && e.contains("not a free cell"), "{e}");
+}
+
+#[test]
+fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
+    use rand::{Rng, SeedableRng};
+    let maps: Vec<_> = auditrl_env::load_maps("gen:8x8:clusters:seed=0..7")
+        .unwrap()
+        .into_iter()
+        .map(Arc::new)
+        .collect();
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k: 5 },
+        ..EnvConfig::default()
+    };
+    let mut v = VecEnv::new(&maps, 3, c).unwrap();
+    v.reset(1);
+    let mut seen = std::collections::BTreeSet::new();
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
+    let mut snap = None;
+    for t in 0..400 {
+        let acts: Vec<usize> = (0..3).map(|_| rng.random_range(0..10)).collect();
+        v.step(&acts).unwrap();
+        seen.extend(v.map_indices().iter().copied());
+        for (i, e) in v.envs().iter().enumerate() {
+            assert_eq!(e.map().name, maps[v.map_indices()[i]].name);
+        }
+        if t == 100 {
+            snap = Some(v.clone());
+        }
+    }
+    assert_eq!(seen.len(), 7, "{seen:?}");
+    // A restored copy continues identically.
+    let mut a = snap.unwrap();
+    let mut b = VecEnv::new(&maps, 3, c).unwrap();
+    b.restore(&a.snapshot()).unwrap();
+    for _ in 0..300 {
+        let acts: Vec<usize> = (0..3).map(|_| rng.random_range(0..10)).collect();
+        a.step(&acts).unwrap();
+        b.step(&acts).unwrap();
+        assert_eq!(a.observations(), b.observations());
+        assert_eq!(a.map_indices(), b.map_indices());
+    }
 }

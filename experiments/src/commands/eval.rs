@@ -65,10 +65,18 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         },
         loop_guard: !a.no_loop_guard,
     };
-    let maps = match &a.maps {
-        Some(m) => m.split(',').map(|s| s.trim().to_string()).collect(),
+    let listed: Vec<String> = match &a.maps {
+        Some(m) => m
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .filter(|s| !s.is_empty())
+            .collect(),
         None => policy.config.train.maps.clone(),
     };
+    let mut maps = Vec::new();
+    for spec in &listed {
+        maps.extend(auditrl_env::expand_spec(spec)?);
+    }
     let env_config = *policy.env_config();
     let mut per_map = Vec::new();
     for spec in &maps {
