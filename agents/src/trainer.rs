@@ -202,14 +202,14 @@ pub struct Trainer {
 
 /// Loads the maps of a config.
 pub fn load_maps(specs: &[String]) -> Result<Vec<Arc<GridMap>>> {
-    specs
-        .iter()
-        .map(|s| {
-            load_map(s)
-                .map(Arc::new)
-                .map_err(|e| AgentError::Env(e.into()))
-        })
-        .collect()
+    let env_err = |e: auditrl_env::MapError| AgentError::Env(e.into());
+    let mut maps = Vec::new();
+    for spec in specs {
+        for one in expand_spec(spec).map_err(env_err)? {
+            maps.push(Arc::new(load_map(&one).map_err(env_err)?));
+        }
+    }
+    Ok(maps)
 }
 
 impl Trainer {
