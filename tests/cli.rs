@@ -1,19 +1,7 @@
 //! End-to-end: the `auditrl` binary as a user runs it.
 
-use std::process::Command;
-
-fn auditrl(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_auditrl"))
-        .args(args)
-        .env("AUDITRL_LOG", "warn")
-        .output()
-        .expect("run auditrl");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::auditrl;
 
 #[test]
 fn env_show_prints_the_map() {

@@ -2,20 +2,8 @@
 //! them, on a tiny map with a small network.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn auditrl(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_auditrl"))
-        .args(args)
-        .env("AUDITRL_LOG", "warn")
-        .output()
-        .expect("run auditrl");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+mod common;
+use common::auditrl;
 
 fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("auditrl-e2e-{name}-{}", std::process::id()));

@@ -79,28 +79,9 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         rows.push((format!("PPO, {}", r.mode.label()), r.summary()));
     }
     println!("\nSummary over {MAPS} (decision accuracy is eq. 9; read it next to recall and precision):\n");
-    println!("| policy | trials | mean reward | decision accuracy | Type-I | Type-II | recall | precision | path (m) | time (s) |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    print!("{}", eval::SUMMARY_HEADER);
     for (name, t) in rows {
-        let pct = |v: f64| {
-            if v.is_finite() {
-                format!("{:.1} %", 100.0 * v)
-            } else {
-                "n/a".into()
-            }
-        };
-        println!(
-            "| {name} | {} | {:.2} | {} | {:.1} | {:.1} | {} | {} | {:.1} | {:.0} |",
-            t.trials,
-            t.reward,
-            pct(t.accuracy),
-            t.type_i,
-            t.type_ii,
-            pct(t.recall),
-            pct(t.precision),
-            t.path_m,
-            t.time_s
-        );
+        print!("{}", eval::summary_row(&name, &t));
     }
     println!("\nRun directory: {} (config.toml, metrics.csv, learning_curve.png, checkpoints/, eval reports)", run_dir.display());
     Ok(())

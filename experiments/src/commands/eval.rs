@@ -93,33 +93,36 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
     Ok(EvalResult { mode, per_map })
 }
 
+/// The header of a summary table (see `summary_row`).
+pub const SUMMARY_HEADER: &str = "| policy / map | trials | mean reward | decision accuracy | Type-I | Type-II | recall | precision | samples | collisions | path (m) | time (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+/// One row of a summary table.
+pub fn summary_row(name: &str, t: &TrialSummary) -> String {
+    format!(
+        "| {name} | {} | {:.2} | {} | {:.1} | {:.1} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} |\n",
+        t.trials,
+        t.reward,
+        pct(t.accuracy),
+        t.type_i,
+        t.type_ii,
+        pct(t.recall),
+        pct(t.precision),
+        t.samples,
+        t.collisions,
+        t.path_m,
+        t.time_s
+    )
+}
+
 /// The summary table, one row per map and one for all.
 pub fn summary_table(r: &EvalResult) -> String {
-    let mut s = String::from(
-        "| map | trials | mean reward | decision accuracy | Type-I | Type-II | recall | precision | samples | collisions | path (m) | time (s) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    let row = |name: &str, t: &TrialSummary| {
-        format!(
-            "| {name} | {} | {:.2} | {} | {:.1} | {:.1} | {} | {} | {:.1} | {:.1} | {:.1} | {:.0} |\n",
-            t.trials,
-            t.reward,
-            pct(t.accuracy),
-            t.type_i,
-            t.type_ii,
-            pct(t.recall),
-            pct(t.precision),
-            t.samples,
-            t.collisions,
-            t.path_m,
-            t.time_s
-        )
-    };
+    let mut s = String::from(SUMMARY_HEADER);
     for (name, trials) in &r.per_map {
         let refs: Vec<&Trial> = trials.iter().collect();
-        s.push_str(&row(name, &TrialSummary::of(&refs)));
+        s.push_str(&summary_row(name, &TrialSummary::of(&refs)));
     }
     if r.per_map.len() > 1 {
-        s.push_str(&row("**all**", &r.summary()));
+        s.push_str(&summary_row("**all**", &r.summary()));
     }
     s
 }
