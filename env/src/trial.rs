@@ -6,6 +6,11 @@
 //! - **Type-I error**: sampled and clean (a false positive);
 //! - **Type-II error**: skipped and dirty (a miss).
 //!
+//! A waypoint skipped on a cell already sampled in the trial is a Success
+//! whatever its dirt: its score is known, and sampling it again would only
+//! cost (R_unique = -1). Without this rule a robot that drives back over a
+//! dirty cell it sampled would be charged a Type-II error for it.
+//!
 //! Decision accuracy (eq. 9) = successes / waypoints visited. Accuracy alone
 //! rewards a robot that never samples and stands on a clean cell, so a trial
 //! also reports **dirt recall** (share of the map's dirty cells that were
@@ -96,6 +101,8 @@ pub struct Trial {
     #[serde(skip)]
     sampled_dirty: BTreeSet<Cell>,
     #[serde(skip)]
+    sampled: BTreeSet<Cell>,
+    #[serde(skip)]
     last: Option<(f32, f32)>,
     #[serde(skip)]
     rows: usize,
@@ -118,6 +125,7 @@ impl Trial {
             max_speed: config.max_speed as f64,
             seconds_per_sample: config.seconds_per_sample as f64,
             sampled_dirty: BTreeSet::new(),
+            sampled: BTreeSet::new(),
             last: Some(map.cell_centre(map.start())),
             rows: map.rows(),
             cell_size: map.cell_size,
@@ -163,7 +171,13 @@ impl Trial {
             self.path_length_m += (dx * dx + dy * dy).sqrt();
         }
         self.last = Some(location);
+        let outcome = if decision == Decision::NotSample && self.sampled.contains(&cell) {
+            Outcome::Success
+        } else {
+            Outcome::classify(decision, truly_dirty)
+        };
         if decision == Decision::Sample {
+            self.sampled.insert(cell);
             self.samples += 1;
             if truly_dirty {
                 self.dirty_samples += 1;
@@ -177,7 +191,7 @@ impl Trial {
             cell,
             location,
             decision,
-            outcome: Outcome::classify(decision, truly_dirty),
+            outcome,
             score,
             collided,
         });

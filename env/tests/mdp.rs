@@ -413,6 +413,26 @@ fn trial_of_a_hand_made_episode() {
 }
 
 #[test]
+fn skipping_a_cell_already_sampled_is_a_success() {
+    let map = tiny();
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    let mut e = AuditEnv::new(map.clone(), c).unwrap();
+    let mut trial = Trial::new(&map, &c);
+    // Compass: 5 = east + sample, 8 = west, 4 = east.
+    for a in [5, 8, 4] {
+        trial.record(&e.step(a).unwrap().info);
+    }
+    use auditrl_env::Outcome::*;
+    let outcomes: Vec<_> = trial.waypoints.iter().map(|w| w.outcome).collect();
+    // (0,1) sampled dirty; back to (0,0); over (0,1) again, skipped: known.
+    assert_eq!(outcomes, vec![Success, Success, Success]);
+    assert_eq!(trial.type_ii_errors(), 0);
+}
+
+#[test]
 fn vec_env_snapshot_restores_exactly() {
     use rand::{Rng, SeedableRng};
     let maps: Vec<_> = ["paper-1", "paper-4"]
