@@ -9,7 +9,10 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::algorithms::a2c::{A2c, A2cConfig};
 use crate::algorithms::ppo::{Ppo, PpoConfig};
+use crate::algorithms::ppo_kl::{PpoKl, PpoKlConfig};
+use crate::algorithms::vpg::{Vpg, VpgConfig};
 use crate::buffer::RolloutBuffer;
 use crate::error::Result;
 use crate::learner::Learner;
@@ -31,6 +34,17 @@ pub trait OnPolicyAlgorithm: Send {
         lr: f64,
         rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats>;
+
+    /// State the algorithm carries between updates (e.g. an adaptive
+    /// coefficient), saved in checkpoints. None by default.
+    fn state(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+
+    /// Restores what `state` returned.
+    fn load_state(&mut self, _state: &serde_json::Value) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// The algorithm and its settings, as written in a run's config
@@ -39,6 +53,9 @@ pub trait OnPolicyAlgorithm: Send {
 #[serde(tag = "name", rename_all = "kebab-case")]
 pub enum AlgorithmConfig {
     Ppo(PpoConfig),
+    PpoKl(PpoKlConfig),
+    A2c(A2cConfig),
+    Vpg(VpgConfig),
 }
 
 impl Default for AlgorithmConfig {
@@ -48,12 +65,15 @@ impl Default for AlgorithmConfig {
 }
 
 /// The names `--algo` accepts.
-pub const ALGORITHMS: &[&str] = &["ppo"];
+pub const ALGORITHMS: &[&str] = &["ppo", "ppo-kl", "a2c", "vpg"];
 
 impl AlgorithmConfig {
     pub fn name(&self) -> &'static str {
         match self {
             Self::Ppo(_) => "ppo",
+            Self::PpoKl(_) => "ppo-kl",
+            Self::A2c(_) => "a2c",
+            Self::Vpg(_) => "vpg",
         }
     }
 
@@ -61,6 +81,9 @@ impl AlgorithmConfig {
     pub fn by_name(name: &str) -> Result<Self> {
         match name {
             "ppo" => Ok(Self::Ppo(PpoConfig::default())),
+            "ppo-kl" => Ok(Self::PpoKl(PpoKlConfig::default())),
+            "a2c" => Ok(Self::A2c(A2cConfig::default())),
+            "vpg" => Ok(Self::Vpg(VpgConfig::default())),
             other => Err(crate::AgentError::config(
                 "algorithm.name",
                 format!(
@@ -74,14 +97,120 @@ impl AlgorithmConfig {
     pub fn validate(&self) -> Result<()> {
         match self {
             Self::Ppo(c) => c.validate(),
+            Self::PpoKl(c) => c.validate(),
+            Self::A2c(c) => c.validate(),
+            Self::Vpg(c) => c.validate(),
         }
     }
 
     pub fn build(&self) -> Box<dyn OnPolicyAlgorithm> {
         match self {
             Self::Ppo(c) => Box::new(Ppo::new(c.clone())),
+            Self::PpoKl(c) => Box::new(PpoKl::new(c.clone())),
+            Self::A2c(c) => Box::new(A2c::new(c.clone())),
+            Self::Vpg(c) => Box::new(Vpg::new(c.clone())),
         }
     }
+}
+
+/// A minibatch gathered from a rollout, reused across gradient steps.
+#[derive(Debug, Default)]
+pub struct Minibatch {
+    pub len: usize,
+    pub obs: Vec<f32>,
+    pub actions: Vec<u32>,
+    pub old_log_probs: Vec<f32>,
+    /// log pi_old(.|s) of every action, `num_actions` per sample.
+    pub old_policy: Vec<f32>,
+    pub old_values: Vec<f32>,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
+}
+
+impl Minibatch {
+    /// Gathers the transitions `indices` of `rollout`.
+    pub fn gather(&mut self, rollout: &RolloutBuffer, indices: &[usize]) {
+        let (d, na) = (rollout.obs_dim, rollout.num_actions);
+        self.len = indices.len();
+        for v in [
+            &mut self.obs,
+            &mut self.old_log_probs,
+            &mut self.old_policy,
+            &mut self.old_values,
+            &mut self.advantages,
+            &mut self.returns,
+        ] {
+            v.clear();
+        }
+        self.actions.clear();
+        for &i in indices {
+            self.obs.extend_from_slice(&rollout.obs[i * d..(i + 1) * d]);
+            self.old_policy
+                .extend_from_slice(&rollout.policy_log_probs[i * na..(i + 1) * na]);
+            self.actions.push(rollout.actions[i]);
+            self.old_log_probs.push(rollout.log_probs[i]);
+            self.old_values.push(rollout.values[i]);
+            self.advantages.push(rollout.advantages[i]);
+            self.returns.push(rollout.returns[i]);
+        }
+    }
+}
+
+/// The epoch and minibatch loop of PPO-style algorithms: each epoch
+/// shuffles the rollout and takes one gradient step per minibatch
+/// (`step` returns the loss report and gradient norm). Stops early once an
+/// epoch's mean approximate KL exceeds `target_kl`. Returns the mean of
+/// every reported figure, the mean gradient norm, the epochs run and the
+/// gradient steps taken.
+pub fn minibatch_epochs(
+    rollout: &RolloutBuffer,
+    epochs: usize,
+    minibatch_size: usize,
+    target_kl: Option<f32>,
+    rng: &mut ChaCha8Rng,
+    mut step: impl FnMut(&[usize]) -> Result<(crate::learner::LossReport, f64)>,
+) -> Result<UpdateStats> {
+    use rand::seq::SliceRandom;
+    let n = rollout.len();
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut sums: Vec<(&'static str, f64)> = Vec::new();
+    let (mut steps, mut grad_norm, mut epochs_done) = (0usize, 0.0, 0);
+    for _ in 0..epochs {
+        order.shuffle(rng);
+        let (mut epoch_kl, mut epoch_steps) = (0.0, 0);
+        for mb in order.chunks(minibatch_size) {
+            let (report, norm) = step(mb)?;
+            if sums.is_empty() {
+                sums = report.iter().map(|&(k, _)| (k, 0.0)).collect();
+            }
+            for (s, (_, v)) in sums.iter_mut().zip(&report) {
+                s.1 += v;
+            }
+            epoch_kl += report
+                .iter()
+                .find(|(k, _)| *k == "approx_kl")
+                .map_or(0.0, |r| r.1);
+            epoch_steps += 1;
+            grad_norm += norm;
+            steps += 1;
+        }
+        epochs_done += 1;
+        if let Some(target) = target_kl {
+            if epoch_kl / epoch_steps.max(1) as f64 > target as f64 {
+                break;
+            }
+        }
+    }
+    let k = steps.max(1) as f64;
+    let mut stats: UpdateStats = sums.into_iter().map(|(name, v)| (name, v / k)).collect();
+    stats.push(("grad_norm", grad_norm / k));
+    stats.push((
+        "explained_variance",
+        explained_variance(&rollout.values[..n], &rollout.returns[..n]),
+    ));
+    stats.push(("epochs", epochs_done as f64));
+    stats.push(("gradient_steps", steps as f64));
+    Ok(stats)
 }
 
 /// Explained variance `1 - Var[R - V] / Var[R]` of the values as predictors

@@ -21,7 +21,11 @@ pub struct RolloutBuffer {
     pub num_steps: usize,
     pub num_envs: usize,
     pub obs_dim: usize,
+    pub num_actions: usize,
     pub obs: Vec<f32>,
+    /// log pi_old(.|s) of every action, `num_actions` per transition (for
+    /// algorithms that need the whole old distribution, e.g. a KL penalty).
+    pub policy_log_probs: Vec<f32>,
     pub actions: Vec<u32>,
     pub log_probs: Vec<f32>,
     pub values: Vec<f32>,
@@ -34,13 +38,15 @@ pub struct RolloutBuffer {
 }
 
 impl RolloutBuffer {
-    pub fn new(num_steps: usize, num_envs: usize, obs_dim: usize) -> Self {
+    pub fn new(num_steps: usize, num_envs: usize, obs_dim: usize, num_actions: usize) -> Self {
         let n = num_steps * num_envs;
         Self {
             num_steps,
             num_envs,
             obs_dim,
+            num_actions,
             obs: vec![0.0; n * obs_dim],
+            policy_log_probs: vec![0.0; n * num_actions],
             actions: vec![0; n],
             log_probs: vec![0.0; n],
             values: vec![0.0; n],
@@ -70,6 +76,12 @@ impl RolloutBuffer {
     pub fn obs_row_mut(&mut self, t: usize) -> &mut [f32] {
         let d = self.num_envs * self.obs_dim;
         &mut self.obs[t * d..(t + 1) * d]
+    }
+
+    /// Row `t` of the old policy's log-probabilities (`num_envs x num_actions`).
+    pub fn policy_row_mut(&mut self, t: usize) -> &mut [f32] {
+        let d = self.num_envs * self.num_actions;
+        &mut self.policy_log_probs[t * d..(t + 1) * d]
     }
 
     /// Records step `t` of every env (observations already written by
@@ -132,7 +144,7 @@ mod tests {
     #[test]
     fn gae_by_hand_with_termination_and_truncation() {
         // One env, 4 steps; step 1 terminates, step 3 is the last stored.
-        let mut b = RolloutBuffer::new(4, 1, 1);
+        let mut b = RolloutBuffer::new(4, 1, 1, 2);
         let g = GaeConfig {
             gamma: 0.9,
             lambda: 0.5,
@@ -170,10 +182,10 @@ mod tests {
             lambda: 0.95,
         };
         let v_final = 5.0;
-        let mut trunc = RolloutBuffer::new(1, 1, 1);
+        let mut trunc = RolloutBuffer::new(1, 1, 1, 2);
         trunc.push(&[0], &[0.0], &[2.0], &[1.0 + 0.99 * v_final], &[true]);
         trunc.compute_gae(&[123.0], g); // the next episode's value is ignored
-        let mut cont = RolloutBuffer::new(1, 1, 1);
+        let mut cont = RolloutBuffer::new(1, 1, 1, 2);
         cont.push(&[0], &[0.0], &[2.0], &[1.0], &[false]);
         cont.compute_gae(&[v_final], g);
         assert!((trunc.advantages[0] - cont.advantages[0]).abs() < 1e-6);
@@ -182,7 +194,7 @@ mod tests {
 
     #[test]
     fn envs_are_independent() {
-        let mut b = RolloutBuffer::new(2, 2, 1);
+        let mut b = RolloutBuffer::new(2, 2, 1, 2);
         let g = GaeConfig {
             gamma: 1.0,
             lambda: 1.0,

@@ -52,6 +52,9 @@ pub struct CheckpointConfig {
 #[serde(deny_unknown_fields)]
 struct ResumeState {
     adam_t: u64,
+    /// The algorithm's own state (e.g. PPO-KL's penalty coefficient).
+    #[serde(default)]
+    algorithm: serde_json::Value,
     envs: VecEnvSnapshot,
 }
 
@@ -117,6 +120,7 @@ pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
     std::fs::write(tmp.join("config.json"), json).map_err(io(&tmp))?;
     let state = ResumeState {
         adam_t: learner.adam.t,
+        algorithm: trainer.algorithm_state(),
         envs: trainer.venv().snapshot(),
     };
     std::fs::write(
@@ -270,5 +274,9 @@ pub fn resume(path: &Path) -> Result<Trainer> {
         }
     }
     learner.adam.t = state.adam_t;
-    Ok(Trainer::assemble(train, venv, learner, config.state))
+    let mut trainer = Trainer::assemble(train, venv, learner, config.state);
+    trainer
+        .load_algorithm_state(&state.algorithm)
+        .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
+    Ok(trainer)
 }

@@ -14,6 +14,7 @@ pub mod evaluation;
 pub mod init;
 pub mod kernels;
 pub mod learner;
+pub mod loss;
 pub mod network;
 pub mod optim;
 pub mod policy;

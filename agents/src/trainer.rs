@@ -100,6 +100,34 @@ impl TrainConfig {
         }
     }
 
+    /// The default profile with an algorithm's own defaults, shared fields
+    /// included: `a2c` takes SB3's lr 7e-4 (constant), 5 steps per rollout
+    /// and n-step returns (gae_lambda 1); `vpg` Monte-Carlo returns
+    /// (gae_lambda 1) and lr 1e-3 (constant); `ppo` and `ppo-kl` the defaults.
+    pub fn with_algorithm(name: &str) -> Result<Self> {
+        let algorithm = AlgorithmConfig::by_name(name)?;
+        let base = Self {
+            algorithm,
+            ..Self::default()
+        };
+        Ok(match name {
+            "a2c" => Self {
+                learning_rate: 7e-4,
+                anneal_lr: false,
+                num_steps: 5,
+                gae_lambda: 1.0,
+                ..base
+            },
+            "vpg" => Self {
+                learning_rate: 1e-3,
+                anneal_lr: false,
+                gae_lambda: 1.0,
+                ..base
+            },
+            _ => base,
+        })
+    }
+
     /// A named profile: `default` or `paper`.
     pub fn profile(name: &str) -> Result<Self> {
         match name {
@@ -239,7 +267,7 @@ impl Trainer {
     ) -> Self {
         let n = config.num_envs;
         Self {
-            buffer: RolloutBuffer::new(config.num_steps, n, venv.obs_dim()),
+            buffer: RolloutBuffer::new(config.num_steps, n, venv.obs_dim(), venv.num_actions()),
             algo: config.algorithm.build(),
             actions: vec![0; n],
             actions_u32: vec![0; n],
@@ -254,6 +282,15 @@ impl Trainer {
             venv,
             learner,
         }
+    }
+
+    /// The algorithm's own state (for checkpoints).
+    pub fn algorithm_state(&self) -> serde_json::Value {
+        self.algo.state()
+    }
+
+    pub(crate) fn load_algorithm_state(&mut self, s: &serde_json::Value) -> Result<()> {
+        self.algo.load_state(s)
     }
 
     pub fn learner(&self) -> &Learner {
@@ -301,9 +338,11 @@ impl Trainer {
                 .obs_row_mut(t)
                 .copy_from_slice(self.venv.observations());
             let out = self.learner.outputs(self.venv.observations(), n)?;
+            let na = width - 1;
             for e in 0..n {
                 let row = &out[e * width..(e + 1) * width];
                 log_softmax(&row[1..], &mut logp);
+                self.buffer.policy_row_mut(t)[e * na..(e + 1) * na].copy_from_slice(&logp);
                 let a = sample(&logp, &mut rng);
                 self.actions[e] = a;
                 self.actions_u32[e] = a as u32;

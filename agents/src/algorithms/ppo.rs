@@ -13,11 +13,10 @@
 //! The loss's gradient with respect to the network's outputs (value and
 //! logits) is written in closed form; the network backpropagates it.
 
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{explained_variance, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithm::{minibatch_epochs, Minibatch, OnPolicyAlgorithm, UpdateStats};
 use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
 use crate::error::{AgentError, Result};
@@ -208,25 +207,14 @@ pub fn normalise(x: &mut [f32]) {
 
 pub struct Ppo {
     cfg: PpoConfig,
-    // Minibatch scratch, reused across updates.
-    obs: Vec<f32>,
-    actions: Vec<u32>,
-    old_log_probs: Vec<f32>,
-    old_values: Vec<f32>,
-    advantages: Vec<f32>,
-    returns: Vec<f32>,
+    mb: Minibatch,
 }
 
 impl Ppo {
     pub fn new(cfg: PpoConfig) -> Self {
         Self {
             cfg,
-            obs: Vec::new(),
-            actions: Vec::new(),
-            old_log_probs: Vec::new(),
-            old_values: Vec::new(),
-            advantages: Vec::new(),
-            returns: Vec::new(),
+            mb: Minibatch::default(),
         }
     }
 }
@@ -243,80 +231,30 @@ impl OnPolicyAlgorithm for Ppo {
         lr: f64,
         rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats> {
-        let n = rollout.len();
-        let d = rollout.obs_dim;
-        let mut order: Vec<usize> = (0..n).collect();
-        let mut sums: Vec<(&'static str, f64)> = Vec::new();
-        let mut steps = 0usize;
-        let mut grad_norm = 0.0;
-        let mut epochs_done = 0;
-        for _ in 0..self.cfg.update_epochs {
-            order.shuffle(rng);
-            let mut epoch_kl = 0.0;
-            let mut epoch_steps = 0;
-            for mb in order.chunks(self.cfg.minibatch_size) {
-                self.obs.clear();
-                self.actions.clear();
-                self.old_log_probs.clear();
-                self.old_values.clear();
-                self.advantages.clear();
-                self.returns.clear();
-                for &i in mb {
-                    self.obs.extend_from_slice(&rollout.obs[i * d..(i + 1) * d]);
-                    self.actions.push(rollout.actions[i]);
-                    self.old_log_probs.push(rollout.log_probs[i]);
-                    self.old_values.push(rollout.values[i]);
-                    self.advantages.push(rollout.advantages[i]);
-                    self.returns.push(rollout.returns[i]);
-                }
-                if self.cfg.norm_adv {
-                    normalise(&mut self.advantages);
+        let (cfg, mb) = (&self.cfg, &mut self.mb);
+        minibatch_epochs(
+            rollout,
+            cfg.update_epochs,
+            cfg.minibatch_size,
+            cfg.target_kl,
+            rng,
+            |idx| {
+                mb.gather(rollout, idx);
+                if cfg.norm_adv {
+                    normalise(&mut mb.advantages);
                 }
                 let batch = PpoBatch {
-                    actions: &self.actions,
-                    old_log_probs: &self.old_log_probs,
-                    old_values: &self.old_values,
-                    advantages: &self.advantages,
-                    returns: &self.returns,
+                    actions: &mb.actions,
+                    old_log_probs: &mb.old_log_probs,
+                    old_values: &mb.old_values,
+                    advantages: &mb.advantages,
+                    returns: &mb.returns,
                 };
-                let cfg = &self.cfg;
-                let (report, norm) =
-                    learner.gradient_step(&self.obs, mb.len(), lr, |out, d_out| {
-                        ppo_loss(cfg, out, &batch, d_out)
-                    })?;
-                if sums.is_empty() {
-                    sums = report.iter().map(|&(k, _)| (k, 0.0)).collect();
-                }
-                for (s, (_, v)) in sums.iter_mut().zip(&report) {
-                    s.1 += v;
-                }
-                epoch_kl += report
-                    .iter()
-                    .find(|(k, _)| *k == "approx_kl")
-                    .map_or(0.0, |r| r.1);
-                epoch_steps += 1;
-                grad_norm += norm;
-                steps += 1;
-            }
-            epochs_done += 1;
-            if let Some(target) = self.cfg.target_kl {
-                if epoch_kl / epoch_steps.max(1) as f64 > target as f64 {
-                    break;
-                }
-            }
-        }
-        let mut stats: UpdateStats = sums
-            .into_iter()
-            .map(|(k, v)| (k, v / steps.max(1) as f64))
-            .collect();
-        stats.push(("grad_norm", grad_norm / steps.max(1) as f64));
-        stats.push((
-            "explained_variance",
-            explained_variance(&rollout.values[..n], &rollout.returns[..n]),
-        ));
-        stats.push(("epochs", epochs_done as f64));
-        stats.push(("gradient_steps", steps as f64));
-        Ok(stats)
+                learner.gradient_step(&mb.obs, mb.len, lr, |out, d_out| {
+                    ppo_loss(cfg, out, &batch, d_out)
+                })
+            },
+        )
     }
 }
 

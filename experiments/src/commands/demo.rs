@@ -38,6 +38,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let run_dir = train::run(TrainArgs {
         config: None,
         profile: "default".into(),
+        algo: "ppo".into(),
         maps: Some(MAPS.into()),
         steps: Some(a.steps),
         seed: Some(a.seed),

@@ -24,9 +24,13 @@ pub struct TrainArgs {
     /// A TOML file of TrainConfig fields, over the profile.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// `default` (learns reliably) or `paper` (Table 2: lr 1e-3, 16 epochs).
+    /// `default` (learns reliably) or `paper` (Table 2: lr 1e-3, 16 epochs; PPO only).
     #[arg(long, default_value = "default")]
     pub profile: String,
+    /// The on-policy algorithm: ppo, ppo-kl, a2c or vpg (each with its own
+    /// defaults; see README).
+    #[arg(long, default_value = "ppo")]
+    pub algo: String,
     /// Comma-separated maps (names, generator specs, files).
     #[arg(long)]
     pub maps: Option<String>,
@@ -51,7 +55,14 @@ pub struct TrainArgs {
 
 /// The config the flags describe.
 pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
-    let base = TrainConfig::profile(&a.profile)?;
+    let base = match (a.profile.as_str(), a.algo.as_str()) {
+        ("paper", "ppo") => TrainConfig::paper(),
+        ("paper", other) => anyhow::bail!(
+            "the paper profile is PPO's (Table 2); --algo {other} takes --profile default"
+        ),
+        ("default", algo) => TrainConfig::with_algorithm(algo)?,
+        (other, _) => TrainConfig::profile(other)?,
+    };
     let mut table = toml::Table::try_from(&base).context("config as TOML")?;
     if let Some(p) = &a.config {
         let over: toml::Table = read_toml(p)?;

@@ -1,0 +1,129 @@
+//! A2C: synchronous advantage actor-critic (Mnih et al. 2016), as
+//! Stable-Baselines3 runs it: n-step returns (GAE with lambda = 1 over a
+//! rollout of `n_steps`), one gradient step per rollout on the whole batch.
+//!
+//! ```text
+//! A_t = sum_{k<n} gamma^k r_{t+k} + gamma^n V(s_{t+n}) - V(s_t)
+//! L   = -mean(A log pi(a|s)) - ent_coef mean(H[pi]) + vf_coef 0.5 mean((V - R)^2)
+//! ```
+//!
+//! SB3's defaults: lr 7e-4 (constant), n_steps 5, gamma 0.99, gae_lambda
+//! 1.0, ent_coef 0.0, vf_coef 0.5, max_grad_norm 0.5, no advantage
+//! normalisation, RMSprop. auditrl uses Adam (eps 1e-5) for every algorithm,
+//! so that one optimiser state serves checkpoints; the other defaults are
+//! SB3's (the shared ones are set by `TrainConfig::with_algorithm("a2c")`).
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algorithm::{explained_variance, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithms::ppo::normalise;
+use crate::buffer::RolloutBuffer;
+use crate::error::{AgentError, Result};
+use crate::learner::Learner;
+use crate::loss::policy_gradient_loss;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct A2cConfig {
+    /// Entropy bonus (SB3: 0.0).
+    pub ent_coef: f32,
+    /// Value loss coefficient (SB3: 0.5).
+    pub vf_coef: f32,
+    /// Normalise advantages (SB3: false).
+    pub norm_adv: bool,
+}
+
+impl Default for A2cConfig {
+    fn default() -> Self {
+        Self {
+            ent_coef: 0.0,
+            vf_coef: 0.5,
+            norm_adv: false,
+        }
+    }
+}
+
+impl A2cConfig {
+    pub fn validate(&self) -> Result<()> {
+        for (f, v) in [
+            ("algorithm.ent_coef", self.ent_coef),
+            ("algorithm.vf_coef", self.vf_coef),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(AgentError::config(f, "must be a finite number >= 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+pub struct A2c {
+    cfg: A2cConfig,
+    advantages: Vec<f32>,
+}
+
+impl A2c {
+    pub fn new(cfg: A2cConfig) -> Self {
+        Self {
+            cfg,
+            advantages: Vec::new(),
+        }
+    }
+}
+
+/// One gradient step of the policy-gradient loss on a whole rollout (A2C
+/// and VPG share it).
+pub(crate) fn full_batch_step(
+    learner: &mut Learner,
+    rollout: &RolloutBuffer,
+    advantages: &mut Vec<f32>,
+    norm_adv: bool,
+    ent_coef: f32,
+    vf_coef: f32,
+    lr: f64,
+) -> Result<UpdateStats> {
+    let n = rollout.len();
+    advantages.clear();
+    advantages.extend_from_slice(&rollout.advantages[..n]);
+    if norm_adv {
+        normalise(advantages);
+    }
+    let (actions, returns) = (&rollout.actions[..n], &rollout.returns[..n]);
+    let obs = &rollout.obs[..n * rollout.obs_dim];
+    let adv = &advantages[..];
+    let (mut stats, norm) = learner.gradient_step(obs, n, lr, |out, d| {
+        policy_gradient_loss(out, actions, adv, returns, ent_coef, vf_coef, d)
+    })?;
+    stats.push(("grad_norm", norm));
+    stats.push((
+        "explained_variance",
+        explained_variance(&rollout.values[..n], returns),
+    ));
+    stats.push(("gradient_steps", 1.0));
+    Ok(stats)
+}
+
+impl OnPolicyAlgorithm for A2c {
+    fn name(&self) -> &'static str {
+        "a2c"
+    }
+
+    fn update(
+        &mut self,
+        learner: &mut Learner,
+        rollout: &RolloutBuffer,
+        lr: f64,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateStats> {
+        full_batch_step(
+            learner,
+            rollout,
+            &mut self.advantages,
+            self.cfg.norm_adv,
+            self.cfg.ent_coef,
+            self.cfg.vf_coef,
+            lr,
+        )
+    }
+}

@@ -1,0 +1,98 @@
+//! VPG: REINFORCE with a learned value baseline (Williams 1992; OpenAI
+//! Spinning Up's `vpg`). Advantages are Monte-Carlo returns less the value
+//! (GAE with lambda = 1: `R_t = sum_k gamma^k r_{t+k}` to the episode's end,
+//! bootstrapped only where a rollout or a truncation cuts an episode), one
+//! gradient step per rollout on the whole batch.
+//!
+//! ```text
+//! L = -mean((R - V) log pi(a|s)) - ent_coef mean(H[pi]) + vf_coef 0.5 mean((V - R)^2)
+//! ```
+//!
+//! Spinning Up trains separate policy and value networks (pi_lr 3e-4, vf_lr
+//! 1e-3, 80 value iterations); auditrl's network shares its trunk, so VPG
+//! takes one joint step with the value loss weighted by vf_coef. Advantages
+//! are normalised (Spinning Up does). The shared defaults (lr 1e-3,
+//! gae_lambda 1.0, constant lr) come from `TrainConfig::with_algorithm("vpg")`.
+
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::algorithm::{OnPolicyAlgorithm, UpdateStats};
+use crate::algorithms::a2c::full_batch_step;
+use crate::buffer::RolloutBuffer;
+use crate::error::{AgentError, Result};
+use crate::learner::Learner;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VpgConfig {
+    /// Entropy bonus (Spinning Up: none; 0.01 here, as PPO, to keep
+    /// exploring).
+    pub ent_coef: f32,
+    /// Value loss coefficient.
+    pub vf_coef: f32,
+    /// Normalise advantages (Spinning Up: true).
+    pub norm_adv: bool,
+}
+
+impl Default for VpgConfig {
+    fn default() -> Self {
+        Self {
+            ent_coef: 0.01,
+            vf_coef: 0.5,
+            norm_adv: true,
+        }
+    }
+}
+
+impl VpgConfig {
+    pub fn validate(&self) -> Result<()> {
+        for (f, v) in [
+            ("algorithm.ent_coef", self.ent_coef),
+            ("algorithm.vf_coef", self.vf_coef),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(AgentError::config(f, "must be a finite number >= 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+pub struct Vpg {
+    cfg: VpgConfig,
+    advantages: Vec<f32>,
+}
+
+impl Vpg {
+    pub fn new(cfg: VpgConfig) -> Self {
+        Self {
+            cfg,
+            advantages: Vec::new(),
+        }
+    }
+}
+
+impl OnPolicyAlgorithm for Vpg {
+    fn name(&self) -> &'static str {
+        "vpg"
+    }
+
+    fn update(
+        &mut self,
+        learner: &mut Learner,
+        rollout: &RolloutBuffer,
+        lr: f64,
+        _rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateStats> {
+        full_batch_step(
+            learner,
+            rollout,
+            &mut self.advantages,
+            self.cfg.norm_adv,
+            self.cfg.ent_coef,
+            self.cfg.vf_coef,
+            lr,
+        )
+    }
+}

@@ -1,0 +1,125 @@
+//! Every algorithm of the registry improves on a tiny map within seconds;
+//! A2C's n-step and VPG's Monte-Carlo returns match hand computation; a
+//! resumed PPO-KL run (which carries an adaptive coefficient) matches an
+//! unbroken one.
+
+use auditrl_agents::algorithm::ALGORITHMS;
+use auditrl_agents::buffer::{GaeConfig, RolloutBuffer};
+use auditrl_agents::checkpoint;
+use auditrl_agents::trainer::{TrainConfig, Trainer};
+use auditrl_agents::NetworkConfig;
+
+fn tiny_config(algo: &str, seed: u64, total_steps: u64) -> TrainConfig {
+    let dir = std::env::temp_dir().join(format!("auditrl-algos-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join(format!("tiny-{algo}-{seed}.map"));
+    std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
+    let mut c = TrainConfig::with_algorithm(algo).unwrap();
+    c.seed = seed;
+    c.maps = vec![p.display().to_string()];
+    c.total_steps = total_steps;
+    c.num_envs = 8;
+    if algo != "a2c" {
+        c.num_steps = 32;
+    }
+    c.network = NetworkConfig {
+        hidden: vec![64, 64],
+    };
+    c.checkpoint_every = 0;
+    c.env.episode.max_reward = 6.0;
+    c.env.episode.max_steps = 20;
+    c
+}
+
+#[test]
+fn every_algorithm_improves_on_a_tiny_map() {
+    for &algo in ALGORITHMS {
+        let mut t = Trainer::new(tiny_config(algo, 1, 12_288)).unwrap();
+        let mut curve = Vec::new();
+        while !t.is_done() {
+            let r = t.run_update().unwrap();
+            if r.reward_mean.is_finite() {
+                curve.push(r.reward_mean);
+            }
+        }
+        let k = (curve.len() / 10).max(3);
+        let first = curve[..k].iter().sum::<f64>() / k as f64;
+        let last = curve[curve.len() - k..].iter().sum::<f64>() / k as f64;
+        assert!(
+            last > first + 20.0,
+            "{algo}: mean episode reward {first:.2} -> {last:.2}"
+        );
+    }
+}
+
+#[test]
+fn n_step_and_monte_carlo_returns_by_hand() {
+    // lambda = 1 turns GAE into returns: A2C's n-step return over a rollout
+    // of n steps (bootstrapped from V after the last step), and VPG's
+    // Monte-Carlo return to the episode's end.
+    let g = GaeConfig {
+        gamma: 0.5,
+        lambda: 1.0,
+    };
+    // One env, 3 steps, no episode end, V(s_3) = 8.
+    let mut b = RolloutBuffer::new(3, 1, 1, 2);
+    let (r, v) = ([1.0, 2.0, 4.0], [0.5, 0.25, 1.0]);
+    for t in 0..3 {
+        b.push(&[0], &[0.0], &[v[t]], &[r[t]], &[false]);
+    }
+    b.compute_gae(&[8.0], g);
+    // R_2 = 4 + 0.5 * 8 = 8; R_1 = 2 + 0.5 * 8 = 6; R_0 = 1 + 0.5 * 6 = 4.
+    assert_eq!(b.returns[..3], [4.0, 6.0, 8.0]);
+    for (t, &vt) in v.iter().enumerate() {
+        assert_eq!(b.advantages[t], b.returns[t] - vt);
+    }
+    // An episode ending at step 1: the Monte-Carlo return stops there.
+    let mut b = RolloutBuffer::new(3, 1, 1, 2);
+    let d = [false, true, false];
+    for t in 0..3 {
+        b.push(&[0], &[0.0], &[v[t]], &[r[t]], &[d[t]]);
+    }
+    b.compute_gae(&[8.0], g);
+    // R_1 = 2; R_0 = 1 + 0.5 * 2 = 2; R_2 = 4 + 0.5 * 8 = 8.
+    assert_eq!(b.returns[..3], [2.0, 2.0, 8.0]);
+}
+
+#[test]
+fn a_resumed_ppo_kl_run_matches_an_unbroken_one() {
+    let cfg = tiny_config("ppo-kl", 9, 2048);
+    let mut unbroken = Trainer::new(cfg.clone()).unwrap();
+    while !unbroken.is_done() {
+        unbroken.run_update().unwrap();
+    }
+    let run = std::env::temp_dir().join(format!("auditrl-ppokl-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    let mut first = Trainer::new(cfg).unwrap();
+    for _ in 0..3 {
+        first.run_update().unwrap();
+    }
+    assert_ne!(
+        first.algorithm_state()["beta"],
+        serde_json::json!(0.2),
+        "beta should have adapted"
+    );
+    checkpoint::save(&first, &run).unwrap();
+    let mut resumed = checkpoint::resume(&run).unwrap();
+    assert_eq!(resumed.algorithm_state(), first.algorithm_state());
+    while !resumed.is_done() {
+        resumed.run_update().unwrap();
+    }
+    assert_eq!(
+        resumed.learner().net.flat_parameters().unwrap(),
+        unbroken.learner().net.flat_parameters().unwrap()
+    );
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn unknown_algorithm_is_named() {
+    let e = TrainConfig::with_algorithm("dqn")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("dqn") && e.contains("ppo-kl"), "{e}");
+}
