@@ -7,6 +7,7 @@ use auditrl_env::{AuditEnv, EnvConfig, GridMap, Trial};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::baselines::Baseline;
 use crate::distribution::{argmax, sample};
 use crate::error::Result;
 use crate::policy::{ActMode, LoopGuard, Policy};
@@ -30,6 +31,27 @@ impl EvalMode {
     }
 }
 
+/// One episode on `map` with actions from `choose(env, rng)`, as a trial.
+pub fn run_episode(
+    map: Arc<GridMap>,
+    env_config: EnvConfig,
+    seed: u64,
+    mut choose: impl FnMut(&AuditEnv, &mut ChaCha8Rng) -> Result<usize>,
+) -> Result<Trial> {
+    let mut env = AuditEnv::new(map.clone(), env_config)?;
+    env.reset(Some(seed));
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut trial = Trial::new(&map, &env_config);
+    loop {
+        let action = choose(&env, &mut rng)?;
+        let t = env.step(action)?;
+        trial.record(&t.info);
+        if t.terminated || t.truncated {
+            return Ok(trial);
+        }
+    }
+}
+
 /// One episode of `policy` on `map`, as a trial. Also returns how many
 /// times the loop guard overrode the greedy action.
 pub fn run_trial(
@@ -39,31 +61,36 @@ pub fn run_trial(
     mode: EvalMode,
     seed: u64,
 ) -> Result<(Trial, usize)> {
-    let mut env = AuditEnv::new(map.clone(), env_config)?;
-    policy.check_env(&env_config, env.obs_dim())?;
-    env.reset(Some(seed));
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    policy.check_env(
+        &env_config,
+        env_config.observation.dim(map.rows(), map.cols()),
+    )?;
     let mut guard = LoopGuard::new();
-    let mut trial = Trial::new(&map, &env_config);
     let mut overrides = 0;
-    loop {
-        let obs = env.observation().to_vec();
-        let (logp, _) = policy.evaluate(&obs)?;
-        let action = match (mode.act, mode.loop_guard) {
-            (ActMode::Sample, _) => sample(&logp, &mut rng),
+    let trial = run_episode(map, env_config, seed, |env, rng| {
+        let obs = env.observation();
+        let (logp, _) = policy.evaluate(obs)?;
+        Ok(match (mode.act, mode.loop_guard) {
+            (ActMode::Sample, _) => sample(&logp, rng),
             (ActMode::Greedy, false) => argmax(&logp),
             (ActMode::Greedy, true) => {
-                let a = guard.choose(&obs, &logp);
+                let a = guard.choose(obs, &logp);
                 overrides += guard.overriding() as usize;
                 a
             }
-        };
-        let t = env.step(action)?;
-        trial.record(&t.info);
-        if t.terminated || t.truncated {
-            return Ok((trial, overrides));
-        }
-    }
+        })
+    })?;
+    Ok((trial, overrides))
+}
+
+/// One episode of a baseline on `map`, as a trial.
+pub fn run_baseline(
+    baseline: Baseline,
+    map: Arc<GridMap>,
+    env_config: EnvConfig,
+    seed: u64,
+) -> Result<Trial> {
+    run_episode(map, env_config, seed, |env, rng| Ok(baseline.act(env, rng)))
 }
 
 /// Means over trials of the metrics a summary reports.

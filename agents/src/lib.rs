@@ -6,6 +6,7 @@
 
 pub mod algorithm;
 pub mod algorithms;
+pub mod baselines;
 pub mod buffer;
 pub mod checkpoint;
 pub mod distribution;

@@ -61,7 +61,9 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let mut rows = vec![("random policy".to_string(), rnd)];
     for greedy in [false, true] {
         let args = EvalArgs {
-            checkpoint: run_dir.clone(),
+            checkpoint: Some(run_dir.clone()),
+            baseline: None,
+            env_config: None,
             maps: Some(MAPS.into()),
             episodes: if greedy { 1 } else { a.episodes },
             greedy,
@@ -77,7 +79,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
             println!("\nTrial table of the greedy policy on {name} (the paper's Tables 3-6):\n");
             print!("{}", trials[0].to_markdown());
         }
-        rows.push((format!("PPO, {}", r.mode.label()), r.summary()));
+        rows.push((format!("PPO, {}", r.label), r.summary()));
     }
     println!("\nSummary over {MAPS} (decision accuracy is eq. 9; read it next to recall and precision):\n");
     print!("{}", eval::SUMMARY_HEADER);

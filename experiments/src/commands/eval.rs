@@ -6,9 +6,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use auditrl_agents::evaluation::{run_trial, EvalMode, TrialSummary};
+use auditrl_agents::baselines::Baseline;
+use auditrl_agents::evaluation::{run_baseline, run_trial, EvalMode, TrialSummary};
 use auditrl_agents::policy::{ActMode, Policy};
-use auditrl_env::{load_map, Trial};
+use auditrl_env::{load_map, EnvConfig, Trial};
 use clap::Args;
 
 use crate::report::plots::trial_map;
@@ -16,8 +17,16 @@ use crate::report::plots::trial_map;
 #[derive(Debug, Args, Clone)]
 pub struct EvalArgs {
     /// A checkpoint directory or a run directory (its latest checkpoint).
+    #[arg(long, required_unless_present = "baseline")]
+    pub checkpoint: Option<PathBuf>,
+    /// Evaluate a baseline instead of a trained policy: random, coverage
+    /// (sweep and sample every cell) or wall-follow (sample cells next to
+    /// obstacles); needs --maps.
+    #[arg(long, conflicts_with = "checkpoint", requires = "maps")]
+    pub baseline: Option<String>,
+    /// With --baseline: a TOML file of env settings (default: the paper's).
     #[arg(long)]
-    pub checkpoint: PathBuf,
+    pub env_config: Option<PathBuf>,
     /// Comma-separated maps; default: the maps the policy trained on.
     #[arg(long)]
     pub maps: Option<String>,
@@ -44,7 +53,8 @@ pub struct EvalArgs {
 }
 
 pub struct EvalResult {
-    pub mode: EvalMode,
+    /// `sampled`, `greedy`, `greedy+guard` or a baseline's name.
+    pub label: String,
     pub per_map: Vec<(String, Vec<Trial>)>,
 }
 
@@ -56,7 +66,39 @@ impl EvalResult {
 }
 
 pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
-    let policy = Policy::load(&a.checkpoint)?;
+    if let Some(name) = &a.baseline {
+        let baseline = Baseline::by_name(name)?;
+        let env_config = match &a.env_config {
+            Some(p) => crate::config::read_toml::<EnvConfig>(p)?,
+            None => EnvConfig::default(),
+        };
+        env_config.validate()?;
+        let mut per_map = Vec::new();
+        for spec in expand(a.maps.as_deref().unwrap_or_default())? {
+            let map = Arc::new(load_map(&spec)?);
+            let trials = (0..a.episodes.max(1))
+                .map(|ep| {
+                    run_baseline(
+                        baseline,
+                        map.clone(),
+                        env_config,
+                        a.seed.wrapping_add(ep as u64),
+                    )
+                })
+                .collect::<Result<Vec<_>, _>>()
+                .with_context(|| format!("baseline {name} on {spec}"))?;
+            per_map.push((spec, trials));
+        }
+        return Ok(EvalResult {
+            label: baseline.name().into(),
+            per_map,
+        });
+    }
+    let checkpoint = a
+        .checkpoint
+        .as_ref()
+        .expect("clap requires --checkpoint without --baseline");
+    let policy = Policy::load(checkpoint)?;
     let mode = EvalMode {
         act: if a.greedy {
             ActMode::Greedy
@@ -65,18 +107,16 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         },
         loop_guard: !a.no_loop_guard,
     };
-    let listed: Vec<String> = match &a.maps {
-        Some(m) => m
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .filter(|s| !s.is_empty())
-            .collect(),
-        None => policy.config.train.maps.clone(),
+    let maps = match &a.maps {
+        Some(m) => expand(m)?,
+        None => {
+            let mut v = Vec::new();
+            for spec in &policy.config.train.maps {
+                v.extend(auditrl_env::expand_spec(spec)?);
+            }
+            v
+        }
     };
-    let mut maps = Vec::new();
-    for spec in &listed {
-        maps.extend(auditrl_env::expand_spec(spec)?);
-    }
     let env_config = *policy.env_config();
     let mut per_map = Vec::new();
     for spec in &maps {
@@ -90,7 +130,19 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         }
         per_map.push((spec.clone(), trials));
     }
-    Ok(EvalResult { mode, per_map })
+    Ok(EvalResult {
+        label: mode.label().into(),
+        per_map,
+    })
+}
+
+/// A comma-separated list of maps, seed ranges expanded.
+fn expand(list: &str) -> anyhow::Result<Vec<String>> {
+    let mut v = Vec::new();
+    for spec in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        v.extend(auditrl_env::expand_spec(spec)?);
+    }
+    Ok(v)
 }
 
 /// The header of a summary table (see `summary_row`).
@@ -137,27 +189,31 @@ fn pct(v: f64) -> String {
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let r = evaluate(&a)?;
-    let run_dir = auditrl_agents::checkpoint::resolve(&a.checkpoint)?
-        .parent()
-        .and_then(|p| p.parent())
-        .map(|p| p.to_path_buf())
-        .unwrap_or_else(|| a.checkpoint.clone());
+    let run_dir = match &a.checkpoint {
+        Some(ck) => auditrl_agents::checkpoint::resolve(ck)?
+            .parent()
+            .and_then(|p| p.parent())
+            .map(|p| p.to_path_buf())
+            .unwrap_or_else(|| ck.clone()),
+        None => PathBuf::from("runs"),
+    };
     let out = a
         .out
         .clone()
-        .unwrap_or_else(|| run_dir.join(format!("eval-{}", r.mode.label())));
+        .unwrap_or_else(|| run_dir.join(format!("eval-{}", r.label)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    tracing::info!(checkpoint = %a.checkpoint.display(), mode = r.mode.label(), seed = a.seed, episodes = a.episodes, out = %out.display(), "eval");
-    let mut report = format!(
-        "# Evaluation ({}), checkpoint {}\n\n",
-        r.mode.label(),
-        a.checkpoint.display()
-    );
+    tracing::info!(checkpoint = ?a.checkpoint, baseline = ?a.baseline, mode = %r.label, seed = a.seed, episodes = a.episodes, out = %out.display(), "eval");
+    let what = match (&a.checkpoint, &a.baseline) {
+        (Some(ck), _) => format!("checkpoint {}", ck.display()),
+        (None, Some(b)) => format!("baseline {b}"),
+        _ => String::new(),
+    };
+    let mut report = format!("# Evaluation ({}), {what}\n\n", r.label);
     for (name, trials) in &r.per_map {
         let file = name.replace([':', '/', '='], "_");
         for (i, t) in trials.iter().enumerate() {
             if i == 0 || a.all_tables {
-                println!("\n## {name}, trial {i} ({})\n", r.mode.label());
+                println!("\n## {name}, trial {i} ({})\n", r.label);
                 print!("{}", t.to_markdown());
                 report.push_str(&format!("## {name}, trial {i}\n\n{}\n", t.to_markdown()));
             }
@@ -167,7 +223,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         let png = out.join(format!("trial-{file}.png"));
         if let Err(e) = trial_map(
             &png,
-            &format!("{name}: trial 0 ({})", r.mode.label()),
+            &format!("{name}: trial 0 ({})", r.label),
             &map,
             &[("robot", &trials[0])],
         ) {
@@ -177,8 +233,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let table = summary_table(&r);
     println!(
         "\n## Summary ({}, {} episodes per map)\n\n{table}",
-        r.mode.label(),
-        a.episodes
+        r.label, a.episodes
     );
     report.push_str(&format!("## Summary\n\n{table}"));
     std::fs::write(out.join("summary.md"), report)?;
@@ -191,7 +246,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         let map = load_map(name)?;
         let _ = trial_map(
             &out.join("trial.png"),
-            &format!("{name} ({})", r.mode.label()),
+            &format!("{name} ({})", r.label),
             &map,
             &[("robot", &trials[0])],
         );
