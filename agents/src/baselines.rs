@@ -58,7 +58,7 @@ impl Baseline {
         match self {
             Self::Random => rng.random_range(0..env.num_actions()),
             Self::Coverage => sweep_action(env, |_, _| true),
-            Self::WallFollow => sweep_action(env, |map, c| next_to_obstacle(map, c)),
+            Self::WallFollow => sweep_action(env, next_to_obstacle),
         }
     }
 }
@@ -76,7 +76,7 @@ fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
 /// columns south to north.
 fn sweep_key(c: Cell) -> (u16, i32) {
     let row = c.row as i32;
-    (c.col, if c.col % 2 == 0 { row } else { -row })
+    (c.col, if c.col.is_multiple_of(2) { row } else { -row })
 }
 
 /// Sample here if this is an unsampled target; else step towards the first
