@@ -1,3 +1,4 @@
 //! Reports: plots (PNG) and tables.
 
 pub mod plots;
+pub mod stats;
