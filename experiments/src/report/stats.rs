@@ -69,6 +69,7 @@ pub fn aggregate(name: &str, values: &[f64], gamma: f64) -> f64 {
 }
 
 /// One stratified bootstrap resample of a `runs x tasks` matrix, flattened.
+#[allow(clippy::needless_range_loop)] // `t` indexes the column of each drawn row
 fn resample<R: Rng + ?Sized>(scores: &[Vec<f64>], rng: &mut R, out: &mut Vec<f64>) {
     out.clear();
     let runs = scores.len();
