@@ -40,6 +40,9 @@ pub enum Command {
     Train(commands::train::TrainArgs),
     /// Evaluate a trained policy: trial tables and a summary.
     Eval(commands::eval::EvalArgs),
+    /// Compare algorithms and baselines over seeds and maps, with rliable's
+    /// statistics; `sweep merge DIR...` joins sharded sweeps.
+    Sweep(commands::sweep::SweepArgs),
     /// Look at maps and play actions by hand.
     #[command(subcommand)]
     Env(commands::env::EnvCommand),
@@ -58,6 +61,7 @@ pub fn main() -> ExitCode {
         Command::Demo(a) => commands::demo::run(a),
         Command::Train(a) => commands::train::run(a).map(|_| ()),
         Command::Eval(a) => commands::eval::run(a),
+        Command::Sweep(a) => commands::sweep::run(a),
         Command::Env(c) => commands::env::run(c),
         Command::Bench(c) => commands::bench::run(c),
     };

@@ -4,4 +4,5 @@ pub mod bench;
 pub mod demo;
 pub mod env;
 pub mod eval;
+pub mod sweep;
 pub mod train;

@@ -1,0 +1,560 @@
+//! `auditrl sweep`: algorithms x seeds, each trained (baselines are not)
+//! and evaluated on the maps, then summarised with rliable's statistics.
+//!
+//! ```text
+//! OUT/runs/ALGO-seedS/result.json   one finished run (written atomically)
+//! OUT/runs/ALGO-seedS/...           its training run directory
+//! OUT/summary.md                    aggregates with 95 % bootstrap CIs, P(X > Y)
+//! OUT/results.csv                   every run's curve and final figures (long format)
+//! OUT/curves.png, OUT/profiles.png  sample-efficiency curves, performance profiles
+//! ```
+//!
+//! Each run depends only on (algorithm, seed, config), so `--jobs`, `--shard`
+//! and `--resume` change when runs happen, never their numbers.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use anyhow::Context as _;
+use auditrl_agents::baselines::{Baseline, BASELINES};
+use auditrl_agents::checkpoint::{self, write_atomic};
+use auditrl_agents::evaluation::{run_baseline, run_trial, EvalMode, TrialSummary};
+use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_agents::trainer::{TrainConfig, Trainer};
+use auditrl_env::{load_map, EnvConfig, Trial};
+use clap::{Args, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::set_dotted;
+use crate::report::plots::{line_chart, Series};
+use crate::report::stats;
+
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct SweepArgs {
+    #[command(subcommand)]
+    pub action: Option<SweepAction>,
+    #[command(flatten)]
+    pub run: SweepRunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SweepAction {
+    /// Join the results of sweep slices (`--shard`) and summarise them.
+    Merge {
+        /// Sweep directories to join.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Where the joined sweep goes.
+        #[arg(long, default_value = "runs/sweep-merged")]
+        out: PathBuf,
+        /// Bootstrap resamples.
+        #[arg(long, default_value_t = 50_000)]
+        reps: usize,
+    },
+}
+
+#[derive(Debug, Args, Clone)]
+pub struct SweepRunArgs {
+    /// Algorithms and baselines, comma-separated (ppo, ppo-kl, a2c, vpg,
+    /// random, coverage, wall-follow).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "ppo,ppo-kl,a2c,vpg,coverage"
+    )]
+    pub algos: Vec<String>,
+    /// Seeds per algorithm (0 .. N-1).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// Maps: each is a task of the statistics.
+    #[arg(long, default_value = "paper-1,paper-2,paper-3,paper-4")]
+    pub maps: String,
+    /// Env steps of training per run.
+    #[arg(long, default_value_t = 200_000)]
+    pub steps: u64,
+    /// Evaluation episodes per map (sampled policy).
+    #[arg(long, default_value_t = 10)]
+    pub episodes: usize,
+    /// Runs at a time.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Run only slice I of N (`I/N`, 0-based), for a cluster job array.
+    #[arg(long)]
+    pub shard: Option<String>,
+    #[arg(long, default_value = "runs/sweep")]
+    pub out: PathBuf,
+    /// Continue a sweep: finished runs are kept and skipped.
+    #[arg(long)]
+    pub resume: bool,
+    /// Bootstrap resamples for the confidence intervals.
+    #[arg(long, default_value_t = 50_000)]
+    pub reps: usize,
+    /// Any training config field for every learning run.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
+/// A finished run.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunResult {
+    pub algo: String,
+    pub seed: u64,
+    pub env_steps: u64,
+    /// The reward cap of the env (to normalise returns).
+    pub max_reward: f64,
+    /// (env steps, mean training episode reward) per update.
+    pub curve: Vec<(f64, f64)>,
+    /// Per map: the evaluation summary.
+    pub per_map: BTreeMap<String, TrialSummaryRecord>,
+}
+
+/// The figures of `TrialSummary` kept in a result. A figure without a
+/// denominator (precision with no sample) is NaN, written as JSON null.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrialSummaryRecord {
+    pub trials: usize,
+    #[serde(with = "nan_as_null")]
+    pub reward: f64,
+    #[serde(with = "nan_as_null")]
+    pub accuracy: f64,
+    #[serde(with = "nan_as_null")]
+    pub recall: f64,
+    #[serde(with = "nan_as_null")]
+    pub precision: f64,
+    #[serde(with = "nan_as_null")]
+    pub type_i: f64,
+    #[serde(with = "nan_as_null")]
+    pub type_ii: f64,
+}
+
+/// f64 with NaN as JSON null (JSON has no NaN).
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+impl From<TrialSummary> for TrialSummaryRecord {
+    fn from(t: TrialSummary) -> Self {
+        Self {
+            trials: t.trials,
+            reward: t.reward,
+            accuracy: t.accuracy,
+            recall: t.recall,
+            precision: t.precision,
+            type_i: t.type_i,
+            type_ii: t.type_ii,
+        }
+    }
+}
+
+pub fn run(a: SweepArgs) -> anyhow::Result<()> {
+    match a.action {
+        Some(SweepAction::Merge { dirs, out, reps }) => merge(&dirs, &out, reps),
+        None => sweep(&a.run),
+    }
+}
+
+fn run_dir(out: &Path, algo: &str, seed: u64) -> PathBuf {
+    out.join("runs").join(format!("{algo}-seed{seed}"))
+}
+
+/// The runs of a sweep in their fixed order, and this shard's share.
+fn plan(a: &SweepRunArgs) -> anyhow::Result<Vec<(String, u64)>> {
+    let mut all = Vec::new();
+    for algo in &a.algos {
+        let known = auditrl_agents::algorithm::ALGORITHMS.contains(&algo.as_str())
+            || BASELINES.contains(&algo.as_str());
+        if !known {
+            anyhow::bail!(
+                "--algos: unknown {algo:?}; algorithms {}, baselines {}",
+                auditrl_agents::algorithm::ALGORITHMS.join(", "),
+                BASELINES.join(", ")
+            );
+        }
+        for seed in 0..a.seeds {
+            all.push((algo.clone(), seed));
+        }
+    }
+    let Some(shard) = &a.shard else {
+        return Ok(all);
+    };
+    let (i, n) = shard
+        .split_once('/')
+        .and_then(|(i, n)| Some((i.parse::<usize>().ok()?, n.parse::<usize>().ok()?)))
+        .filter(|&(i, n)| n > 0 && i < n)
+        .ok_or_else(|| anyhow::anyhow!("--shard {shard:?}: expected I/N with 0 <= I < N"))?;
+    Ok(all
+        .into_iter()
+        .enumerate()
+        .filter(|(k, _)| k % n == i)
+        .map(|(_, r)| r)
+        .collect())
+}
+
+fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
+    let runs = plan(a)?;
+    if a.out.join("runs").exists() && !a.resume {
+        anyhow::bail!(
+            "{} holds a sweep already: add --resume to continue it, or pick another --out",
+            a.out.display()
+        );
+    }
+    std::fs::create_dir_all(a.out.join("runs"))
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let args_json = serde_json::json!({
+        "algos": a.algos, "seeds": a.seeds, "maps": a.maps, "steps": a.steps,
+        "episodes": a.episodes, "shard": a.shard, "set": a.set, "threads": crate::cli::threads(),
+    });
+    write_atomic(
+        &a.out.join("sweep.json"),
+        serde_json::to_string_pretty(&args_json)?.as_bytes(),
+    )?;
+    tracing::info!(runs = runs.len(), jobs = a.jobs, out = %a.out.display(), args = %args_json, "sweep");
+    let todo: Vec<(String, u64)> = runs
+        .into_iter()
+        .filter(|(algo, seed)| !run_dir(&a.out, algo, *seed).join("result.json").is_file())
+        .collect();
+    let bar = ProgressBar::new(todo.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
+            .expect("template"),
+    );
+    let next = AtomicUsize::new(0);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    std::thread::scope(|s| {
+        for _ in 0..a.jobs.max(1) {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::SeqCst);
+                if k >= todo.len() || failure.lock().expect("lock").is_some() {
+                    return;
+                }
+                let (algo, seed) = &todo[k];
+                match one_run(a, algo, *seed) {
+                    Ok(()) => {
+                        bar.inc(1);
+                        bar.set_message(format!("{algo} seed {seed} done"));
+                    }
+                    Err(e) => {
+                        *failure.lock().expect("lock") =
+                            Some(e.context(format!("run {algo} seed {seed}")));
+                        return;
+                    }
+                }
+            });
+        }
+    });
+    bar.finish();
+    if let Some(e) = failure.into_inner().expect("lock") {
+        return Err(e);
+    }
+    summarise(&a.out, &[a.out.clone()], a.reps)
+}
+
+/// Trains (unless a baseline) and evaluates one run; writes its result.json.
+fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
+    let dir = run_dir(&a.out, algo, seed);
+    std::fs::create_dir_all(&dir)?;
+    let maps: Vec<String> = {
+        let mut v = Vec::new();
+        for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            v.extend(auditrl_env::expand_spec(spec)?);
+        }
+        v
+    };
+    let mut curve = Vec::new();
+    let mut per_map = BTreeMap::new();
+    let (env_steps, max_reward);
+    if let Ok(baseline) = Baseline::by_name(algo) {
+        let env = EnvConfig::default();
+        max_reward = env.episode.max_reward as f64;
+        env_steps = 0;
+        for spec in &maps {
+            let map = Arc::new(load_map(spec)?);
+            let trials = (0..a.episodes.max(1))
+                .map(|ep| run_baseline(baseline, map.clone(), env, eval_seed(seed, ep)))
+                .collect::<Result<Vec<Trial>, _>>()?;
+            per_map.insert(
+                spec.clone(),
+                TrialSummary::of(&trials.iter().collect::<Vec<_>>()).into(),
+            );
+        }
+    } else {
+        let base = TrainConfig::with_algorithm(algo)?;
+        let mut table = toml::Table::try_from(&base)?;
+        for s in &a.set {
+            set_dotted(&mut table, s)?;
+        }
+        let mut config: TrainConfig = table
+            .try_into()
+            .map_err(|e: toml::de::Error| anyhow::anyhow!("--set: {e}"))?;
+        config.seed = seed;
+        config.total_steps = a.steps;
+        config.maps = maps.clone();
+        config.checkpoint_every = 0;
+        config.validate()?;
+        max_reward = config.env.episode.max_reward as f64;
+        let mut trainer = Trainer::new(config)?;
+        while !trainer.is_done() {
+            let r = trainer.run_update()?;
+            // Updates in which no episode ended have no reward to show.
+            if r.reward_mean.is_finite() {
+                curve.push((r.env_steps as f64, r.reward_mean));
+            }
+        }
+        env_steps = trainer.state.env_steps;
+        checkpoint::save(&trainer, &dir)?;
+        let policy = Policy::load(&dir)?;
+        let mode = EvalMode {
+            act: ActMode::Sample,
+            loop_guard: true,
+        };
+        for spec in &maps {
+            let map = Arc::new(load_map(spec)?);
+            let trials = (0..a.episodes.max(1))
+                .map(|ep| {
+                    run_trial(
+                        &policy,
+                        map.clone(),
+                        *policy.env_config(),
+                        mode,
+                        eval_seed(seed, ep),
+                    )
+                    .map(|t| t.0)
+                })
+                .collect::<Result<Vec<Trial>, _>>()?;
+            per_map.insert(
+                spec.clone(),
+                TrialSummary::of(&trials.iter().collect::<Vec<_>>()).into(),
+            );
+        }
+    }
+    let result = RunResult {
+        algo: algo.into(),
+        seed,
+        env_steps,
+        max_reward,
+        curve,
+        per_map,
+    };
+    write_atomic(
+        &dir.join("result.json"),
+        serde_json::to_string(&result)?.as_bytes(),
+    )?;
+    Ok(())
+}
+
+/// Evaluation seeds apart from training seeds.
+fn eval_seed(seed: u64, episode: usize) -> u64 {
+    1_000_000 + seed * 1000 + episode as u64
+}
+
+fn merge(dirs: &[PathBuf], out: &Path, reps: usize) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out)?;
+    summarise(out, dirs, reps)
+}
+
+/// Reads every result.json under `dirs`, then writes summary.md,
+/// results.csv and the plots into `out`.
+fn summarise(out: &Path, dirs: &[PathBuf], reps: usize) -> anyhow::Result<()> {
+    let mut results: BTreeMap<(String, u64), RunResult> = BTreeMap::new();
+    for d in dirs {
+        let runs = d.join("runs");
+        let entries =
+            std::fs::read_dir(&runs).with_context(|| format!("cannot read {}", runs.display()))?;
+        for e in entries {
+            let p = e?.path().join("result.json");
+            if !p.is_file() {
+                continue;
+            }
+            let text = std::fs::read_to_string(&p)?;
+            let r: RunResult = serde_json::from_str(&text)
+                .with_context(|| format!("{}: malformed result", p.display()))?;
+            results.insert((r.algo.clone(), r.seed), r);
+        }
+    }
+    if results.is_empty() {
+        anyhow::bail!(
+            "no finished runs under {}",
+            dirs.iter()
+                .map(|d| d.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    // results.csv, long format.
+    let mut csv = String::from("algo,seed,map,metric,env_steps,value\n");
+    for r in results.values() {
+        for (x, y) in &r.curve {
+            csv.push_str(&format!(
+                "{},{},train,train_reward,{},{}\n",
+                r.algo, r.seed, x, y
+            ));
+        }
+        for (map, s) in &r.per_map {
+            for (metric, v) in [
+                ("reward", s.reward),
+                ("accuracy", s.accuracy),
+                ("recall", s.recall),
+                ("precision", s.precision),
+                ("type_i", s.type_i),
+                ("type_ii", s.type_ii),
+            ] {
+                csv.push_str(&format!(
+                    "{},{},{},{},{},{}\n",
+                    r.algo, r.seed, map, metric, r.env_steps, v
+                ));
+            }
+        }
+    }
+    write_atomic(&out.join("results.csv"), csv.as_bytes())?;
+    // Score matrices: per algorithm, runs (seeds) x tasks (maps).
+    let mut algos: Vec<String> = results.keys().map(|k| k.0.clone()).collect();
+    algos.dedup();
+    let matrix = |algo: &str, f: &dyn Fn(&TrialSummaryRecord, f64) -> f64| -> Vec<Vec<f64>> {
+        results
+            .values()
+            .filter(|r| r.algo == algo)
+            .map(|r| r.per_map.values().map(|s| f(s, r.max_reward)).collect())
+            .collect()
+    };
+    let ret = |s: &TrialSummaryRecord, cap: f64| s.reward / cap;
+    let acc = |s: &TrialSummaryRecord, _: f64| s.accuracy;
+    let rec = |s: &TrialSummaryRecord, _: f64| s.recall;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut md = format!(
+        "# Sweep summary\n\n{} runs; scores per (seed, map) from sampled evaluation; 95 % stratified bootstrap CIs ({reps} resamples); return = mean episode reward / reward cap.\n",
+        results.len()
+    );
+    for (title, f) in [
+        (
+            "Normalised return",
+            &ret as &dyn Fn(&TrialSummaryRecord, f64) -> f64,
+        ),
+        ("Decision accuracy", &acc),
+        ("Dirt recall", &rec),
+    ] {
+        md.push_str(&format!("\n## {title}\n\n| algorithm | runs | IQM | mean | median | optimality gap |\n|---|---|---|---|---|---|\n"));
+        for algo in &algos {
+            let m = matrix(algo, f);
+            let cells: Vec<String> = ["iqm", "mean", "median", "optimality_gap"]
+                .iter()
+                .map(|name| {
+                    let e =
+                        stats::bootstrap(&m, |v| stats::aggregate(name, v, 1.0), reps, &mut rng);
+                    format!("{:.3} [{:.3}, {:.3}]", e.value, e.lo, e.hi)
+                })
+                .collect();
+            md.push_str(&format!(
+                "| {algo} | {} | {} |\n",
+                m.len(),
+                cells.join(" | ")
+            ));
+        }
+    }
+    md.push_str("\n## Probability of improvement, P(row > column), normalised return\n\n|  |");
+    for algo in &algos {
+        md.push_str(&format!(" {algo} |"));
+    }
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(algos.len()));
+    md.push('\n');
+    for x in &algos {
+        md.push_str(&format!("| {x} |"));
+        for y in &algos {
+            if x == y {
+                md.push_str(" - |");
+            } else {
+                let e = stats::probability_of_improvement_ci(
+                    &matrix(x, &ret),
+                    &matrix(y, &ret),
+                    reps.min(5_000),
+                    &mut rng,
+                );
+                md.push_str(&format!(" {:.2} [{:.2}, {:.2}] |", e.value, e.lo, e.hi));
+            }
+        }
+        md.push('\n');
+    }
+    write_atomic(&out.join("summary.md"), md.as_bytes())?;
+    // Performance profiles of the normalised return.
+    let taus: Vec<f64> = (0..=24).map(|i| -1.0 + i as f64 * 0.1).collect();
+    let profiles: Vec<Series> = algos
+        .iter()
+        .map(|algo| {
+            let prof =
+                stats::performance_profile(&matrix(algo, &ret), &taus, reps.min(2_000), &mut rng);
+            Series {
+                name: algo.clone(),
+                points: prof.iter().map(|(t, e)| (*t, e.value)).collect(),
+                band: Some(prof.iter().map(|(t, e)| (*t, e.lo, e.hi)).collect()),
+            }
+        })
+        .collect();
+    if let Err(e) = line_chart(
+        &out.join("profiles.png"),
+        "Performance profiles",
+        "normalised return tau",
+        "fraction of runs with score > tau",
+        &profiles,
+    ) {
+        tracing::warn!("profiles.png: {e:#}");
+    }
+    // Sample-efficiency curves: IQM over seeds of the normalised training
+    // reward at each update, with a bootstrap band.
+    let curves: Vec<Series> = algos
+        .iter()
+        .filter_map(|algo| {
+            let runs: Vec<&RunResult> = results
+                .values()
+                .filter(|r| &r.algo == algo && !r.curve.is_empty())
+                .collect();
+            let len = runs.iter().map(|r| r.curve.len()).min()?;
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            for k in (0..len).step_by((len / 60).max(1)) {
+                let col: Vec<Vec<f64>> = runs
+                    .iter()
+                    .map(|r| vec![r.curve[k].1 / r.max_reward])
+                    .collect();
+                let e = stats::bootstrap(&col, stats::iqm, reps.min(2_000), &mut rng);
+                points.push((runs[0].curve[k].0, e.value));
+                band.push((runs[0].curve[k].0, e.lo, e.hi));
+            }
+            Some(Series {
+                name: algo.clone(),
+                points,
+                band: Some(band),
+            })
+        })
+        .collect();
+    if !curves.is_empty() {
+        if let Err(e) = line_chart(
+            &out.join("curves.png"),
+            "Sample efficiency (IQM over seeds, 95 % CI)",
+            "env steps",
+            "normalised training return",
+            &curves,
+        ) {
+            tracing::warn!("curves.png: {e:#}");
+        }
+    }
+    print!("{md}");
+    println!("\nsweep reports in {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,126 @@
+//! End-to-end: `auditrl sweep` on a tiny map, its resume and its shards.
+
+mod common;
+use common::auditrl;
+use std::path::{Path, PathBuf};
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("auditrl-sweep-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn sweep_args<'a>(map: &'a str, out: &'a str) -> Vec<&'a str> {
+    vec![
+        "sweep",
+        "--algos",
+        "ppo,a2c,coverage",
+        "--seeds",
+        "2",
+        "--maps",
+        map,
+        "--steps",
+        "512",
+        "--episodes",
+        "2",
+        "--reps",
+        "200",
+        "--out",
+        out,
+        "--set",
+        "network.hidden=[16]",
+        "--set",
+        "num_envs=4",
+    ]
+}
+
+fn tiny_maps(dir: &Path) -> String {
+    let a = dir.join("a.map");
+    let b = dir.join("b.map");
+    std::fs::write(&a, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
+    std::fs::write(&b, "#####\n#S..#\n#3#.#\n#..7#\n#####\n").unwrap();
+    format!("{},{}", a.display(), b.display())
+}
+
+fn sorted_lines(p: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn sweep_summarises_resumes_and_shards_merge_to_the_same_results() {
+    let d = scratch("all");
+    let maps = tiny_maps(&d);
+    let full = d.join("full").display().to_string();
+    let (ok, out, err) = auditrl(&sweep_args(&maps, &full));
+    assert!(ok, "{err}");
+    for needle in [
+        "IQM",
+        "optimality gap",
+        "Probability of improvement",
+        "| ppo |",
+        "| coverage |",
+    ] {
+        assert!(out.contains(needle), "{needle} missing: {out}");
+    }
+    let full = PathBuf::from(full);
+    for f in ["summary.md", "results.csv", "profiles.png", "curves.png"] {
+        assert!(full.join(f).is_file(), "{f}");
+    }
+    // Without --resume an existing sweep is refused.
+    let (ok, _, err) = auditrl(&sweep_args(&maps, full.to_str().unwrap()));
+    assert!(!ok && err.contains("--resume"), "{err}");
+    // A lost run is redone by --resume; the finished ones are kept as they were.
+    let kept = full.join("runs/ppo-seed0/result.json");
+    let kept_before = std::fs::read(&kept).unwrap();
+    let lost = full.join("runs/a2c-seed1/result.json");
+    let lost_before = std::fs::read(&lost).unwrap();
+    std::fs::remove_file(&lost).unwrap();
+    let mut args = sweep_args(&maps, full.to_str().unwrap());
+    args.push("--resume");
+    let (ok, _, err) = auditrl(&args);
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read(&lost).unwrap(),
+        lost_before,
+        "a redone run gives the same result"
+    );
+    assert_eq!(std::fs::read(&kept).unwrap(), kept_before);
+    // Two shards, merged, equal the unsharded sweep.
+    let s0 = d.join("s0").display().to_string();
+    let s1 = d.join("s1").display().to_string();
+    for (s, shard) in [(&s0, "0/2"), (&s1, "1/2")] {
+        let mut args = sweep_args(&maps, s);
+        args.extend(["--shard", shard]);
+        let (ok, _, err) = auditrl(&args);
+        assert!(ok, "{err}");
+    }
+    let merged = d.join("merged").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "sweep", "merge", &s0, &s1, "--out", &merged, "--reps", "200",
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        sorted_lines(&PathBuf::from(&merged).join("results.csv")),
+        sorted_lines(&full.join("results.csv"))
+    );
+    assert_eq!(
+        std::fs::read_to_string(PathBuf::from(&merged).join("summary.md")).unwrap(),
+        std::fs::read_to_string(full.join("summary.md")).unwrap()
+    );
+    let (ok, _, err) = auditrl(&[
+        "sweep",
+        "--algos",
+        "dqn",
+        "--out",
+        d.join("x").to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("dqn"), "{err}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
