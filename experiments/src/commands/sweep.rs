@@ -263,7 +263,7 @@ fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
     if let Some(e) = failure.into_inner().expect("lock") {
         return Err(e);
     }
-    summarise(&a.out, &[a.out.clone()], a.reps)
+    summarise(&a.out, std::slice::from_ref(&a.out), a.reps)
 }
 
 /// Trains (unless a baseline) and evaluates one run; writes its result.json.
