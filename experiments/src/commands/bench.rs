@@ -160,7 +160,7 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         // from the other core. Includes candle's allocation of the output.
         let mut gflops = 0.0f64;
         for _ in 0..3 {
-            let (iters, took) = time_for(a.seconds / 15.0, || {
+            let (iters, took) = time_for(a.seconds / 10.0, || {
                 std::hint::black_box(x.matmul(&wt).map(|_| ()))
             })?;
             gflops = gflops.max(flops * iters as f64 / took / 1e9);
@@ -189,12 +189,19 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         advantages: &adv,
         returns: &adv,
     };
-    let (iters, took) = time_for(a.seconds, || {
-        learner
-            .gradient_step(&obs, mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
-            .map(|_| ())
-    })?;
-    let samples_per_s = (iters * mb) as f64 / took;
+    // Three runs: this machine is a VM whose neighbours come and go, so the
+    // median and the best of three are both shown.
+    let mut rates = Vec::new();
+    for _ in 0..3 {
+        let (iters, took) = time_for(a.seconds / 3.0, || {
+            learner
+                .gradient_step(&obs, mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
+                .map(|_| ())
+        })?;
+        rates.push((iters * mb) as f64 / took);
+    }
+    rates.sort_by(|x, y| x.total_cmp(y));
+    let (samples_per_s, best) = (rates[1], rates[2]);
     // Forward 2 * (in * out) per layer; backward 4 * (in * out), less the
     // input gradient of the first layer.
     let mut macs = 0usize;
@@ -207,7 +214,8 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
     let roofline = rate_512 * 1e9 / flop_per_sample;
     println!("\n| PPO update (forward + backward + Adam), minibatch {mb} | value |");
     println!("|---|---|");
-    println!("| samples/s | {samples_per_s:.0} |");
+    println!("| samples/s, median of 3 runs | {samples_per_s:.0} |");
+    println!("| samples/s, best of 3 runs | {best:.0} |");
     println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
     println!("| roofline at the {mb}x512x512 GEMM rate | {roofline:.0} samples/s |");
     println!(
