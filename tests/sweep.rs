@@ -79,6 +79,7 @@ fn sweep_summarises_resumes_and_shards_merge_to_the_same_results() {
     // A lost run is redone by --resume; the finished ones are kept as they were.
     let kept = full.join("runs/ppo-seed0/result.json");
     let kept_before = std::fs::read(&kept).unwrap();
+    let kept_mtime = std::fs::metadata(&kept).unwrap().modified().unwrap();
     let lost = full.join("runs/a2c-seed1/result.json");
     let lost_before = std::fs::read(&lost).unwrap();
     std::fs::remove_file(&lost).unwrap();
@@ -92,6 +93,11 @@ fn sweep_summarises_resumes_and_shards_merge_to_the_same_results() {
         "a redone run gives the same result"
     );
     assert_eq!(std::fs::read(&kept).unwrap(), kept_before);
+    // Not recomputed (a recomputation would write the same bytes anew).
+    assert_eq!(
+        std::fs::metadata(&kept).unwrap().modified().unwrap(),
+        kept_mtime
+    );
     // Two shards, merged, equal the unsharded sweep.
     let s0 = d.join("s0").display().to_string();
     let s1 = d.join("s1").display().to_string();
