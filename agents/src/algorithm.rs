@@ -113,6 +113,20 @@ impl AlgorithmConfig {
     }
 }
 
+/// Checks loss coefficients (`algorithm.ent_coef`, `algorithm.vf_coef`, ...):
+/// finite and not negative.
+pub fn validate_coefficients(coefficients: &[(&str, f32)]) -> Result<()> {
+    for &(field, v) in coefficients {
+        if !(v >= 0.0 && v.is_finite()) {
+            return Err(crate::AgentError::config(
+                field,
+                format!("must be a finite number >= 0, got {v}"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// A minibatch gathered from a rollout, reused across gradient steps.
 #[derive(Debug, Default)]
 pub struct Minibatch {

@@ -16,10 +16,10 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{explained_variance, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithm::{explained_variance, validate_coefficients, OnPolicyAlgorithm, UpdateStats};
 use crate::algorithms::ppo::normalise;
 use crate::buffer::RolloutBuffer;
-use crate::error::{AgentError, Result};
+use crate::error::Result;
 use crate::learner::Learner;
 use crate::loss::policy_gradient_loss;
 
@@ -46,14 +46,10 @@ impl Default for A2cConfig {
 
 impl A2cConfig {
     pub fn validate(&self) -> Result<()> {
-        for (f, v) in [
+        validate_coefficients(&[
             ("algorithm.ent_coef", self.ent_coef),
             ("algorithm.vf_coef", self.vf_coef),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(AgentError::config(f, "must be a finite number >= 0"));
-            }
-        }
+        ])?;
         Ok(())
     }
 }

@@ -16,7 +16,9 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{minibatch_epochs, Minibatch, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithm::{
+    minibatch_epochs, validate_coefficients, Minibatch, OnPolicyAlgorithm, UpdateStats,
+};
 use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
 use crate::error::{AgentError, Result};
@@ -89,14 +91,10 @@ impl PpoConfig {
                 "must be positive",
             ));
         }
-        for (f, v) in [
+        validate_coefficients(&[
             ("algorithm.ent_coef", self.ent_coef),
             ("algorithm.vf_coef", self.vf_coef),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(AgentError::config(f, "must be a finite number >= 0"));
-            }
-        }
+        ])?;
         Ok(())
     }
 }

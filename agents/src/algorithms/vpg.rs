@@ -17,10 +17,10 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{OnPolicyAlgorithm, UpdateStats};
+use crate::algorithm::{validate_coefficients, OnPolicyAlgorithm, UpdateStats};
 use crate::algorithms::a2c::full_batch_step;
 use crate::buffer::RolloutBuffer;
-use crate::error::{AgentError, Result};
+use crate::error::Result;
 use crate::learner::Learner;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -47,14 +47,10 @@ impl Default for VpgConfig {
 
 impl VpgConfig {
     pub fn validate(&self) -> Result<()> {
-        for (f, v) in [
+        validate_coefficients(&[
             ("algorithm.ent_coef", self.ent_coef),
             ("algorithm.vf_coef", self.vf_coef),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err(AgentError::config(f, "must be a finite number >= 0"));
-            }
-        }
+        ])?;
         Ok(())
     }
 }
