@@ -516,7 +516,9 @@ fn summarise(out: &Path, dirs: &[PathBuf], reps: usize) -> anyhow::Result<()> {
         tracing::warn!("profiles.png: {e:#}");
     }
     // Sample-efficiency curves: IQM over seeds of the normalised training
-    // reward at each update, with a bootstrap band.
+    // reward, on a common grid of env steps (runs report at different steps,
+    // and updates in which no episode ended report nothing): each run's
+    // value in a bin is the mean of its points there, else its last value.
     let curves: Vec<Series> = algos
         .iter()
         .filter_map(|algo| {
@@ -524,17 +526,46 @@ fn summarise(out: &Path, dirs: &[PathBuf], reps: usize) -> anyhow::Result<()> {
                 .values()
                 .filter(|r| &r.algo == algo && !r.curve.is_empty())
                 .collect();
-            let len = runs.iter().map(|r| r.curve.len()).min()?;
+            let end = runs
+                .iter()
+                .map(|r| r.curve.last().map_or(0.0, |p| p.0))
+                .fold(f64::INFINITY, f64::min);
+            if runs.is_empty() || !end.is_finite() || end <= 0.0 {
+                return None;
+            }
+            let bins = 60;
+            let binned: Vec<Vec<f64>> = runs
+                .iter()
+                .map(|r| {
+                    let mut last = r.curve[0].1 / r.max_reward;
+                    (1..=bins)
+                        .map(|j| {
+                            let (lo, hi) = (
+                                end * (j - 1) as f64 / bins as f64,
+                                end * j as f64 / bins as f64,
+                            );
+                            let inside: Vec<f64> = r
+                                .curve
+                                .iter()
+                                .filter(|p| p.0 > lo && p.0 <= hi)
+                                .map(|p| p.1 / r.max_reward)
+                                .collect();
+                            if !inside.is_empty() {
+                                last = inside.iter().sum::<f64>() / inside.len() as f64;
+                            }
+                            last
+                        })
+                        .collect()
+                })
+                .collect();
             let mut points = Vec::new();
             let mut band = Vec::new();
-            for k in (0..len).step_by((len / 60).max(1)) {
-                let col: Vec<Vec<f64>> = runs
-                    .iter()
-                    .map(|r| vec![r.curve[k].1 / r.max_reward])
-                    .collect();
+            for j in 0..bins {
+                let col: Vec<Vec<f64>> = binned.iter().map(|b| vec![b[j]]).collect();
                 let e = stats::bootstrap(&col, stats::iqm, reps.min(2_000), &mut rng);
-                points.push((runs[0].curve[k].0, e.value));
-                band.push((runs[0].curve[k].0, e.lo, e.hi));
+                let x = end * (j + 1) as f64 / bins as f64;
+                points.push((x, e.value));
+                band.push((x, e.lo, e.hi));
             }
             Some(Series {
                 name: algo.clone(),
