@@ -2,17 +2,14 @@
 //! GAE are written once (`trainer`, `buffer`); an algorithm supplies only its
 //! update, through [`OnPolicyAlgorithm`], and its config.
 //!
-//! To add an algorithm: write `algorithms/NAME.rs` with a config struct and an
-//! `impl OnPolicyAlgorithm`, then add one variant to [`AlgorithmConfig`] and
-//! one arm to [`AlgorithmConfig::build`].
+//! To add an algorithm: write `algorithms/NAME.rs` with a config struct
+//! (`Default`, `validate`) and a type with `new(config)` and an
+//! `impl OnPolicyAlgorithm`, declare it in `algorithms/mod.rs`, and add its
+//! line to `registry!` below.
 
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithms::a2c::{A2c, A2cConfig};
-use crate::algorithms::ppo::{Ppo, PpoConfig};
-use crate::algorithms::ppo_kl::{PpoKl, PpoKlConfig};
-use crate::algorithms::vpg::{Vpg, VpgConfig};
 use crate::buffer::RolloutBuffer;
 use crate::error::Result;
 use crate::learner::Learner;
@@ -47,69 +44,65 @@ pub trait OnPolicyAlgorithm: Send {
     }
 }
 
-/// The algorithm and its settings, as written in a run's config
-/// (`[algorithm] name = "ppo"` ...).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "name", rename_all = "kebab-case")]
-pub enum AlgorithmConfig {
-    Ppo(PpoConfig),
-    PpoKl(PpoKlConfig),
-    A2c(A2cConfig),
-    Vpg(VpgConfig),
+/// The registry: one line per algorithm, `Variant => "name", Config, Algorithm;`.
+/// It makes [`AlgorithmConfig`] (the algorithm and its settings, as written
+/// in a run's config: `[algorithm] name = "ppo"` ...), [`ALGORITHMS`] and
+/// the name lookup, validation and construction.
+macro_rules! registry {
+    ($($variant:ident => $name:literal, $config:ty, $algo:ty;)*) => {
+        /// The algorithm and its settings, as written in a run's config.
+        #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+        #[serde(tag = "name")]
+        pub enum AlgorithmConfig {
+            $(#[serde(rename = $name)] $variant($config),)*
+        }
+
+        /// The names `--algo` accepts.
+        pub const ALGORITHMS: &[&str] = &[$($name),*];
+
+        impl AlgorithmConfig {
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $(Self::$variant(_) => $name,)*
+                }
+            }
+
+            /// The default config of an algorithm by name.
+            pub fn by_name(name: &str) -> Result<Self> {
+                match name {
+                    $($name => Ok(Self::$variant(<$config>::default())),)*
+                    other => Err(crate::AgentError::config(
+                        "algorithm.name",
+                        format!("unknown algorithm {other:?}; known: {}", ALGORITHMS.join(", ")),
+                    )),
+                }
+            }
+
+            pub fn validate(&self) -> Result<()> {
+                match self {
+                    $(Self::$variant(c) => c.validate(),)*
+                }
+            }
+
+            pub fn build(&self) -> Box<dyn OnPolicyAlgorithm> {
+                match self {
+                    $(Self::$variant(c) => Box::new(<$algo>::new(c.clone())),)*
+                }
+            }
+        }
+    };
+}
+
+registry! {
+    Ppo => "ppo", crate::algorithms::ppo::PpoConfig, crate::algorithms::ppo::Ppo;
+    PpoKl => "ppo-kl", crate::algorithms::ppo_kl::PpoKlConfig, crate::algorithms::ppo_kl::PpoKl;
+    A2c => "a2c", crate::algorithms::a2c::A2cConfig, crate::algorithms::a2c::A2c;
+    Vpg => "vpg", crate::algorithms::vpg::VpgConfig, crate::algorithms::vpg::Vpg;
 }
 
 impl Default for AlgorithmConfig {
     fn default() -> Self {
-        Self::Ppo(PpoConfig::default())
-    }
-}
-
-/// The names `--algo` accepts.
-pub const ALGORITHMS: &[&str] = &["ppo", "ppo-kl", "a2c", "vpg"];
-
-impl AlgorithmConfig {
-    pub fn name(&self) -> &'static str {
-        match self {
-            Self::Ppo(_) => "ppo",
-            Self::PpoKl(_) => "ppo-kl",
-            Self::A2c(_) => "a2c",
-            Self::Vpg(_) => "vpg",
-        }
-    }
-
-    /// The default config of an algorithm by name.
-    pub fn by_name(name: &str) -> Result<Self> {
-        match name {
-            "ppo" => Ok(Self::Ppo(PpoConfig::default())),
-            "ppo-kl" => Ok(Self::PpoKl(PpoKlConfig::default())),
-            "a2c" => Ok(Self::A2c(A2cConfig::default())),
-            "vpg" => Ok(Self::Vpg(VpgConfig::default())),
-            other => Err(crate::AgentError::config(
-                "algorithm.name",
-                format!(
-                    "unknown algorithm {other:?}; known: {}",
-                    ALGORITHMS.join(", ")
-                ),
-            )),
-        }
-    }
-
-    pub fn validate(&self) -> Result<()> {
-        match self {
-            Self::Ppo(c) => c.validate(),
-            Self::PpoKl(c) => c.validate(),
-            Self::A2c(c) => c.validate(),
-            Self::Vpg(c) => c.validate(),
-        }
-    }
-
-    pub fn build(&self) -> Box<dyn OnPolicyAlgorithm> {
-        match self {
-            Self::Ppo(c) => Box::new(Ppo::new(c.clone())),
-            Self::PpoKl(c) => Box::new(PpoKl::new(c.clone())),
-            Self::A2c(c) => Box::new(A2c::new(c.clone())),
-            Self::Vpg(c) => Box::new(Vpg::new(c.clone())),
-        }
+        Self::Ppo(Default::default())
     }
 }
 
