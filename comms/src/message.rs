@@ -1,0 +1,199 @@
+//! Fleet messages (DESIGN.md, "Zenoh protocol"): versioned serde
+//! structures in postcard's compact encoding (varint integers, length-
+//! prefixed strings, f32/f64 little-endian; a sample is about 30 bytes).
+//!
+//! Every payload is an [`Envelope`]: the protocol version first, so a peer
+//! can refuse a version it does not know before reading further, then the
+//! fleet name, the sender and the body. [`decode`] checks the size limit,
+//! the version, the fleet and that a cell lies on the map; whatever fails is
+//! reported with its [`DropReason`], so that the receiver can count it and
+//! go on.
+
+use auditrl_env::Cell;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// The protocol version this build speaks.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Default size limit of one payload, bytes.
+pub const DEFAULT_MAX_PAYLOAD: usize = 4096;
+
+/// A robot's id within its fleet.
+pub type RobotId = u32;
+
+/// One sample taken by a robot.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    pub cell: Cell,
+    /// The audit score in [0, 1].
+    pub score: f32,
+    /// When it was taken, seconds on the sender's mission clock.
+    pub time: f64,
+    /// The sender's sequence number of this sample (0, 1, 2, ... with no
+    /// gaps), so that receivers can see a lost message.
+    pub seq: u64,
+}
+
+/// A robot's pose: its cell and metric pose in the map frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Pose {
+    pub cell: Cell,
+    pub x: f32,
+    pub y: f32,
+    pub yaw: f32,
+    pub time: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Body {
+    Sample(Sample),
+    Pose(Pose),
+}
+
+/// What goes on the wire.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Envelope {
+    pub version: u16,
+    pub fleet: String,
+    pub robot: RobotId,
+    pub body: Body,
+}
+
+/// Why a payload was dropped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Error)]
+pub enum DropReason {
+    #[error("payload over the size limit")]
+    Oversized,
+    #[error("payload does not decode")]
+    Malformed,
+    #[error("unknown protocol version")]
+    UnknownVersion,
+    #[error("message of another fleet")]
+    OtherFleet,
+    #[error("cell outside the map")]
+    CellOffMap,
+    #[error("score outside [0, 1] or not a number")]
+    BadScore,
+}
+
+/// What a receiver checks a payload against.
+#[derive(Debug, Clone)]
+pub struct Validator {
+    pub fleet: String,
+    pub rows: u16,
+    pub cols: u16,
+    pub max_payload: usize,
+}
+
+pub fn encode(envelope: &Envelope) -> Vec<u8> {
+    postcard::to_allocvec(envelope).expect("an envelope always serialises")
+}
+
+/// Decodes and checks a payload.
+pub fn decode(bytes: &[u8], v: &Validator) -> Result<Envelope, DropReason> {
+    if bytes.len() > v.max_payload {
+        return Err(DropReason::Oversized);
+    }
+    // The version leads the envelope: read it alone first, so that a newer
+    // layout is refused as a version, not as garbage.
+    let (version, _) =
+        postcard::take_from_bytes::<u16>(bytes).map_err(|_| DropReason::Malformed)?;
+    if version != PROTOCOL_VERSION {
+        return Err(DropReason::UnknownVersion);
+    }
+    let e: Envelope = postcard::from_bytes(bytes).map_err(|_| DropReason::Malformed)?;
+    if e.fleet != v.fleet {
+        return Err(DropReason::OtherFleet);
+    }
+    let cell = match &e.body {
+        Body::Sample(s) => {
+            if !(0.0..=1.0).contains(&s.score) {
+                return Err(DropReason::BadScore);
+            }
+            s.cell
+        }
+        Body::Pose(p) => p.cell,
+    };
+    if cell.row >= v.rows || cell.col >= v.cols {
+        return Err(DropReason::CellOffMap);
+    }
+    Ok(e)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn validator() -> Validator {
+        Validator {
+            fleet: "f1".into(),
+            rows: 7,
+            cols: 7,
+            max_payload: DEFAULT_MAX_PAYLOAD,
+        }
+    }
+
+    fn sample(cell: Cell, score: f32) -> Envelope {
+        Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: "f1".into(),
+            robot: 3,
+            body: Body::Sample(Sample {
+                cell,
+                score,
+                time: 12.5,
+                seq: 7,
+            }),
+        }
+    }
+
+    #[test]
+    fn round_trip_and_size() {
+        let e = sample(Cell::new(2, 5), 0.4);
+        let bytes = encode(&e);
+        assert!(bytes.len() <= 32, "{} bytes", bytes.len());
+        assert_eq!(decode(&bytes, &validator()), Ok(e));
+    }
+
+    #[test]
+    fn every_bad_payload_is_dropped_with_its_reason() {
+        let v = validator();
+        assert_eq!(decode(&[0xff; 5000], &v), Err(DropReason::Oversized));
+        assert_eq!(decode(&[], &v), Err(DropReason::Malformed));
+        let mut bytes = encode(&sample(Cell::new(1, 1), 0.5));
+        bytes.truncate(bytes.len() - 3);
+        assert_eq!(decode(&bytes, &v), Err(DropReason::Malformed));
+        let mut newer = sample(Cell::new(1, 1), 0.5);
+        newer.version = 2;
+        assert_eq!(decode(&encode(&newer), &v), Err(DropReason::UnknownVersion));
+        let mut other = sample(Cell::new(1, 1), 0.5);
+        other.fleet = "f2".into();
+        assert_eq!(decode(&encode(&other), &v), Err(DropReason::OtherFleet));
+        assert_eq!(
+            decode(&encode(&sample(Cell::new(7, 0), 0.5)), &v),
+            Err(DropReason::CellOffMap)
+        );
+        assert_eq!(
+            decode(&encode(&sample(Cell::new(1, 1), f32::NAN)), &v),
+            Err(DropReason::BadScore)
+        );
+        assert_eq!(
+            decode(&encode(&sample(Cell::new(1, 1), 1.5)), &v),
+            Err(DropReason::BadScore)
+        );
+        // Random garbage never panics.
+        let mut x = 12345u64;
+        for n in 0..2000 {
+            let bytes: Vec<u8> = (0..(n % 64))
+                .map(|_| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    x as u8
+                })
+                .collect();
+            let _ = decode(&bytes, &v);
+        }
+    }
+}

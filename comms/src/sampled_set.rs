@@ -1,0 +1,220 @@
+//! The fleet's sampled set: a grow-only set (G-Set CRDT) of every sample any
+//! robot took, keyed by (robot, sequence number). Merge is union, so replicas
+//! converge whatever the order, duplication or delay of messages.
+//!
+//! Derived from it: the *first* sample of each cell - the earliest by time,
+//! then by lowest robot id, then by sequence number, a rule every replica
+//! applies alike - and the number of duplicate samples (samples of a cell
+//! that had one already). Per-robot sequence numbers reveal lost messages:
+//! [`SampledSet::gaps`] lists the numbers below a robot's highest that have
+//! not arrived.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use auditrl_env::Cell;
+
+use crate::message::{RobotId, Sample};
+
+/// The first sample of a cell, with its robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FirstSample {
+    pub robot: RobotId,
+    pub sample: Sample,
+}
+
+/// What inserting a sample did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inserted {
+    /// The first sample of its cell (so far).
+    First,
+    /// Its cell had been sampled already: a duplicate.
+    Duplicate,
+    /// This (robot, seq) was known: nothing changed.
+    Known,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SampledSet {
+    samples: BTreeMap<(RobotId, u64), Sample>,
+    first: BTreeMap<Cell, FirstSample>,
+}
+
+fn earlier(a: &FirstSample, b: &FirstSample) -> bool {
+    (a.sample.time, a.robot, a.sample.seq) < (b.sample.time, b.robot, b.sample.seq)
+}
+
+impl SampledSet {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one sample of `robot`.
+    pub fn insert(&mut self, robot: RobotId, sample: Sample) -> Inserted {
+        if self.samples.contains_key(&(robot, sample.seq)) {
+            return Inserted::Known;
+        }
+        self.samples.insert((robot, sample.seq), sample);
+        let candidate = FirstSample { robot, sample };
+        match self.first.get_mut(&sample.cell) {
+            None => {
+                self.first.insert(sample.cell, candidate);
+                Inserted::First
+            }
+            Some(f) => {
+                if earlier(&candidate, f) {
+                    *f = candidate;
+                }
+                Inserted::Duplicate
+            }
+        }
+    }
+
+    /// Union with another replica.
+    pub fn merge(&mut self, other: &SampledSet) {
+        for (&(robot, _), &s) in &other.samples {
+            self.insert(robot, s);
+        }
+    }
+
+    /// Every sample, by (robot, seq): what a late joiner is sent.
+    pub fn samples(&self) -> impl Iterator<Item = (RobotId, &Sample)> {
+        self.samples.iter().map(|(&(r, _), s)| (r, s))
+    }
+
+    pub fn is_sampled(&self, cell: Cell) -> bool {
+        self.first.contains_key(&cell)
+    }
+
+    /// The first sample of a cell by the fleet's rule.
+    pub fn first(&self, cell: Cell) -> Option<&FirstSample> {
+        self.first.get(&cell)
+    }
+
+    /// Cells sampled, each with its first sample.
+    pub fn cells(&self) -> impl Iterator<Item = (&Cell, &FirstSample)> {
+        self.first.iter()
+    }
+
+    /// Number of distinct cells sampled.
+    pub fn len(&self) -> usize {
+        self.first.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.first.is_empty()
+    }
+
+    /// Samples of cells that had been sampled already.
+    pub fn duplicates(&self) -> usize {
+        self.samples.len() - self.first.len()
+    }
+
+    /// Per robot, the sequence numbers below its highest that are missing.
+    pub fn gaps(&self) -> BTreeMap<RobotId, Vec<u64>> {
+        let mut by_robot: BTreeMap<RobotId, BTreeSet<u64>> = BTreeMap::new();
+        for &(r, seq) in self.samples.keys() {
+            by_robot.entry(r).or_default().insert(seq);
+        }
+        by_robot
+            .into_iter()
+            .filter_map(|(r, seqs)| {
+                let max = *seqs.iter().next_back()?;
+                let missing: Vec<u64> = (0..max).filter(|s| !seqs.contains(s)).collect();
+                (!missing.is_empty()).then_some((r, missing))
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(row: u16, col: u16, time: f64, seq: u64) -> Sample {
+        Sample {
+            cell: Cell::new(row, col),
+            score: 0.5,
+            time,
+            seq,
+        }
+    }
+
+    #[test]
+    fn first_sample_rule_and_duplicates() {
+        let mut a = SampledSet::new();
+        assert_eq!(a.insert(2, s(1, 1, 5.0, 0)), Inserted::First);
+        assert_eq!(a.insert(1, s(1, 1, 5.0, 0)), Inserted::Duplicate);
+        assert_eq!(a.insert(1, s(1, 1, 5.0, 0)), Inserted::Known);
+        // Same time: the lower robot id is first.
+        assert_eq!(a.first(Cell::new(1, 1)).unwrap().robot, 1);
+        // Earlier time wins over a lower id.
+        assert_eq!(a.insert(3, s(1, 1, 4.0, 0)), Inserted::Duplicate);
+        assert_eq!(a.first(Cell::new(1, 1)).unwrap().robot, 3);
+        assert_eq!((a.len(), a.duplicates()), (1, 2));
+    }
+
+    #[test]
+    fn merge_converges_whatever_the_order_and_duplication() {
+        // 4 robots, 60 samples, some cells shared; deliver in different
+        // orders, with repeats, to different replicas.
+        let mut all = Vec::new();
+        let mut x = 99u64;
+        for robot in 0..4u32 {
+            for seq in 0..15u64 {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let cell = Cell::new(((x >> 33) % 5) as u16, ((x >> 40) % 5) as u16);
+                all.push((
+                    robot,
+                    Sample {
+                        cell,
+                        score: ((x >> 50) % 100) as f32 / 100.0,
+                        time: ((x >> 20) % 50) as f64,
+                        seq,
+                    },
+                ));
+            }
+        }
+        let mut reference = SampledSet::new();
+        for &(r, smp) in &all {
+            reference.insert(r, smp);
+        }
+        for k in 0..20 {
+            let mut order = all.clone();
+            // A deterministic shuffle and some repeats.
+            for i in 0..order.len() {
+                let j = (i * 7 + k * 13) % order.len();
+                order.swap(i, j);
+            }
+            order.extend(all.iter().step_by(k + 2).copied());
+            let (left, right) = order.split_at(order.len() / 2);
+            let mut a = SampledSet::new();
+            let mut b = SampledSet::new();
+            left.iter().for_each(|&(r, smp)| {
+                a.insert(r, smp);
+            });
+            right.iter().for_each(|&(r, smp)| {
+                b.insert(r, smp);
+            });
+            let mut ab = a.clone();
+            ab.merge(&b);
+            let mut ba = b.clone();
+            ba.merge(&a);
+            ba.merge(&a); // idempotent
+            assert_eq!(ab, reference);
+            assert_eq!(ba, reference);
+        }
+        assert!(reference.duplicates() > 0);
+    }
+
+    #[test]
+    fn gaps_reveal_lost_messages() {
+        let mut a = SampledSet::new();
+        for seq in [0, 1, 3, 6] {
+            a.insert(7, s(0, seq as u16, seq as f64, seq));
+        }
+        a.insert(8, s(4, 4, 1.0, 0));
+        assert_eq!(a.gaps(), BTreeMap::from([(7, vec![2, 4, 5])]));
+    }
+}
