@@ -4,6 +4,44 @@
 use crate::distribution::{entropy, log_softmax};
 use crate::learner::LossReport;
 
+/// Writes the gradient, with respect to one row of logits, of
+/// `g * log pi(a|s) - ent_scale * H[pi]` into `d_logits`:
+/// `g (1[j = a] - p_j) + ent_scale p_j (log p_j + H)`. Every policy-gradient
+/// loss here is of that form per sample (`g` = d loss / d log pi(a|s),
+/// `ent_scale` = ent_coef / B), PPO-KL adds its KL term on top.
+#[inline]
+pub fn policy_entropy_grad(
+    d_logits: &mut [f32],
+    logp: &[f32],
+    action: usize,
+    g: f32,
+    ent_scale: f32,
+    entropy: f32,
+) {
+    for (j, (d, &lp)) in d_logits.iter_mut().zip(logp).enumerate() {
+        let p = lp.exp();
+        let onehot = if j == action { 1.0 } else { 0.0 };
+        *d = g * (onehot - p) + ent_scale * p * (lp + entropy);
+    }
+}
+
+/// For tests: checks a loss's closed-form gradient `d` at `out` against
+/// central finite differences of `loss_at` (step 1e-3), within `tol`.
+#[cfg(test)]
+pub(crate) fn check_gradient(out: &[f32], d: &[f32], tol: f64, loss_at: impl Fn(&[f32]) -> f64) {
+    for i in 0..out.len() {
+        let (mut p, mut m) = (out.to_vec(), out.to_vec());
+        p[i] += 1e-3;
+        m[i] -= 1e-3;
+        let fd = (loss_at(&p) - loss_at(&m)) / 2e-3;
+        assert!(
+            (fd - d[i] as f64).abs() < tol,
+            "output {i}: finite difference {fd} vs closed form {}",
+            d[i]
+        );
+    }
+}
+
 /// The vanilla policy-gradient loss with a value baseline (A2C, VPG):
 ///
 /// ```text
@@ -35,12 +73,7 @@ pub fn policy_gradient_loss(
         pg += -(adv * logp[a]) as f64;
         let h = entropy(&logp);
         ent += h as f64;
-        let d_logp_a = -adv * inv_b;
-        for j in 0..na {
-            let p = logp[j].exp();
-            let onehot = if j == a { 1.0 } else { 0.0 };
-            d[1 + j] = d_logp_a * (onehot - p) + ent_coef * inv_b * p * (logp[j] + h);
-        }
+        policy_entropy_grad(&mut d[1..], &logp, a, -adv * inv_b, ent_coef * inv_b, h);
         let err = row[0] - returns[i];
         vl += 0.5 * (err * err) as f64;
         d[0] = vf_coef * inv_b * err;
@@ -70,16 +103,6 @@ mod tests {
             let mut s = vec![0.0; o.len()];
             policy_gradient_loss(o, &actions, &adv, &ret, 0.05, 0.5, &mut s)[0].1
         };
-        for i in 0..out.len() {
-            let (mut p, mut m) = (out.clone(), out.clone());
-            p[i] += 1e-3;
-            m[i] -= 1e-3;
-            let fd = (loss_at(&p) - loss_at(&m)) / 2e-3;
-            assert!(
-                (fd - d[i] as f64).abs() < 1e-3,
-                "output {i}: fd {fd} vs {}",
-                d[i]
-            );
-        }
+        check_gradient(&out, &d, 1e-3, loss_at);
     }
 }

@@ -23,6 +23,7 @@ use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
 use crate::error::{AgentError, Result};
 use crate::learner::{Learner, LossReport};
+use crate::loss::policy_entropy_grad;
 
 /// PPO's own settings. The shared ones (learning rate, gamma, GAE lambda,
 /// rollout length, gradient clip) are in the trainer's config.
@@ -143,11 +144,7 @@ pub fn ppo_loss(
         // Entropy bonus.
         let h = entropy(&logp);
         ent_sum += h as f64;
-        for j in 0..na {
-            let p = logp[j].exp();
-            let onehot = if j == a { 1.0 } else { 0.0 };
-            d[1 + j] = d_logp_a * (onehot - p) + cfg.ent_coef * inv_b * p * (logp[j] + h);
-        }
+        policy_entropy_grad(&mut d[1..], &logp, a, d_logp_a, cfg.ent_coef * inv_b, h);
         // Value.
         let ret = batch.returns[i];
         let unclipped = (v - ret) * (v - ret);
@@ -316,8 +313,7 @@ mod tests {
             clip_vloss: true,
             ..PpoConfig::default()
         };
-        let na = 3;
-        let width = na + 1;
+        // Three rows of (value, 3 logits).
         let out: Vec<f32> = vec![
             0.3, 0.2, -0.1, 0.4, -0.7, 0.05, 0.3, -0.2, 1.1, -0.3, 0.0, 0.2,
         ];
@@ -334,21 +330,7 @@ mod tests {
             let mut scratch = vec![0.0; o.len()];
             ppo_loss(&cfg, o, &batch, &mut scratch)[0].1
         };
-        let h = 1e-3f32;
-        for i in 0..out.len() {
-            let mut p = out.clone();
-            let mut m = out.clone();
-            p[i] += h;
-            m[i] -= h;
-            let fd = (loss_at(&p) - loss_at(&m)) / (2.0 * h as f64);
-            assert!(
-                (fd - d[i] as f64).abs() < 2e-3,
-                "output {i} (row {}, col {}): fd {fd} vs {}",
-                i / width,
-                i % width,
-                d[i]
-            );
-        }
+        crate::loss::check_gradient(&out, &d, 2e-3, loss_at);
     }
 
     #[test]

@@ -23,6 +23,7 @@ use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
 use crate::error::{AgentError, Result};
 use crate::learner::{Learner, LossReport};
+use crate::loss::policy_entropy_grad;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -119,13 +120,10 @@ pub fn ppo_kl_loss(
             kl_i += p_old * (old[j] - logp[j]);
         }
         kl += kl_i as f64;
+        policy_entropy_grad(&mut d[1..], &logp, a, d_logp_a, cfg.ent_coef * inv_b, h);
         for j in 0..na {
-            let p = logp[j].exp();
-            let onehot = if j == a { 1.0 } else { 0.0 };
             // d KL[old || new] / d logit_j = p_new_j - p_old_j.
-            d[1 + j] = d_logp_a * (onehot - p)
-                + cfg.ent_coef * inv_b * p * (logp[j] + h)
-                + beta * inv_b * (p - old[j].exp());
+            d[1 + j] += beta * inv_b * (logp[j].exp() - old[j].exp());
         }
         let err = row[0] - mb.returns[i];
         vl += 0.5 * (err * err) as f64;
@@ -249,16 +247,6 @@ mod tests {
             let mut s = vec![0.0; o.len()];
             ppo_kl_loss(&cfg, 0.7, o, &mb, &mut s)[0].1
         };
-        for i in 0..out.len() {
-            let (mut p, mut m) = (out.clone(), out.clone());
-            p[i] += 1e-3;
-            m[i] -= 1e-3;
-            let fd = (loss_at(&p) - loss_at(&m)) / 2e-3;
-            assert!(
-                (fd - d[i] as f64).abs() < 1e-3,
-                "output {i}: fd {fd} vs {}",
-                d[i]
-            );
-        }
+        crate::loss::check_gradient(&out, &d, 1e-3, loss_at);
     }
 }
