@@ -1,6 +1,8 @@
 //! A2C: synchronous advantage actor-critic (Mnih et al. 2016), as
 //! Stable-Baselines3 runs it: n-step returns (GAE with lambda = 1 over a
 //! rollout of `n_steps`), one gradient step per rollout on the whole batch.
+//! That step is `FullBatchPg`, which VPG shares: the two differ only in their
+//! configs and defaults.
 //!
 //! ```text
 //! A_t = sum_{k<n} gamma^k r_{t+k} + gamma^n V(s_{t+n}) - V(s_t)
@@ -54,13 +56,30 @@ impl A2cConfig {
     }
 }
 
-pub struct A2c {
-    cfg: A2cConfig,
+/// What a one-step-per-rollout policy-gradient algorithm needs of its
+/// config: its registry name and its loss settings. A2C and VPG differ only
+/// here and in their shared defaults (`TrainConfig::with_algorithm`).
+pub trait FullBatchSettings: Clone + Send + 'static {
+    const NAME: &'static str;
+    /// (ent_coef, vf_coef, normalise advantages).
+    fn settings(&self) -> (f32, f32, bool);
+}
+
+impl FullBatchSettings for A2cConfig {
+    const NAME: &'static str = "a2c";
+    fn settings(&self) -> (f32, f32, bool) {
+        (self.ent_coef, self.vf_coef, self.norm_adv)
+    }
+}
+
+/// One gradient step of the policy-gradient loss on the whole rollout.
+pub struct FullBatchPg<C> {
+    cfg: C,
     advantages: Vec<f32>,
 }
 
-impl A2c {
-    pub fn new(cfg: A2cConfig) -> Self {
+impl<C> FullBatchPg<C> {
+    pub fn new(cfg: C) -> Self {
         Self {
             cfg,
             advantages: Vec::new(),
@@ -68,41 +87,11 @@ impl A2c {
     }
 }
 
-/// One gradient step of the policy-gradient loss on a whole rollout (A2C
-/// and VPG share it).
-pub(crate) fn full_batch_step(
-    learner: &mut Learner,
-    rollout: &RolloutBuffer,
-    advantages: &mut Vec<f32>,
-    norm_adv: bool,
-    ent_coef: f32,
-    vf_coef: f32,
-    lr: f64,
-) -> Result<UpdateStats> {
-    let n = rollout.len();
-    advantages.clear();
-    advantages.extend_from_slice(&rollout.advantages[..n]);
-    if norm_adv {
-        normalise(advantages);
-    }
-    let (actions, returns) = (&rollout.actions[..n], &rollout.returns[..n]);
-    let obs = &rollout.obs[..n * rollout.obs_dim];
-    let adv = &advantages[..];
-    let (mut stats, norm) = learner.gradient_step(obs, n, lr, |out, d| {
-        policy_gradient_loss(out, actions, adv, returns, ent_coef, vf_coef, d)
-    })?;
-    stats.push(("grad_norm", norm));
-    stats.push((
-        "explained_variance",
-        explained_variance(&rollout.values[..n], returns),
-    ));
-    stats.push(("gradient_steps", 1.0));
-    Ok(stats)
-}
+pub type A2c = FullBatchPg<A2cConfig>;
 
-impl OnPolicyAlgorithm for A2c {
+impl<C: FullBatchSettings> OnPolicyAlgorithm for FullBatchPg<C> {
     fn name(&self) -> &'static str {
-        "a2c"
+        C::NAME
     }
 
     fn update(
@@ -112,14 +101,26 @@ impl OnPolicyAlgorithm for A2c {
         lr: f64,
         _rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats> {
-        full_batch_step(
-            learner,
-            rollout,
-            &mut self.advantages,
-            self.cfg.norm_adv,
-            self.cfg.ent_coef,
-            self.cfg.vf_coef,
-            lr,
-        )
+        let (ent_coef, vf_coef, norm_adv) = self.cfg.settings();
+        let n = rollout.len();
+        let advantages = &mut self.advantages;
+        advantages.clear();
+        advantages.extend_from_slice(&rollout.advantages[..n]);
+        if norm_adv {
+            normalise(advantages);
+        }
+        let (actions, returns) = (&rollout.actions[..n], &rollout.returns[..n]);
+        let obs = &rollout.obs[..n * rollout.obs_dim];
+        let adv = &advantages[..];
+        let (mut stats, norm) = learner.gradient_step(obs, n, lr, |out, d| {
+            policy_gradient_loss(out, actions, adv, returns, ent_coef, vf_coef, d)
+        })?;
+        stats.push(("grad_norm", norm));
+        stats.push((
+            "explained_variance",
+            explained_variance(&rollout.values[..n], returns),
+        ));
+        stats.push(("gradient_steps", 1.0));
+        Ok(stats)
     }
 }

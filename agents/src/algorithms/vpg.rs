@@ -14,14 +14,11 @@
 //! are normalised (Spinning Up does). The shared defaults (lr 1e-3,
 //! gae_lambda 1.0, constant lr) come from `TrainConfig::with_algorithm("vpg")`.
 
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{validate_coefficients, OnPolicyAlgorithm, UpdateStats};
-use crate::algorithms::a2c::full_batch_step;
-use crate::buffer::RolloutBuffer;
+use crate::algorithm::validate_coefficients;
+use crate::algorithms::a2c::{FullBatchPg, FullBatchSettings};
 use crate::error::Result;
-use crate::learner::Learner;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -55,40 +52,11 @@ impl VpgConfig {
     }
 }
 
-pub struct Vpg {
-    cfg: VpgConfig,
-    advantages: Vec<f32>,
-}
-
-impl Vpg {
-    pub fn new(cfg: VpgConfig) -> Self {
-        Self {
-            cfg,
-            advantages: Vec::new(),
-        }
+impl FullBatchSettings for VpgConfig {
+    const NAME: &'static str = "vpg";
+    fn settings(&self) -> (f32, f32, bool) {
+        (self.ent_coef, self.vf_coef, self.norm_adv)
     }
 }
 
-impl OnPolicyAlgorithm for Vpg {
-    fn name(&self) -> &'static str {
-        "vpg"
-    }
-
-    fn update(
-        &mut self,
-        learner: &mut Learner,
-        rollout: &RolloutBuffer,
-        lr: f64,
-        _rng: &mut ChaCha8Rng,
-    ) -> Result<UpdateStats> {
-        full_batch_step(
-            learner,
-            rollout,
-            &mut self.advantages,
-            self.cfg.norm_adv,
-            self.cfg.ent_coef,
-            self.cfg.vf_coef,
-            lr,
-        )
-    }
-}
+pub type Vpg = FullBatchPg<VpgConfig>;
