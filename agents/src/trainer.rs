@@ -226,6 +226,8 @@ pub struct Trainer {
     rewards: Vec<f32>,
     dones: Vec<bool>,
     final_rows: Vec<f32>,
+    /// The envs whose episode was truncated by the last step.
+    truncated: Vec<usize>,
 }
 
 /// Loads the maps of a config.
@@ -276,6 +278,7 @@ impl Trainer {
             rewards: vec![0.0; n],
             dones: vec![false; n],
             final_rows: Vec::new(),
+            truncated: Vec::with_capacity(n),
             started: Instant::now(),
             config,
             state,
@@ -353,15 +356,19 @@ impl Trainer {
             self.rewards.copy_from_slice(self.venv.rewards());
             // Truncated episodes bootstrap from the value of the observation
             // they ended on.
-            let truncated: Vec<usize> = (0..n).filter(|&e| self.venv.truncated()[e]).collect();
-            if !truncated.is_empty() {
+            self.truncated.clear();
+            self.truncated
+                .extend((0..n).filter(|&e| self.venv.truncated()[e]));
+            if !self.truncated.is_empty() {
                 self.final_rows.clear();
-                for &e in &truncated {
+                for &e in &self.truncated {
                     self.final_rows
                         .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
                 }
-                let v = self.learner.outputs(&self.final_rows, truncated.len())?;
-                for (k, &e) in truncated.iter().enumerate() {
+                let v = self
+                    .learner
+                    .outputs(&self.final_rows, self.truncated.len())?;
+                for (k, &e) in self.truncated.iter().enumerate() {
                     self.rewards[e] += gamma * v[k * width];
                 }
             }

@@ -179,6 +179,11 @@ pub fn summary_table(r: &EvalResult) -> String {
     s
 }
 
+/// A map spec as a file-name part (`gen:10x10:seed=3` -> `gen_10x10_seed_3`).
+fn file_stem(spec: &str) -> String {
+    spec.replace([':', '/', '='], "_")
+}
+
 fn pct(v: f64) -> String {
     if v.is_finite() {
         format!("{:.1} %", 100.0 * v)
@@ -210,7 +215,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     };
     let mut report = format!("# Evaluation ({}), {what}\n\n", r.label);
     for (name, trials) in &r.per_map {
-        let file = name.replace([':', '/', '='], "_");
+        let file = file_stem(name);
         for (i, t) in trials.iter().enumerate() {
             if i == 0 || a.all_tables {
                 println!("\n## {name}, trial {i} ({})\n", r.label);
@@ -241,15 +246,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         out.join("summary.json"),
         serde_json::to_string_pretty(&r.summary())?,
     )?;
-    // One trial.png for the run: the first map's first trial.
-    if let Some((name, trials)) = r.per_map.first() {
-        let map = load_map(name)?;
-        let _ = trial_map(
-            &out.join("trial.png"),
-            &format!("{name} ({})", r.label),
-            &map,
-            &[("robot", &trials[0])],
-        );
+    // One trial.png for the run: the first map's first trial, already drawn.
+    if let Some((name, _)) = r.per_map.first() {
+        let first = out.join(format!("trial-{}.png", file_stem(name)));
+        if first.is_file() {
+            std::fs::copy(&first, out.join("trial.png"))?;
+        }
     }
     println!("reports in {}", out.display());
     Ok(())
