@@ -1,17 +1,23 @@
 //! auditrl-comms: the fleet protocol (DESIGN.md, "The fleet").
 //!
-//! - [`message`]: versioned messages (sample, pose), their compact encoding
-//!   and the checks a receiver applies;
+//! - [`message`]: versioned messages (sample, pose, set chunk), their
+//!   compact encoding and the checks a receiver applies;
 //! - [`sampled_set`]: the fleet's grow-only sampled set;
-//! - [`link`]: the `FleetLink` trait; [`local_link`]: the in-process
-//!   transport. The Zenoh transport comes with issue 5.
+//! - [`keys`]: the Zenoh key expressions of a fleet;
+//! - [`link`]: the `FleetLink` trait, with two transports of the same
+//!   semantics: [`local_link`] (in-process, for training) and
+//!   [`zenoh_link`] (Zenoh sessions, for fleet experiments and robots).
 
+pub mod keys;
 pub mod link;
 pub mod local_link;
 pub mod message;
 pub mod sampled_set;
+pub mod zenoh_link;
 
-pub use link::{FleetLink, LinkError};
+pub use keys::FleetKeys;
+pub use link::{FleetLink, Heard, LinkError, Traffic};
 pub use local_link::{LocalHub, LocalLink};
-pub use message::{Body, DropReason, Envelope, Pose, RobotId, Sample};
+pub use message::{Body, DropReason, Envelope, Pose, RobotId, Sample, Validator};
 pub use sampled_set::{Inserted, SampledSet};
+pub use zenoh_link::{ClosedFleet, ZenohLink, ZenohMode, ZenohOptions};

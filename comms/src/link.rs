@@ -1,14 +1,28 @@
-//! The transport a fleet member talks through. `LocalLink` (in-process) and,
-//! with issue 5, `ZenohLink` implement it with the same semantics: what a
-//! member publishes reaches every other member of the fleet (not itself);
-//! every payload goes through `message::encode` / `decode`, so a bad one is
-//! dropped and counted by reason on the receiving side, never delivered.
+//! The transport a fleet member talks through. [`LocalLink`] (in-process)
+//! and [`ZenohLink`] implement it with the same semantics:
+//!
+//! - what a member publishes reaches every other member (not itself);
+//! - every member keeps the fleet's [`SampledSet`]: its own samples and
+//!   everything it heard, and it recovers what it missed (at join, after a
+//!   restart, or when a sequence gap shows a lost message) from the other
+//!   members' sets;
+//! - every payload goes through `message::decode`, so a bad one is dropped
+//!   and counted by reason (and logged once per reason at warn level),
+//!   never delivered.
+//!
+//! [`LocalLink`]: crate::LocalLink
+//! [`ZenohLink`]: crate::ZenohLink
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
+use auditrl_env::Cell;
 use thiserror::Error;
 
-use crate::message::{Body, DropReason, Pose, RobotId, Sample};
+use crate::message::{
+    decode, encode, Body, DropReason, Envelope, Pose, RobotId, Sample, Validator, PROTOCOL_VERSION,
+    SET_CHUNK,
+};
+use crate::sampled_set::{Inserted, SampledSet};
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum LinkError {
@@ -16,18 +30,200 @@ pub enum LinkError {
     DuplicateId(RobotId),
     #[error("the link is closed")]
     Closed,
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+}
+
+/// Something a member heard from the fleet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Heard {
+    /// A sample new to this member (live, or recovered from a `set`).
+    Sample {
+        robot: RobotId,
+        sample: Sample,
+    },
+    Pose {
+        robot: RobotId,
+        pose: Pose,
+    },
+}
+
+/// What a member sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Traffic {
+    /// Puts (samples and poses) and `set` replies sent.
+    pub messages: u64,
+    /// Their payload bytes (Zenoh's own framing not included).
+    pub payload_bytes: u64,
 }
 
 pub trait FleetLink: Send {
     /// This member's id.
     fn robot(&self) -> RobotId;
-    fn publish_sample(&mut self, sample: Sample) -> Result<(), LinkError>;
-    fn publish_pose(&mut self, pose: Pose) -> Result<(), LinkError>;
-    /// What other members sent since the last call, in arrival order,
-    /// already validated.
-    fn receive(&mut self) -> Vec<(RobotId, Body)>;
+    /// Records a sample this robot took in the fleet's set and publishes
+    /// it; returns it with the epoch and sequence number the link gave it.
+    fn publish_sample(&mut self, cell: Cell, score: f32, time: f64) -> Result<Sample, LinkError>;
+    /// Publishes this robot's pose (cell and metric x, y, yaw).
+    fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError>;
+    /// What the fleet sent since the last call, in arrival order, already
+    /// validated and merged into the set.
+    fn receive(&mut self) -> Vec<Heard>;
+    /// A copy of the fleet's sampled set as this member knows it.
+    fn sampled_set(&self) -> SampledSet;
     /// The fleet's members now (this one included), sorted.
     fn members(&self) -> Vec<RobotId>;
     /// Payloads this member dropped, by reason.
     fn drops(&self) -> BTreeMap<DropReason, u64>;
+    fn traffic(&self) -> Traffic;
+}
+
+/// The most bytes one (robot, sample) pair takes in postcard: robot 5,
+/// cell 6, score 4, time 8, epoch 10, seq 10.
+const MAX_SAMPLE_BYTES: usize = 43;
+
+/// The state every member keeps, whatever the transport.
+#[derive(Debug)]
+pub(crate) struct MemberState {
+    pub robot: RobotId,
+    pub epoch: u64,
+    next_seq: u64,
+    pub validator: Validator,
+    pub set: SampledSet,
+    pub heard: Vec<Heard>,
+    pub drops: BTreeMap<DropReason, u64>,
+    pub traffic: Traffic,
+    warned: BTreeSet<DropReason>,
+}
+
+impl MemberState {
+    pub fn new(robot: RobotId, epoch: u64, validator: Validator) -> Self {
+        Self {
+            robot,
+            epoch,
+            next_seq: 0,
+            validator,
+            set: SampledSet::new(),
+            heard: Vec::new(),
+            drops: BTreeMap::new(),
+            traffic: Traffic::default(),
+            warned: BTreeSet::new(),
+        }
+    }
+
+    pub fn envelope(&self, body: Body) -> Envelope {
+        Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: self.validator.fleet.clone(),
+            robot: self.robot,
+            body,
+        }
+    }
+
+    /// Encodes a message of ours and counts it as sent.
+    pub fn outgoing(&mut self, body: Body) -> Vec<u8> {
+        let bytes = encode(&self.envelope(body));
+        self.traffic.messages += 1;
+        self.traffic.payload_bytes += bytes.len() as u64;
+        bytes
+    }
+
+    /// A new sample of ours, in the set, ready to publish.
+    pub fn own_sample(&mut self, cell: Cell, score: f32, time: f64) -> Sample {
+        let sample = Sample {
+            cell,
+            score,
+            time,
+            epoch: self.epoch,
+            seq: self.next_seq,
+        };
+        self.next_seq += 1;
+        self.set.insert(self.robot, sample);
+        sample
+    }
+
+    pub fn own_pose(&self, cell: Cell, [x, y, yaw]: [f32; 3], time: f64) -> Pose {
+        Pose {
+            cell,
+            x,
+            y,
+            yaw,
+            time,
+            epoch: self.epoch,
+            samples: self.next_seq,
+        }
+    }
+
+    /// Our whole set as `SetChunk` payloads.
+    pub fn set_chunks(&mut self) -> Vec<Vec<u8>> {
+        let all: Vec<(RobotId, Sample)> = self.set.samples().map(|(r, s)| (r, *s)).collect();
+        // Fit each chunk under the receivers' payload limit (same config as
+        // ours): header = version, fleet, robot, tag, length.
+        let header = self.validator.fleet.len() + 16;
+        let per_chunk = (self.validator.max_payload.saturating_sub(header) / MAX_SAMPLE_BYTES)
+            .clamp(1, SET_CHUNK);
+        all.chunks(per_chunk)
+            .map(|c| self.outgoing(Body::SetChunk(c.to_vec())))
+            .collect()
+    }
+
+    pub fn drop_payload(&mut self, reason: DropReason, key: &str) {
+        *self.drops.entry(reason).or_default() += 1;
+        if self.warned.insert(reason) {
+            tracing::warn!(
+                robot = self.robot,
+                key,
+                "dropped a payload: {reason} (further drops of this kind are only counted)"
+            );
+        }
+    }
+
+    /// Takes in one payload heard on `key`, whose last segment named
+    /// `key_robot` (None where the key names no sender, as in injected
+    /// test traffic). Returns the robot to ask for its set when the payload
+    /// reveals lost samples.
+    pub fn accept(
+        &mut self,
+        key: &str,
+        key_robot: Option<RobotId>,
+        bytes: &[u8],
+    ) -> Option<RobotId> {
+        let e = match decode(bytes, &self.validator) {
+            Ok(e) => e,
+            Err(reason) => {
+                self.drop_payload(reason, key);
+                return None;
+            }
+        };
+        if key_robot.is_some_and(|k| k != e.robot) {
+            self.drop_payload(DropReason::KeyMismatch, key);
+            return None;
+        }
+        match e.body {
+            Body::Sample(sample) => {
+                self.merge(e.robot, sample);
+                self.set.has_gap((e.robot, sample.epoch)).then_some(e.robot)
+            }
+            Body::Pose(pose) => {
+                self.heard.push(Heard::Pose {
+                    robot: e.robot,
+                    pose,
+                });
+                (self.set.count((e.robot, pose.epoch)) < pose.samples).then_some(e.robot)
+            }
+            Body::SetChunk(samples) => {
+                for (robot, sample) in samples {
+                    self.merge(robot, sample);
+                }
+                None
+            }
+        }
+    }
+
+    fn merge(&mut self, robot: RobotId, sample: Sample) {
+        if self.set.insert(robot, sample) != Inserted::Known {
+            self.heard.push(Heard::Sample { robot, sample });
+        }
+    }
 }

@@ -1,19 +1,31 @@
 //! An in-process fleet transport, for fast multi-robot training: a hub holds
-//! one inbox per member; a publish encodes the message once and appends the
-//! bytes to every other member's inbox; `receive` decodes and validates, as
-//! a Zenoh subscriber would.
+//! one inbox of raw payloads per member; a publish encodes the message once
+//! and appends the bytes to every other member's inbox; `receive` decodes,
+//! validates and merges them, as a Zenoh subscriber would. A member that
+//! joins late is sent every present member's set as `SetChunk` payloads,
+//! as a Zenoh member would get them from the `set` queryables.
 
 use std::collections::BTreeMap;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, MutexGuard};
 
-use crate::link::{FleetLink, LinkError};
-use crate::message::{
-    decode, encode, Body, DropReason, Envelope, Pose, RobotId, Sample, Validator, PROTOCOL_VERSION,
-};
+use auditrl_env::Cell;
+
+use crate::link::{FleetLink, Heard, LinkError, MemberState, Traffic};
+use crate::message::{Body, DropReason, RobotId, Sample, Validator};
+use crate::sampled_set::SampledSet;
+
+#[derive(Debug)]
+struct Member {
+    inbox: Vec<Vec<u8>>,
+    state: Arc<Mutex<MemberState>>,
+}
 
 #[derive(Debug, Default)]
 struct Hub {
-    inboxes: BTreeMap<RobotId, Vec<Vec<u8>>>,
+    members: BTreeMap<RobotId, Member>,
+    /// Joins so far per robot id: a robot that leaves and joins again
+    /// starts a new epoch, deterministically.
+    joins: BTreeMap<RobotId, u64>,
 }
 
 /// The fleet's hub; cheap to clone.
@@ -21,6 +33,12 @@ struct Hub {
 pub struct LocalHub {
     hub: Arc<Mutex<Hub>>,
     validator: Validator,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic elsewhere poisons the lock; the data is still consistent
+    // (every update is a single insert), so go on with it.
+    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl LocalHub {
@@ -31,42 +49,54 @@ impl LocalHub {
         }
     }
 
-    /// Joins the fleet as `robot`.
+    /// Joins the fleet as `robot`; the new member starts with the set of
+    /// every present member.
     pub fn join(&self, robot: RobotId) -> Result<LocalLink, LinkError> {
-        let mut hub = self.hub.lock().expect("hub lock");
-        if hub.inboxes.contains_key(&robot) {
+        let mut hub = lock(&self.hub);
+        if hub.members.contains_key(&robot) {
             return Err(LinkError::DuplicateId(robot));
         }
-        hub.inboxes.insert(robot, Vec::new());
+        let joins = hub.joins.entry(robot).or_insert(0);
+        let epoch = *joins;
+        *joins += 1;
+        let mut inbox = Vec::new();
+        for m in hub.members.values() {
+            inbox.extend(lock(&m.state).set_chunks());
+        }
+        let state = Arc::new(Mutex::new(MemberState::new(
+            robot,
+            epoch,
+            self.validator.clone(),
+        )));
+        hub.members.insert(
+            robot,
+            Member {
+                inbox,
+                state: state.clone(),
+            },
+        );
         Ok(LocalLink {
             robot,
             hub: self.clone(),
-            drops: BTreeMap::new(),
+            state,
         })
     }
 
     /// Delivers raw bytes to every member, as a rogue or broken peer could.
     pub fn inject(&self, bytes: &[u8]) {
-        let mut hub = self.hub.lock().expect("hub lock");
-        for inbox in hub.inboxes.values_mut() {
-            inbox.push(bytes.to_vec());
+        for m in lock(&self.hub).members.values_mut() {
+            m.inbox.push(bytes.to_vec());
         }
     }
 
-    fn publish(&self, from: RobotId, body: Body) -> Result<(), LinkError> {
-        let bytes = encode(&Envelope {
-            version: PROTOCOL_VERSION,
-            fleet: self.validator.fleet.clone(),
-            robot: from,
-            body,
-        });
-        let mut hub = self.hub.lock().expect("hub lock");
-        if !hub.inboxes.contains_key(&from) {
+    fn publish(&self, from: RobotId, bytes: Vec<u8>) -> Result<(), LinkError> {
+        let mut hub = lock(&self.hub);
+        if !hub.members.contains_key(&from) {
             return Err(LinkError::Closed);
         }
-        for (&id, inbox) in hub.inboxes.iter_mut() {
+        for (&id, m) in hub.members.iter_mut() {
             if id != from {
-                inbox.push(bytes.clone());
+                m.inbox.push(bytes.clone());
             }
         }
         Ok(())
@@ -78,7 +108,7 @@ impl LocalHub {
 pub struct LocalLink {
     robot: RobotId,
     hub: LocalHub,
-    drops: BTreeMap<DropReason, u64>,
+    state: Arc<Mutex<MemberState>>,
 }
 
 impl FleetLink for LocalLink {
@@ -86,62 +116,67 @@ impl FleetLink for LocalLink {
         self.robot
     }
 
-    fn publish_sample(&mut self, sample: Sample) -> Result<(), LinkError> {
-        self.hub.publish(self.robot, Body::Sample(sample))
-    }
-
-    fn publish_pose(&mut self, pose: Pose) -> Result<(), LinkError> {
-        self.hub.publish(self.robot, Body::Pose(pose))
-    }
-
-    fn receive(&mut self) -> Vec<(RobotId, Body)> {
-        let raw = {
-            let mut hub = self.hub.hub.lock().expect("hub lock");
-            hub.inboxes
-                .get_mut(&self.robot)
-                .map(std::mem::take)
-                .unwrap_or_default()
+    fn publish_sample(&mut self, cell: Cell, score: f32, time: f64) -> Result<Sample, LinkError> {
+        let (sample, bytes) = {
+            let mut st = lock(&self.state);
+            let sample = st.own_sample(cell, score, time);
+            (sample, st.outgoing(Body::Sample(sample)))
         };
-        let mut out = Vec::with_capacity(raw.len());
+        self.hub.publish(self.robot, bytes)?;
+        Ok(sample)
+    }
+
+    fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError> {
+        let bytes = {
+            let mut st = lock(&self.state);
+            let pose = st.own_pose(cell, xyyaw, time);
+            st.outgoing(Body::Pose(pose))
+        };
+        self.hub.publish(self.robot, bytes)
+    }
+
+    fn receive(&mut self) -> Vec<Heard> {
+        let raw = lock(&self.hub.hub)
+            .members
+            .get_mut(&self.robot)
+            .map(|m| std::mem::take(&mut m.inbox))
+            .unwrap_or_default();
+        let mut st = lock(&self.state);
         for bytes in raw {
-            match decode(&bytes, &self.hub.validator) {
-                Ok(e) if e.robot != self.robot => out.push((e.robot, e.body)),
-                Ok(_) => {} // a peer claiming our id: ignore
-                Err(reason) => *self.drops.entry(reason).or_default() += 1,
-            }
+            // In-process delivery loses nothing, so a gap cannot happen
+            // here and there is nothing to repair.
+            let _ = st.accept("local", None, &bytes);
         }
-        out
+        std::mem::take(&mut st.heard)
+    }
+
+    fn sampled_set(&self) -> SampledSet {
+        lock(&self.state).set.clone()
     }
 
     fn members(&self) -> Vec<RobotId> {
-        self.hub
-            .hub
-            .lock()
-            .expect("hub lock")
-            .inboxes
-            .keys()
-            .copied()
-            .collect()
+        lock(&self.hub.hub).members.keys().copied().collect()
     }
 
     fn drops(&self) -> BTreeMap<DropReason, u64> {
-        self.drops.clone()
+        lock(&self.state).drops.clone()
+    }
+
+    fn traffic(&self) -> Traffic {
+        lock(&self.state).traffic
     }
 }
 
 impl Drop for LocalLink {
     fn drop(&mut self) {
-        if let Ok(mut hub) = self.hub.hub.lock() {
-            hub.inboxes.remove(&self.robot);
-        }
+        lock(&self.hub.hub).members.remove(&self.robot);
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sampled_set::SampledSet;
-    use auditrl_env::Cell;
+    use crate::message::{encode, Envelope, PROTOCOL_VERSION};
 
     fn hub() -> LocalHub {
         LocalHub::new(Validator {
@@ -157,35 +192,40 @@ mod tests {
         let h = hub();
         let mut links: Vec<LocalLink> = (0..4).map(|r| h.join(r).unwrap()).collect();
         assert_eq!(links[0].members(), vec![0, 1, 2, 3]);
-        let mut sets = vec![SampledSet::new(); 4];
         for seq in 0..250u64 {
             for (r, link) in links.iter_mut().enumerate() {
-                let s = Sample {
-                    cell: Cell::new((seq % 10) as u16, ((seq / 10 + r as u64) % 10) as u16),
-                    score: 0.5,
-                    time: seq as f64,
-                    seq,
-                };
-                sets[r].insert(r as u32, s);
-                link.publish_sample(s).unwrap();
+                let cell = Cell::new((seq % 10) as u16, ((seq / 10 + r as u64) % 10) as u16);
+                let s = link.publish_sample(cell, 0.5, seq as f64).unwrap();
+                assert_eq!((s.epoch, s.seq), (0, seq));
             }
         }
         for (r, link) in links.iter_mut().enumerate() {
-            for (from, body) in link.receive() {
-                assert_ne!(from, r as u32, "a member does not hear itself");
-                if let Body::Sample(s) = body {
-                    sets[r].insert(from, s);
-                }
+            let heard = link.receive();
+            assert_eq!(heard.len(), 750);
+            for h in heard {
+                let Heard::Sample { robot, .. } = h else {
+                    panic!("only samples were sent")
+                };
+                assert_ne!(robot, r as u32, "a member does not hear itself");
             }
         }
-        for s in &sets[1..] {
-            assert_eq!(s, &sets[0]);
+        let reference = links[0].sampled_set();
+        assert_eq!(reference.sample_count(), 1000);
+        for l in &links[1..] {
+            assert_eq!(l.sampled_set(), reference);
         }
-        assert_eq!(sets[0].samples().count(), 1000);
-        // Leaving is seen by the others.
+        // Leaving is seen by the others; a member's id is its own.
         links.pop();
         assert_eq!(links[0].members(), vec![0, 1, 2]);
         assert_eq!(h.join(1).err(), Some(LinkError::DuplicateId(1)));
+        // Rejoining under the same id recovers the whole set, in a new epoch.
+        let mut back = h.join(3).unwrap();
+        assert_eq!(back.receive().len(), 1000);
+        assert_eq!(back.sampled_set(), reference);
+        let s = back.publish_sample(Cell::new(0, 0), 0.1, 999.0).unwrap();
+        assert_eq!((s.epoch, s.seq), (1, 0));
+        assert_eq!(links[0].receive().len(), 1);
+        assert_eq!(links[0].sampled_set().sample_count(), 1001);
     }
 
     #[test]
@@ -194,25 +234,21 @@ mod tests {
         let mut a = h.join(1).unwrap();
         h.inject(b"\x01\x00garbage");
         h.inject(&[0u8; 300]);
-        let other = LocalHub::new(Validator {
-            fleet: "g".into(),
-            rows: 10,
-            cols: 10,
-            max_payload: 256,
-        });
         let bytes = encode(&Envelope {
             version: PROTOCOL_VERSION,
-            fleet: other.validator.fleet.clone(),
+            fleet: "g".into(),
             robot: 9,
             body: Body::Sample(Sample {
                 cell: Cell::new(0, 0),
                 score: 0.1,
                 time: 0.0,
+                epoch: 0,
                 seq: 0,
             }),
         });
         h.inject(&bytes);
         assert!(a.receive().is_empty());
+        assert!(a.sampled_set().is_empty());
         let d = a.drops();
         assert_eq!(d.get(&DropReason::Oversized), Some(&1));
         assert_eq!(d.get(&DropReason::OtherFleet), Some(&1));

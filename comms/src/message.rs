@@ -30,8 +30,11 @@ pub struct Sample {
     pub score: f32,
     /// When it was taken, seconds on the sender's mission clock.
     pub time: f64,
-    /// The sender's sequence number of this sample (0, 1, 2, ... with no
-    /// gaps), so that receivers can see a lost message.
+    /// The sender's incarnation: a robot restarted under the same id starts
+    /// a new epoch, so its new samples never collide with the old ones.
+    pub epoch: u64,
+    /// The sender's sequence number of this sample within its epoch (0, 1,
+    /// 2, ... with no gaps), so that receivers can see a lost message.
     pub seq: u64,
 }
 
@@ -43,13 +46,24 @@ pub struct Pose {
     pub y: f32,
     pub yaw: f32,
     pub time: f64,
+    /// The sender's epoch and how many samples it has published in it: a
+    /// receiver that holds fewer has lost the last ones and asks for them.
+    pub epoch: u64,
+    pub samples: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Body {
     Sample(Sample),
     Pose(Pose),
+    /// Part of a member's sampled set, in answer to a `set` query: (robot,
+    /// sample) pairs, at most [`SET_CHUNK`] of them.
+    SetChunk(Vec<(RobotId, Sample)>),
 }
+
+/// Most samples per `SetChunk` reply (fewer where the payload limit is
+/// lower), so that a chunk stays below the default limit.
+pub const SET_CHUNK: usize = 64;
 
 /// What goes on the wire.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,6 +89,10 @@ pub enum DropReason {
     CellOffMap,
     #[error("score outside [0, 1] or not a number")]
     BadScore,
+    #[error("sender in the payload differs from the key expression")]
+    KeyMismatch,
+    #[error("key expression not of the fleet protocol")]
+    BadKey,
 }
 
 /// What a receiver checks a payload against.
@@ -106,19 +124,31 @@ pub fn decode(bytes: &[u8], v: &Validator) -> Result<Envelope, DropReason> {
     if e.fleet != v.fleet {
         return Err(DropReason::OtherFleet);
     }
-    let cell = match &e.body {
-        Body::Sample(s) => {
-            if !(0.0..=1.0).contains(&s.score) {
-                return Err(DropReason::BadScore);
-            }
-            s.cell
+    let check_sample = |s: &Sample| {
+        if !(0.0..=1.0).contains(&s.score) {
+            return Err(DropReason::BadScore);
         }
-        Body::Pose(p) => p.cell,
+        v.check_cell(s.cell)
     };
-    if cell.row >= v.rows || cell.col >= v.cols {
-        return Err(DropReason::CellOffMap);
+    match &e.body {
+        Body::Sample(s) => check_sample(s)?,
+        Body::Pose(p) => v.check_cell(p.cell)?,
+        Body::SetChunk(samples) => {
+            for (_, s) in samples {
+                check_sample(s)?;
+            }
+        }
     }
     Ok(e)
+}
+
+impl Validator {
+    fn check_cell(&self, cell: Cell) -> Result<(), DropReason> {
+        if cell.row >= self.rows || cell.col >= self.cols {
+            return Err(DropReason::CellOffMap);
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -143,6 +173,7 @@ mod tests {
                 cell,
                 score,
                 time: 12.5,
+                epoch: 1_765_000_000_000_000,
                 seq: 7,
             }),
         }
@@ -152,7 +183,7 @@ mod tests {
     fn round_trip_and_size() {
         let e = sample(Cell::new(2, 5), 0.4);
         let bytes = encode(&e);
-        assert!(bytes.len() <= 32, "{} bytes", bytes.len());
+        assert!(bytes.len() <= 40, "{} bytes", bytes.len());
         assert_eq!(decode(&bytes, &validator()), Ok(e));
     }
 

@@ -1,13 +1,14 @@
 //! The fleet's sampled set: a grow-only set (G-Set CRDT) of every sample any
-//! robot took, keyed by (robot, sequence number). Merge is union, so replicas
+//! robot took, keyed by (robot, epoch, sequence number). Merge is union, so replicas
 //! converge whatever the order, duplication or delay of messages.
 //!
 //! Derived from it: the *first* sample of each cell - the earliest by time,
-//! then by lowest robot id, then by sequence number, a rule every replica
-//! applies alike - and the number of duplicate samples (samples of a cell
-//! that had one already). Per-robot sequence numbers reveal lost messages:
-//! [`SampledSet::gaps`] lists the numbers below a robot's highest that have
-//! not arrived.
+//! then by lowest robot id, then by epoch and sequence number, a rule every
+//! replica applies alike - and the number of duplicate samples (samples of
+//! a cell that had one already). Sequence numbers reveal lost messages:
+//! [`SampledSet::gaps`] lists the numbers below a source's highest that
+//! have not arrived, and [`SampledSet::count`] compared with the count a
+//! pose announces reveals lost last samples.
 
 use std::collections::{BTreeMap, BTreeSet};
 
@@ -29,18 +30,27 @@ pub enum Inserted {
     First,
     /// Its cell had been sampled already: a duplicate.
     Duplicate,
-    /// This (robot, seq) was known: nothing changed.
+    /// This (robot, epoch, seq) was known: nothing changed.
     Known,
 }
 
+/// A sample's identity: its robot, that robot's epoch and sequence number.
+pub type SampleKey = (RobotId, u64, u64);
+
+/// One robot incarnation: (robot, epoch).
+pub type Source = (RobotId, u64);
+
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SampledSet {
-    samples: BTreeMap<(RobotId, u64), Sample>,
+    samples: BTreeMap<SampleKey, Sample>,
     first: BTreeMap<Cell, FirstSample>,
+    /// Per source: how many samples are known and the highest seq.
+    sources: BTreeMap<Source, (u64, u64)>,
 }
 
 fn earlier(a: &FirstSample, b: &FirstSample) -> bool {
-    (a.sample.time, a.robot, a.sample.seq) < (b.sample.time, b.robot, b.sample.seq)
+    let key = |f: &FirstSample| (f.sample.time, f.robot, f.sample.epoch, f.sample.seq);
+    key(a) < key(b)
 }
 
 impl SampledSet {
@@ -50,10 +60,14 @@ impl SampledSet {
 
     /// Adds one sample of `robot`.
     pub fn insert(&mut self, robot: RobotId, sample: Sample) -> Inserted {
-        if self.samples.contains_key(&(robot, sample.seq)) {
+        let key = (robot, sample.epoch, sample.seq);
+        if self.samples.contains_key(&key) {
             return Inserted::Known;
         }
-        self.samples.insert((robot, sample.seq), sample);
+        self.samples.insert(key, sample);
+        let source = self.sources.entry((robot, sample.epoch)).or_insert((0, 0));
+        source.0 += 1;
+        source.1 = source.1.max(sample.seq);
         let candidate = FirstSample { robot, sample };
         match self.first.get_mut(&sample.cell) {
             None => {
@@ -71,14 +85,43 @@ impl SampledSet {
 
     /// Union with another replica.
     pub fn merge(&mut self, other: &SampledSet) {
-        for (&(robot, _), &s) in &other.samples {
+        for (&(robot, _, _), &s) in &other.samples {
             self.insert(robot, s);
         }
     }
 
-    /// Every sample, by (robot, seq): what a late joiner is sent.
+    /// Every sample, by (robot, epoch, seq): what a late joiner is sent.
     pub fn samples(&self) -> impl Iterator<Item = (RobotId, &Sample)> {
-        self.samples.iter().map(|(&(r, _), s)| (r, s))
+        self.samples.iter().map(|(&(r, _, _), s)| (r, s))
+    }
+
+    /// Total number of samples (duplicates included).
+    pub fn sample_count(&self) -> usize {
+        self.samples.len()
+    }
+
+    pub fn contains(&self, key: SampleKey) -> bool {
+        self.samples.contains_key(&key)
+    }
+
+    /// How many samples of `source` are known.
+    pub fn count(&self, source: Source) -> u64 {
+        self.sources.get(&source).map_or(0, |s| s.0)
+    }
+
+    /// Whether samples of `source` below its highest known seq are missing.
+    pub fn has_gap(&self, source: Source) -> bool {
+        self.sources
+            .get(&source)
+            .is_some_and(|&(count, max)| count < max + 1)
+    }
+
+    /// The highest epoch of `robot` seen, if any.
+    pub fn last_epoch(&self, robot: RobotId) -> Option<u64> {
+        self.sources
+            .range((robot, 0)..=(robot, u64::MAX))
+            .next_back()
+            .map(|(&(_, e), _)| e)
     }
 
     pub fn is_sampled(&self, cell: Cell) -> bool {
@@ -109,13 +152,13 @@ impl SampledSet {
         self.samples.len() - self.first.len()
     }
 
-    /// Per robot, the sequence numbers below its highest that are missing.
-    pub fn gaps(&self) -> BTreeMap<RobotId, Vec<u64>> {
-        let mut by_robot: BTreeMap<RobotId, BTreeSet<u64>> = BTreeMap::new();
-        for &(r, seq) in self.samples.keys() {
-            by_robot.entry(r).or_default().insert(seq);
+    /// Per source, the sequence numbers below its highest that are missing.
+    pub fn gaps(&self) -> BTreeMap<Source, Vec<u64>> {
+        let mut by_source: BTreeMap<Source, BTreeSet<u64>> = BTreeMap::new();
+        for &(r, epoch, seq) in self.samples.keys() {
+            by_source.entry((r, epoch)).or_default().insert(seq);
         }
-        by_robot
+        by_source
             .into_iter()
             .filter_map(|(r, seqs)| {
                 let max = *seqs.iter().next_back()?;
@@ -135,6 +178,7 @@ mod tests {
             cell: Cell::new(row, col),
             score: 0.5,
             time,
+            epoch: 0,
             seq,
         }
     }
@@ -171,6 +215,7 @@ mod tests {
                         cell,
                         score: ((x >> 50) % 100) as f32 / 100.0,
                         time: ((x >> 20) % 50) as f64,
+                        epoch: 0,
                         seq,
                     },
                 ));
@@ -215,6 +260,18 @@ mod tests {
             a.insert(7, s(0, seq as u16, seq as f64, seq));
         }
         a.insert(8, s(4, 4, 1.0, 0));
-        assert_eq!(a.gaps(), BTreeMap::from([(7, vec![2, 4, 5])]));
+        assert_eq!(a.gaps(), BTreeMap::from([((7, 0), vec![2, 4, 5])]));
+        assert!(a.has_gap((7, 0)) && !a.has_gap((8, 0)));
+        assert_eq!(
+            (a.count((7, 0)), a.count((8, 0)), a.count((9, 0))),
+            (4, 1, 0)
+        );
+        // A restarted robot's new epoch is a source of its own: seq 0 again
+        // is a new sample, not a known one.
+        let mut again = s(5, 5, 9.0, 0);
+        again.epoch = 1;
+        assert_eq!(a.insert(7, again), Inserted::First);
+        assert_eq!(a.last_epoch(7), Some(1));
+        assert!(!a.has_gap((7, 1)));
     }
 }

@@ -1,0 +1,611 @@
+//! The fleet over Zenoh (DESIGN.md, "Zenoh protocol"; keys in [`keys`]).
+//!
+//! One member = one Zenoh session with, in the order declared:
+//! - subscribers on `sample/*` and `pose/*` (remote origin only) whose
+//!   callbacks validate, merge into the member's set and wake waiters;
+//! - a queryable `set/<robot>` that answers with the whole set it holds,
+//!   in `SetChunk` replies;
+//! - a liveliness subscriber on `alive/*` (with history) for membership;
+//! - a liveliness token `alive/<robot>`, declared last, so that whoever sees
+//!   the token can already query the set.
+//!
+//! Recovery: whenever a member appears (at our start we see every present
+//! member this way) or a payload reveals lost samples (a sequence gap, or a
+//! pose announcing more samples than we hold), a worker thread queries that
+//! member's `set` and merges the replies. A restarted robot therefore gets
+//! back the fleet's whole set, its own old samples included, and publishes
+//! in a new epoch.
+//!
+//! Everything uses Zenoh's blocking API (`.wait()`), which needs no async
+//! runtime in the caller.
+//!
+//! [`keys`]: crate::keys
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use auditrl_env::Cell;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
+use zenoh::sample::{Locality, SampleKind};
+use zenoh::{Config, Session, Wait};
+
+use crate::keys::FleetKeys;
+use crate::link::{FleetLink, Heard, LinkError, MemberState, Traffic};
+use crate::message::{Body, DropReason, RobotId, Sample, Validator};
+use crate::sampled_set::SampledSet;
+
+/// Zenoh's session mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZenohMode {
+    /// Members talk to each other directly (the default).
+    Peer,
+    /// Members reach each other through a router.
+    Client,
+    /// A router: the engine of `zenohd`, which relays for clients.
+    Router,
+}
+
+impl ZenohMode {
+    fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+/// Closes a fleet to outsiders with Zenoh's own means: user/password
+/// authentication of every link a member accepts, and an access-control
+/// list that lets put, subscribe, query and liveliness through only under
+/// `auditrl/<fleet>/**`. Zenoh's check is one-way (the side that opens a link
+/// is checked, not the side that accepts): for links between machines that
+/// must not trust the network, add TLS (the `tls` feature, configured in a
+/// `--zenoh-config` file).
+#[derive(Debug, Clone)]
+pub struct ClosedFleet {
+    pub user: String,
+    pub password: String,
+    /// `user:password` lines: who may connect to this member.
+    pub dictionary_file: PathBuf,
+}
+
+/// How a member's session is set up.
+#[derive(Debug, Clone)]
+pub struct ZenohOptions {
+    /// Zenoh's own JSON5 configuration; the fields below override it only
+    /// where they are set. Without a file: multicast scouting off.
+    pub config_file: Option<PathBuf>,
+    /// None: peer, or whatever the config file says.
+    pub mode: Option<ZenohMode>,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to: other members or a router.
+    pub connect: Vec<String>,
+    pub closed: Option<ClosedFleet>,
+    /// How long a `set` query waits for its replies.
+    pub query_timeout: Duration,
+}
+
+impl Default for ZenohOptions {
+    fn default() -> Self {
+        Self {
+            config_file: None,
+            mode: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            closed: None,
+            query_timeout: Duration::from_secs(2),
+        }
+    }
+}
+
+/// A TCP port free on loopback now. (Zenoh 1.10 has no stable way to read
+/// back a port bound as `:0`.)
+pub fn free_port() -> Result<u16, LinkError> {
+    let l = TcpListener::bind("127.0.0.1:0").map_err(|e| LinkError::Zenoh(e.to_string()))?;
+    l.local_addr()
+        .map(|a| a.port())
+        .map_err(|e| LinkError::Zenoh(e.to_string()))
+}
+
+/// `tcp/127.0.0.1:<port>`.
+pub fn loopback_endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+fn json(value: serde_json::Value) -> String {
+    value.to_string()
+}
+
+impl ZenohOptions {
+    /// A peer listening on a free loopback port.
+    pub fn loopback() -> Result<Self, LinkError> {
+        Ok(Self {
+            listen: vec![loopback_endpoint(free_port()?)],
+            ..Self::default()
+        })
+    }
+
+    /// The Zenoh configuration for a member of the fleet with `keys`.
+    pub fn config(&self, keys: &FleetKeys) -> Result<Config, LinkError> {
+        let mut config = match &self.config_file {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?,
+            None => {
+                let mut c = Config::default();
+                set(&mut c, "scouting/multicast/enabled", "false")?;
+                set(&mut c, "mode", &json(ZenohMode::Peer.as_str().into()))?;
+                c
+            }
+        };
+        if let Some(mode) = self.mode {
+            set(&mut config, "mode", &json(mode.as_str().into()))?;
+        }
+        if !self.listen.is_empty() {
+            set(
+                &mut config,
+                "listen/endpoints",
+                &json(self.listen.clone().into()),
+            )?;
+        }
+        if !self.connect.is_empty() {
+            set(
+                &mut config,
+                "connect/endpoints",
+                &json(self.connect.clone().into()),
+            )?;
+        }
+        if let Some(closed) = &self.closed {
+            // Check the dictionary here, for an error that names its line.
+            check_dictionary(&closed.dictionary_file)?;
+            set(
+                &mut config,
+                "transport/auth/usrpwd",
+                &json(serde_json::json!({
+                    "user": closed.user,
+                    "password": closed.password,
+                    "dictionary_file": closed.dictionary_file.display().to_string(),
+                })),
+            )?;
+            // Who may connect is the authentication's job: a link we accept
+            // is authenticated, a link we open goes where we chose. Zenoh's
+            // user/password check is one-way (the side that opens is not
+            // checked), so the list applies to every link, and narrows
+            // what may flow on it to the fleet's keys.
+            set(
+                &mut config,
+                "access_control",
+                &json(serde_json::json!({
+                    "enabled": true,
+                    "default_permission": "deny",
+                    "rules": [{
+                        "id": "fleet",
+                        "messages": [
+                            "put", "delete", "declare_subscriber", "query", "reply",
+                            "declare_queryable", "liveliness_token", "liveliness_query",
+                            "declare_liveliness_subscriber",
+                        ],
+                        "flows": ["egress", "ingress"],
+                        "permission": "allow",
+                        "key_exprs": [keys.all()],
+                    }],
+                    "subjects": [{ "id": "every-link" }],
+                    "policies": [{ "rules": ["fleet"], "subjects": ["every-link"] }],
+                })),
+            )?;
+        }
+        Ok(config)
+    }
+}
+
+fn set(config: &mut Config, key: &str, value: &str) -> Result<(), LinkError> {
+    config
+        .insert_json5(key, value)
+        .map_err(|e| LinkError::Config(format!("{key} = {value}: {e}")))
+}
+
+fn check_dictionary(path: &PathBuf) -> Result<(), LinkError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?;
+    let mut users = 0;
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match line.split_once(':') {
+            Some((user, pw)) if !user.is_empty() && !pw.is_empty() => users += 1,
+            _ => {
+                return Err(LinkError::Config(format!(
+                    "{}:{}: expected user:password",
+                    path.display(),
+                    i + 1
+                )))
+            }
+        }
+    }
+    if users == 0 {
+        return Err(LinkError::Config(format!(
+            "{}: no user:password line",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+struct Inner {
+    member: MemberState,
+    members: BTreeSet<RobotId>,
+    /// Robots whose set we are about to query (so that a burst of gaps asks
+    /// once).
+    pending: BTreeSet<RobotId>,
+}
+
+struct Shared {
+    inner: Mutex<Inner>,
+    changed: Condvar,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+enum Job {
+    Repair(RobotId),
+    Stop,
+}
+
+/// Asks for `robot`'s set unless that is already pending.
+fn request_repair(inner: &mut Inner, jobs: &Mutex<Sender<Job>>, robot: RobotId) {
+    if robot != inner.member.robot && inner.pending.insert(robot) {
+        let _ = jobs.lock().map(|tx| tx.send(Job::Repair(robot)));
+    }
+}
+
+/// What [`ZenohLink::wait_until`] shows its predicate.
+pub struct MemberView<'a> {
+    pub set: &'a SampledSet,
+    pub members: &'a BTreeSet<RobotId>,
+    pub drops: &'a BTreeMap<DropReason, u64>,
+}
+
+/// One fleet member on a Zenoh session.
+pub struct ZenohLink {
+    robot: RobotId,
+    keys: FleetKeys,
+    session: Session,
+    shared: Arc<Shared>,
+    jobs: Arc<Mutex<Sender<Job>>>,
+    worker: Option<JoinHandle<()>>,
+    /// Fault injection: this many next samples are recorded but not sent.
+    lose_next: u64,
+    sample_pub: Publisher<'static>,
+    pose_pub: Publisher<'static>,
+    _subscribers: Vec<Subscriber<()>>,
+    _queryable: Queryable<()>,
+    _token: LivelinessToken,
+}
+
+fn zerr(e: impl std::fmt::Display) -> LinkError {
+    LinkError::Zenoh(e.to_string())
+}
+
+impl ZenohLink {
+    /// Opens a session and joins `validator.fleet` as `robot`.
+    pub fn open(
+        robot: RobotId,
+        validator: Validator,
+        options: &ZenohOptions,
+    ) -> Result<Self, LinkError> {
+        let keys = FleetKeys::new(&validator.fleet);
+        let session = zenoh::open(options.config(&keys)?).wait().map_err(zerr)?;
+        // A new epoch per incarnation: wall-clock microseconds.
+        let epoch = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_micros() as u64);
+        let shared = Arc::new(Shared {
+            inner: Mutex::new(Inner {
+                member: MemberState::new(robot, epoch, validator),
+                members: BTreeSet::from([robot]),
+                pending: BTreeSet::new(),
+            }),
+            changed: Condvar::new(),
+        });
+        let (tx, rx) = mpsc::channel();
+        let jobs = Arc::new(Mutex::new(tx));
+
+        let mut subscribers = Vec::new();
+        for key in [keys.samples(), keys.poses()] {
+            let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
+            let sub = session
+                .declare_subscriber(key)
+                .allowed_origin(Locality::Remote)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let bytes = sample.payload().to_bytes();
+                    let mut inner = shared.lock();
+                    match k.robot_of(key) {
+                        None => inner.member.drop_payload(DropReason::BadKey, key),
+                        Some(from) => {
+                            if let Some(r) = inner.member.accept(key, Some(from), &bytes) {
+                                request_repair(&mut inner, &jobs, r);
+                            }
+                        }
+                    }
+                    drop(inner);
+                    shared.changed.notify_all();
+                })
+                .wait()
+                .map_err(zerr)?;
+            subscribers.push(sub);
+        }
+
+        let set_key = keys.set(robot);
+        let queryable = {
+            let shared = shared.clone();
+            let reply_key = set_key.clone();
+            session
+                .declare_queryable(&set_key)
+                .callback(move |query| {
+                    let chunks = shared.lock().member.set_chunks();
+                    for chunk in chunks {
+                        if let Err(e) = query.reply(&reply_key, chunk).wait() {
+                            tracing::warn!("set reply failed: {e}");
+                            break;
+                        }
+                    }
+                })
+                .wait()
+                .map_err(zerr)?
+        };
+
+        let alive_sub = {
+            let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
+            session
+                .liveliness()
+                .declare_subscriber(keys.alives())
+                .history(true)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str();
+                    let mut inner = shared.lock();
+                    match (k.robot_of(key), sample.kind()) {
+                        (None, _) => inner.member.drop_payload(DropReason::BadKey, key),
+                        (Some(r), SampleKind::Put) => {
+                            if r != inner.member.robot {
+                                tracing::debug!(robot = r, "member joined");
+                                inner.members.insert(r);
+                                // Sync with every member we see arrive.
+                                request_repair(&mut inner, &jobs, r);
+                            }
+                        }
+                        (Some(r), SampleKind::Delete) => {
+                            if r != inner.member.robot {
+                                tracing::debug!(robot = r, "member left");
+                                inner.members.remove(&r);
+                            }
+                        }
+                    }
+                    drop(inner);
+                    shared.changed.notify_all();
+                })
+                .wait()
+                .map_err(zerr)?
+        };
+        subscribers.push(alive_sub);
+
+        let sample_pub = session
+            .declare_publisher(keys.sample(robot))
+            // A sample is never dropped under back-pressure; it is small and
+            // sent at once (no batching delay).
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(zerr)?;
+        let pose_pub = session
+            .declare_publisher(keys.pose(robot))
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
+            .wait()
+            .map_err(zerr)?;
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive(robot))
+            .wait()
+            .map_err(zerr)?;
+
+        let worker = {
+            let (session, shared, keys) = (session.clone(), shared.clone(), keys.clone());
+            let timeout = options.query_timeout;
+            std::thread::Builder::new()
+                .name(format!("auditrl-repair-{robot}"))
+                .spawn(move || repair_worker(rx, session, shared, keys, timeout))
+                .map_err(zerr)?
+        };
+        Ok(Self {
+            robot,
+            keys,
+            session,
+            shared,
+            jobs,
+            worker: Some(worker),
+            lose_next: 0,
+            sample_pub,
+            pose_pub,
+            _subscribers: subscribers,
+            _queryable: queryable,
+            _token: token,
+        })
+    }
+
+    pub fn keys(&self) -> &FleetKeys {
+        &self.keys
+    }
+
+    /// The Zenoh session (to inspect it, or to test against it).
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// Fault injection, as a lossy link would do: the next `n` samples go
+    /// into this member's set but are not sent. The others then see a
+    /// sequence gap (or a pose announcing more samples) and recover them
+    /// from this member's `set`.
+    pub fn lose_next_samples(&mut self, n: u64) {
+        self.lose_next = n;
+    }
+
+    /// Waits until `done(view)` holds, or `timeout` passes; returns whether
+    /// it holds. Wakes on every payload and membership change.
+    pub fn wait_until(&self, timeout: Duration, mut done: impl FnMut(&MemberView) -> bool) -> bool {
+        let deadline = Instant::now() + timeout;
+        let mut inner = self.shared.lock();
+        loop {
+            let view = MemberView {
+                set: &inner.member.set,
+                members: &inner.members,
+                drops: &inner.member.drops,
+            };
+            if done(&view) {
+                return true;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return false;
+            }
+            inner = self
+                .shared
+                .changed
+                .wait_timeout(inner, deadline - now)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Waits until the members are exactly `expected` (sorted).
+    pub fn wait_for_members(&self, expected: &[RobotId], timeout: Duration) -> bool {
+        self.wait_until(timeout, |v| {
+            v.members.iter().copied().eq(expected.iter().copied())
+        })
+    }
+}
+
+fn repair_worker(
+    rx: Receiver<Job>,
+    session: Session,
+    shared: Arc<Shared>,
+    keys: FleetKeys,
+    timeout: Duration,
+) {
+    while let Ok(Job::Repair(robot)) = rx.recv() {
+        let key = keys.set(robot);
+        // Clear `pending` before asking, so a gap seen during the query asks
+        // again rather than being lost.
+        shared.lock().pending.remove(&robot);
+        let replies = match session
+            .get(&key)
+            .target(QueryTarget::All)
+            // Every chunk is a reply on the same key: keep them all.
+            .consolidation(ConsolidationMode::None)
+            .allowed_destination(Locality::Remote)
+            .timeout(timeout)
+            .wait()
+        {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(robot, "set query failed: {e}");
+                continue;
+            }
+        };
+        let mut merged = 0usize;
+        while let Ok(reply) = replies.recv() {
+            let Ok(sample) = reply.result() else { continue };
+            let key = sample.key_expr().as_str();
+            let bytes = sample.payload().to_bytes();
+            let mut inner = shared.lock();
+            let before = inner.member.set.sample_count();
+            let from = keys.robot_of(key);
+            if from.is_none() {
+                inner.member.drop_payload(DropReason::BadKey, key);
+            } else {
+                let _ = inner.member.accept(key, from, &bytes);
+            }
+            merged += inner.member.set.sample_count() - before;
+            drop(inner);
+            shared.changed.notify_all();
+        }
+        tracing::debug!(robot, merged, "merged a member's set");
+    }
+}
+
+impl FleetLink for ZenohLink {
+    fn robot(&self) -> RobotId {
+        self.robot
+    }
+
+    fn publish_sample(&mut self, cell: Cell, score: f32, time: f64) -> Result<Sample, LinkError> {
+        let (sample, bytes) = {
+            let mut inner = self.shared.lock();
+            let sample = inner.member.own_sample(cell, score, time);
+            (sample, inner.member.outgoing(Body::Sample(sample)))
+        };
+        if self.lose_next > 0 {
+            self.lose_next -= 1;
+            return Ok(sample);
+        }
+        self.sample_pub.put(bytes).wait().map_err(zerr)?;
+        Ok(sample)
+    }
+
+    fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError> {
+        let bytes = {
+            let mut inner = self.shared.lock();
+            let pose = inner.member.own_pose(cell, xyyaw, time);
+            inner.member.outgoing(Body::Pose(pose))
+        };
+        self.pose_pub.put(bytes).wait().map_err(zerr)
+    }
+
+    fn receive(&mut self) -> Vec<Heard> {
+        std::mem::take(&mut self.shared.lock().member.heard)
+    }
+
+    fn sampled_set(&self) -> SampledSet {
+        self.shared.lock().member.set.clone()
+    }
+
+    fn members(&self) -> Vec<RobotId> {
+        self.shared.lock().members.iter().copied().collect()
+    }
+
+    fn drops(&self) -> BTreeMap<DropReason, u64> {
+        self.shared.lock().member.drops.clone()
+    }
+
+    fn traffic(&self) -> Traffic {
+        self.shared.lock().member.traffic
+    }
+}
+
+impl Drop for ZenohLink {
+    fn drop(&mut self) {
+        if let Ok(tx) = self.jobs.lock() {
+            let _ = tx.send(Job::Stop);
+        }
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+        if let Err(e) = self.session.close().wait() {
+            tracing::warn!("closing the zenoh session: {e}");
+        }
+    }
+}

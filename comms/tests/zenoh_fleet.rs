@@ -1,0 +1,406 @@
+//! The fleet protocol against real Zenoh sessions on loopback (no mocks).
+//! Every test picks free ports and turns multicast scouting off, so tests
+//! run in parallel without finding each other.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use auditrl_comms::message::{encode, DEFAULT_MAX_PAYLOAD, PROTOCOL_VERSION};
+use auditrl_comms::zenoh_link::{free_port, loopback_endpoint};
+use auditrl_comms::{
+    Body, ClosedFleet, DropReason, Envelope, FleetLink, Heard, RobotId, Sample, SampledSet,
+    Validator, ZenohLink, ZenohMode, ZenohOptions,
+};
+use auditrl_env::Cell;
+use zenoh::Wait;
+
+const T: Duration = Duration::from_secs(10);
+
+fn validator(fleet: &str) -> Validator {
+    Validator {
+        fleet: fleet.into(),
+        rows: 7,
+        cols: 7,
+        max_payload: DEFAULT_MAX_PAYLOAD,
+    }
+}
+
+/// Peer options listening on `port` and connecting to `others`.
+fn peer(port: u16, others: &[u16]) -> ZenohOptions {
+    ZenohOptions {
+        listen: vec![loopback_endpoint(port)],
+        connect: others.iter().map(|&p| loopback_endpoint(p)).collect(),
+        ..ZenohOptions::default()
+    }
+}
+
+/// `n` members of `fleet`, each connected to all before it.
+fn fleet(fleet: &str, n: u32) -> (Vec<ZenohLink>, Vec<u16>) {
+    let ports: Vec<u16> = (0..n).map(|_| free_port().unwrap()).collect();
+    let links: Vec<ZenohLink> = (0..n as usize)
+        .map(|i| ZenohLink::open(i as u32, validator(fleet), &peer(ports[i], &ports[..i])).unwrap())
+        .collect();
+    let all: Vec<RobotId> = (0..n).collect();
+    for l in &links {
+        assert!(l.wait_for_members(&all, T), "members: {:?}", l.members());
+    }
+    (links, ports)
+}
+
+fn cell(k: u64) -> Cell {
+    Cell::new((k % 7) as u16, ((k / 7) % 7) as u16)
+}
+
+fn wait_for_count(l: &ZenohLink, n: usize) -> bool {
+    l.wait_until(T, |v| v.set.sample_count() >= n)
+}
+
+/// A raw Zenoh session (not a fleet member) connected to `port`.
+fn raw_session(port: u16, options: Option<ZenohOptions>) -> zenoh::Result<zenoh::Session> {
+    let mut o = options.unwrap_or_default();
+    o.connect = vec![loopback_endpoint(port)];
+    o.listen = vec![loopback_endpoint(free_port().unwrap())];
+    let config = o
+        .config(&auditrl_comms::FleetKeys::new("unused"))
+        .map_err(|e| e.to_string())?;
+    zenoh::open(config).wait()
+}
+
+#[test]
+fn four_members_share_every_sample_and_converge() {
+    let (mut links, _) = fleet("share", 4);
+    for k in 0..50u64 {
+        for (r, l) in links.iter_mut().enumerate() {
+            l.publish_sample(cell(k + r as u64), 0.3, k as f64).unwrap();
+        }
+    }
+    for l in &links {
+        assert!(wait_for_count(l, 200), "{}", l.sampled_set().sample_count());
+    }
+    let reference = links[0].sampled_set();
+    for l in &links[1..] {
+        assert_eq!(l.sampled_set(), reference);
+    }
+    // What a member hears is what the others sent, never itself.
+    for (r, l) in links.iter_mut().enumerate() {
+        let heard = l.receive();
+        assert_eq!(heard.len(), 150);
+        assert!(heard
+            .iter()
+            .all(|h| matches!(h, Heard::Sample { robot, .. } if *robot != r as u32)));
+        assert!(l.drops().is_empty());
+    }
+}
+
+#[test]
+fn leave_is_seen_and_a_late_joiner_recovers_the_whole_set() {
+    let (mut links, ports) = fleet("late", 2);
+    for k in 0..40u64 {
+        links[k as usize % 2]
+            .publish_sample(cell(k), 0.8, k as f64)
+            .unwrap();
+    }
+    assert!(wait_for_count(&links[0], 40) && wait_for_count(&links[1], 40));
+    let reference = links[0].sampled_set();
+
+    let gone = links.pop().unwrap();
+    let t0 = Instant::now();
+    drop(gone);
+    assert!(links[0].wait_for_members(&[0], T));
+    eprintln!("leave seen after {:?}", t0.elapsed());
+
+    // Robot 1 comes back under the same id: it gets the fleet's set back,
+    // its own old samples included, and publishes in a new epoch.
+    let mut back = ZenohLink::open(
+        1,
+        validator("late"),
+        &peer(free_port().unwrap(), &ports[..1]),
+    )
+    .unwrap();
+    assert!(back.wait_for_members(&[0, 1], T));
+    assert!(wait_for_count(&back, 40));
+    assert_eq!(back.sampled_set(), reference);
+    let s = back.publish_sample(cell(3), 0.1, 99.0).unwrap();
+    assert_eq!(s.seq, 0);
+    assert!(s.epoch > reference.last_epoch(1).unwrap());
+    assert!(wait_for_count(&links[0], 41));
+    // A third member joining late gets everything too.
+    let third = ZenohLink::open(
+        2,
+        validator("late"),
+        &peer(free_port().unwrap(), &ports[..1]),
+    )
+    .unwrap();
+    assert!(wait_for_count(&third, 41));
+    assert_eq!(third.sampled_set(), links[0].sampled_set());
+}
+
+#[test]
+fn lost_samples_are_recovered_from_the_sender() {
+    let (mut links, _) = fleet("lossy", 2);
+    // Three samples are lost, then one arrives: a gap.
+    links[1].lose_next_samples(3);
+    for k in 0..4u64 {
+        links[1].publish_sample(cell(k), 0.5, k as f64).unwrap();
+    }
+    assert!(wait_for_count(&links[0], 4));
+    // The last two are lost: only the pose's count reveals them.
+    links[1].lose_next_samples(2);
+    for k in 4..6u64 {
+        links[1].publish_sample(cell(k), 0.5, k as f64).unwrap();
+    }
+    links[1]
+        .publish_pose(cell(5), [1.0, 2.0, 0.0], 6.0)
+        .unwrap();
+    assert!(wait_for_count(&links[0], 6));
+    assert_eq!(links[0].sampled_set(), links[1].sampled_set());
+    assert!(links[0].sampled_set().gaps().is_empty());
+}
+
+#[test]
+fn burst_of_10000_samples_from_4_robots_leaves_identical_sets() {
+    let (links, _) = fleet("burst", 4);
+    let handles: Vec<_> = links
+        .into_iter()
+        .map(|mut l| {
+            std::thread::spawn(move || {
+                for k in 0..2500u64 {
+                    l.publish_sample(cell(k * 3 + l.robot() as u64), 0.5, k as f64)
+                        .unwrap();
+                }
+                l
+            })
+        })
+        .collect();
+    let links: Vec<ZenohLink> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+    for l in &links {
+        assert!(
+            l.wait_until(Duration::from_secs(60), |v| v.set.sample_count() == 10_000),
+            "robot {} holds {}",
+            l.robot(),
+            l.sampled_set().sample_count()
+        );
+    }
+    let reference = links[0].sampled_set();
+    assert_eq!(reference.len(), 49);
+    for l in &links[1..] {
+        assert_eq!(l.sampled_set(), reference);
+    }
+}
+
+#[test]
+fn other_fleets_and_garbage_are_ignored_and_counted() {
+    let (mut links, ports) = fleet("mine", 2);
+    // A member of another fleet on the same network: its keys differ, so
+    // nothing of it reaches us.
+    let mut stranger =
+        ZenohLink::open(0, validator("theirs"), &peer(free_port().unwrap(), &ports)).unwrap();
+    stranger.publish_sample(cell(1), 0.9, 0.0).unwrap();
+
+    // A rogue session writes straight onto our keys.
+    let rogue = raw_session(ports[0], None).unwrap();
+    let put = |key: &str, bytes: Vec<u8>| rogue.put(key, bytes).wait().unwrap();
+    let sample = |fleet: &str, robot: RobotId, cell: Cell, score: f32| {
+        encode(&Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: fleet.into(),
+            robot,
+            body: Body::Sample(Sample {
+                cell,
+                score,
+                time: 0.0,
+                epoch: 0,
+                seq: 0,
+            }),
+        })
+    };
+    // Wait until the rogue's puts can reach both members.
+    std::thread::sleep(Duration::from_millis(300));
+    put("auditrl/mine/sample/9", b"\x01\x00 not postcard".to_vec());
+    put("auditrl/mine/sample/9", vec![0; DEFAULT_MAX_PAYLOAD + 1]);
+    put("auditrl/mine/sample/9", sample("theirs", 9, cell(1), 0.5));
+    put(
+        "auditrl/mine/sample/9",
+        sample("mine", 9, Cell::new(7, 0), 0.5),
+    );
+    put("auditrl/mine/sample/9", sample("mine", 9, cell(1), 2.0));
+    put("auditrl/mine/sample/9", sample("mine", 1, cell(1), 0.5));
+    put("auditrl/mine/sample/robot", sample("mine", 9, cell(1), 0.5));
+    let v = Envelope {
+        version: PROTOCOL_VERSION + 1,
+        fleet: "mine".into(),
+        robot: 9,
+        body: Body::SetChunk(vec![]),
+    };
+    put("auditrl/mine/pose/9", encode(&v));
+    for l in &links {
+        assert!(
+            l.wait_until(T, |v| v.drops.values().sum::<u64>() >= 8),
+            "robot {} drops: {:?}",
+            l.robot(),
+            l.drops()
+        );
+    }
+    // Members go on working.
+    links[0].publish_sample(cell(2), 0.4, 1.0).unwrap();
+    assert!(wait_for_count(&links[1], 1));
+    for l in links.iter_mut() {
+        let d = l.drops();
+        let expect = [
+            (DropReason::Malformed, 1),
+            (DropReason::Oversized, 1),
+            (DropReason::OtherFleet, 1),
+            (DropReason::CellOffMap, 1),
+            (DropReason::BadScore, 1),
+            (DropReason::KeyMismatch, 1),
+            (DropReason::BadKey, 1),
+            (DropReason::UnknownVersion, 1),
+        ];
+        assert_eq!(d, expect.into_iter().collect(), "robot {}", l.robot());
+        assert!(l.sampled_set().samples().all(|(r, _)| r == 0));
+    }
+    assert!(stranger.receive().is_empty());
+}
+
+#[test]
+fn clients_reach_each_other_through_a_router() {
+    let router_port = free_port().unwrap();
+    let router = ZenohOptions {
+        mode: Some(ZenohMode::Router),
+        listen: vec![loopback_endpoint(router_port)],
+        ..ZenohOptions::default()
+    };
+    let router = zenoh::open(router.config(&auditrl_comms::FleetKeys::new("r")).unwrap())
+        .wait()
+        .unwrap();
+    let client = ZenohOptions {
+        mode: Some(ZenohMode::Client),
+        connect: vec![loopback_endpoint(router_port)],
+        ..ZenohOptions::default()
+    };
+    let mut links: Vec<ZenohLink> = (0..3)
+        .map(|r| ZenohLink::open(r, validator("routed"), &client).unwrap())
+        .collect();
+    for l in &links {
+        assert!(l.wait_for_members(&[0, 1, 2], T), "{:?}", l.members());
+    }
+    for k in 0..30u64 {
+        links[k as usize % 3]
+            .publish_sample(cell(k), 0.6, k as f64)
+            .unwrap();
+    }
+    for l in &links {
+        assert!(wait_for_count(l, 30));
+    }
+    let reference = links[0].sampled_set();
+    assert!(links.iter().all(|l| l.sampled_set() == reference));
+    drop(links);
+    router.close().wait().unwrap();
+}
+
+#[test]
+fn a_closed_fleet_keeps_outsiders_out() {
+    let dir = std::env::temp_dir().join(format!("auditrl-closed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dictionary = dir.join("fleet.users");
+    std::fs::write(&dictionary, "robot:s3cret\n").unwrap();
+    let closed = ClosedFleet {
+        user: "robot".into(),
+        password: "s3cret".into(),
+        dictionary_file: dictionary.clone(),
+    };
+    let ports = [free_port().unwrap(), free_port().unwrap()];
+    let member = |i: usize| ZenohOptions {
+        closed: Some(closed.clone()),
+        ..peer(ports[i], &ports[..i])
+    };
+    let mut links: Vec<ZenohLink> = (0..2)
+        .map(|i| ZenohLink::open(i as u32, validator("closed"), &member(i)).unwrap())
+        .collect();
+    for l in &links {
+        assert!(l.wait_for_members(&[0, 1], T));
+    }
+
+    // An outsider without the credentials: its links are refused, so its
+    // puts and its would-be membership reach nobody.
+    let outsider = raw_session(ports[0], None).unwrap();
+    // One with a wrong password is refused too.
+    let wrong = ClosedFleet {
+        password: "guess".into(),
+        ..closed.clone()
+    };
+    let guesser = raw_session(
+        ports[1],
+        Some(ZenohOptions {
+            closed: Some(wrong),
+            ..ZenohOptions::default()
+        }),
+    )
+    .unwrap();
+    let forged = encode(&Envelope {
+        version: PROTOCOL_VERSION,
+        fleet: "closed".into(),
+        robot: 7,
+        body: Body::Sample(Sample {
+            cell: cell(4),
+            score: 1.0,
+            time: 0.0,
+            epoch: 0,
+            seq: 0,
+        }),
+    });
+    std::thread::sleep(Duration::from_millis(300));
+    for s in [&outsider, &guesser] {
+        s.put("auditrl/closed/sample/7", forged.clone())
+            .wait()
+            .unwrap();
+        let _token = s
+            .liveliness()
+            .declare_token("auditrl/closed/alive/7")
+            .wait();
+    }
+    assert!(outsider.info().peers_zid().wait().next().is_none());
+    assert!(guesser.info().peers_zid().wait().next().is_none());
+
+    // Members go on working, and never saw robot 7.
+    links[1].publish_sample(cell(5), 0.2, 1.0).unwrap();
+    assert!(wait_for_count(&links[0], 1));
+    std::thread::sleep(Duration::from_millis(200));
+    for l in links.iter_mut() {
+        let set: SampledSet = l.sampled_set();
+        assert_eq!(set.sample_count(), 1);
+        assert!(set.samples().all(|(r, _)| r == 1));
+        assert_eq!(l.members(), vec![0, 1]);
+    }
+    let members: BTreeSet<_> = links[0].members().into_iter().collect();
+    assert!(!members.contains(&7));
+
+    // A session with the credentials (and no access control of its own)
+    // gets in, but the members' access-control list lets only the fleet's
+    // keys through.
+    let mut config = peer(free_port().unwrap(), &ports[..1])
+        .config(&auditrl_comms::FleetKeys::new("closed"))
+        .unwrap();
+    config
+        .insert_json5(
+            "transport/auth/usrpwd",
+            r#"{ user: "robot", password: "s3cret" }"#,
+        )
+        .unwrap();
+    let insider = zenoh::open(config).wait().unwrap();
+    let elsewhere = links[0]
+        .session()
+        .declare_subscriber("elsewhere/**")
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    insider.put("elsewhere/x", vec![1u8]).wait().unwrap();
+    insider
+        .put("auditrl/closed/sample/7", forged.clone())
+        .wait()
+        .unwrap();
+    assert!(wait_for_count(&links[0], 2), "the fleet's key goes through");
+    std::thread::sleep(Duration::from_millis(100));
+    assert!(elsewhere.try_recv().unwrap().is_none(), "other keys do not");
+    let _ = std::fs::remove_dir_all(dir);
+}
