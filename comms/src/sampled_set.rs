@@ -116,6 +116,28 @@ impl SampledSet {
             .is_some_and(|&(count, max)| count < max + 1)
     }
 
+    /// A fingerprint of the whole set (FNV-1a over every sample in key
+    /// order): two replicas with the same digest hold the same samples, so
+    /// processes can compare sets by printing one number.
+    pub fn digest(&self) -> u64 {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |x: u64| {
+            for b in x.to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for (&(robot, epoch, seq), s) in &self.samples {
+            eat(robot as u64);
+            eat(epoch);
+            eat(seq);
+            eat(((s.cell.row as u64) << 16) | s.cell.col as u64);
+            eat(s.score.to_bits() as u64);
+            eat(s.time.to_bits());
+        }
+        h
+    }
+
     /// The highest epoch of `robot` seen, if any.
     pub fn last_epoch(&self, robot: RobotId) -> Option<u64> {
         self.sources
@@ -249,6 +271,8 @@ mod tests {
             ba.merge(&a); // idempotent
             assert_eq!(ab, reference);
             assert_eq!(ba, reference);
+            assert_eq!(ab.digest(), reference.digest());
+            assert_ne!(a.digest(), reference.digest());
         }
         assert!(reference.duplicates() > 0);
     }

@@ -46,6 +46,9 @@ pub enum Command {
     /// Look at maps and play actions by hand.
     #[command(subcommand)]
     Env(commands::env::EnvCommand),
+    /// One fleet member as its own process on its own Zenoh session
+    /// (replays a scripted list of samples).
+    Agent(commands::agent::AgentArgs),
     /// Benchmarks (run them in release mode).
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -63,6 +66,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => commands::eval::run(a),
         Command::Sweep(a) => commands::sweep::run(a),
         Command::Env(c) => commands::env::run(c),
+        Command::Agent(a) => commands::agent::run(a),
         Command::Bench(c) => commands::bench::run(c),
     };
     match result {

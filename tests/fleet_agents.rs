@@ -1,0 +1,149 @@
+//! Three `auditrl agent` processes share their samples over Zenoh on
+//! loopback; one is killed with SIGKILL and seen to leave; restarted under
+//! the same id, it recovers the fleet's whole set.
+
+use std::io::{BufRead, BufReader};
+use std::net::TcpListener;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+/// A running agent and the last status line it printed.
+struct Agent {
+    child: Child,
+    last: Arc<Mutex<Option<Value>>>,
+}
+
+impl Agent {
+    fn spawn(id: u32, port: u16, connect: &[u16], script: Option<&Path>) -> Agent {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_auditrl"));
+        cmd.args([
+            "agent", "--fleet", "procs", "--map", "paper-1", "--linger", "120",
+        ])
+        .args(["--id", &id.to_string(), "--listen", &endpoint(port)])
+        .env("AUDITRL_LOG", "warn")
+        .stdout(Stdio::piped());
+        for &p in connect {
+            cmd.args(["--connect", &endpoint(p)]);
+        }
+        if let Some(s) = script {
+            cmd.arg("--script").arg(s);
+        }
+        let mut child = cmd.spawn().expect("spawn auditrl agent");
+        let stdout = child.stdout.take().unwrap();
+        let last = Arc::new(Mutex::new(None));
+        let sink = last.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    if v["event"] == "status" {
+                        *sink.lock().unwrap() = Some(v);
+                    }
+                }
+            }
+        });
+        Agent { child, last }
+    }
+
+    /// Waits until the last status satisfies `pred`; returns it.
+    fn wait(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(v) = self.last.lock().unwrap().as_ref() {
+                if pred(v) {
+                    return v.clone();
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{what}: last status {:?}",
+                self.last.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Agent {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn members(v: &Value) -> Vec<u64> {
+    v["members"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m.as_u64().unwrap())
+        .collect()
+}
+
+#[test]
+fn three_agent_processes_share_survive_a_kill_and_recover() {
+    let dir = std::env::temp_dir().join(format!("auditrl-agents-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Each robot replays the free cells of its own row of paper-1.
+    let map = auditrl_env::catalog::load_map("paper-1").unwrap();
+    let mut total = 0;
+    let scripts: Vec<_> = (0..3u16)
+        .map(|r| {
+            let p = dir.join(format!("robot{r}.csv"));
+            let lines: String = (1..=5u16)
+                .filter(|&c| !map.is_obstacle(auditrl_env::Cell::new(1 + 2 * r, c)))
+                .map(|c| format!("{},{c},0.{c}\n", 1 + 2 * r))
+                .collect();
+            total += lines.lines().count();
+            std::fs::write(&p, lines).unwrap();
+            p
+        })
+        .collect();
+    assert!(total >= 10);
+
+    let ports = [free_port(), free_port(), free_port()];
+    let a0 = Agent::spawn(0, ports[0], &[], Some(&scripts[0]));
+    let a1 = Agent::spawn(1, ports[1], &ports[..1], Some(&scripts[1]));
+    let mut a2 = Agent::spawn(2, ports[2], &ports[..2], Some(&scripts[2]));
+    let all = |v: &Value| v["samples"] == total && members(v) == [0, 1, 2];
+    let digest = a0.wait("robot 0 holds every sample", all)["digest"].clone();
+    for a in [&a1, &a2] {
+        let v = a.wait("every robot holds every sample", all);
+        assert_eq!(v["digest"], digest, "identical sets");
+        assert!(v["drops"].as_object().unwrap().is_empty());
+    }
+
+    // SIGKILL: no goodbye; the liveliness token vanishes with the process.
+    let t0 = Instant::now();
+    a2.child.kill().unwrap();
+    a2.child.wait().unwrap();
+    for a in [&a0, &a1] {
+        a.wait("the others see robot 2 leave", |v| members(v) == [0, 1]);
+    }
+    eprintln!("kill -9 seen by both others after {:?}", t0.elapsed());
+
+    // Restarted under the same id, without a script: it recovers the
+    // fleet's whole set, its own old samples included.
+    let a2 = Agent::spawn(2, free_port(), &ports[..2], None);
+    let v = a2.wait("restarted robot recovers the set", all);
+    assert_eq!(v["digest"], digest);
+    for a in [&a0, &a1] {
+        a.wait("the others see it back", |v| members(v) == [0, 1, 2]);
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
