@@ -143,6 +143,9 @@ impl ZenohOptions {
             None => {
                 let mut c = Config::default();
                 set(&mut c, "scouting/multicast/enabled", "false")?;
+                // Do not wait (500 ms) for peers learnt by gossip before
+                // `open` returns: members sync on every join anyway.
+                set(&mut c, "open/return_conditions/connect_scouted", "false")?;
                 set(&mut c, "mode", &json(ZenohMode::Peer.as_str().into()))?;
                 c
             }
@@ -293,7 +296,7 @@ pub struct ZenohLink {
     pose_pub: Publisher<'static>,
     _subscribers: Vec<Subscriber<()>>,
     _queryable: Queryable<()>,
-    _token: LivelinessToken,
+    token: Option<LivelinessToken>,
 }
 
 fn zerr(e: impl std::fmt::Display) -> LinkError {
@@ -405,16 +408,15 @@ impl ZenohLink {
 
         let sample_pub = session
             .declare_publisher(keys.sample(robot))
-            // A sample is never dropped under back-pressure; it is small and
-            // sent at once (no batching delay).
+            // A sample is never dropped under back-pressure. Not `express`:
+            // Zenoh batches only under back-pressure, so one sample still
+            // goes at once, and a burst goes 4x faster (bench comms).
             .congestion_control(CongestionControl::Block)
-            .express(true)
             .wait()
             .map_err(zerr)?;
         let pose_pub = session
             .declare_publisher(keys.pose(robot))
             .congestion_control(CongestionControl::Drop)
-            .express(true)
             .wait()
             .map_err(zerr)?;
         let token = session
@@ -443,7 +445,7 @@ impl ZenohLink {
             pose_pub,
             _subscribers: subscribers,
             _queryable: queryable,
-            _token: token,
+            token: Some(token),
         })
     }
 
@@ -598,6 +600,10 @@ impl FleetLink for ZenohLink {
 
 impl Drop for ZenohLink {
     fn drop(&mut self) {
+        // Leave first, so that the others see it at once, then shut down.
+        if let Some(token) = self.token.take() {
+            let _ = token.undeclare().wait();
+        }
         if let Ok(tx) = self.jobs.lock() {
             let _ = tx.send(Job::Stop);
         }

@@ -79,7 +79,14 @@ pub fn main() -> ExitCode {
 }
 
 fn init_logging(filter: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_new(filter)
+    // Zenoh logs every session open and close at info; keep it to warnings
+    // unless the filter names zenoh itself.
+    let filter = if filter.contains("zenoh") {
+        filter.to_string()
+    } else {
+        format!("{filter},zenoh=warn")
+    };
+    let filter = tracing_subscriber::EnvFilter::try_new(&filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

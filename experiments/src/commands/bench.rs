@@ -17,6 +17,10 @@ pub enum BenchCommand {
     /// Adam, minibatch 128) against the roofline, and end-to-end training
     /// env steps/s with the paper's settings.
     Train(TrainBenchArgs),
+    /// The fleet protocol over Zenoh on loopback: publish-to-merged latency
+    /// (p50, p99) for 2, 4 and 8 members, samples/s, join and leave times,
+    /// bytes per sample.
+    Comms(super::bench_comms::CommsBenchArgs),
 }
 
 #[derive(Debug, Args)]
@@ -58,6 +62,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<()> {
     match cmd {
         BenchCommand::Env(a) => bench_env(a),
         BenchCommand::Train(a) => bench_train(a),
+        BenchCommand::Comms(a) => super::bench_comms::run(a),
     }
 }
 

@@ -2,6 +2,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod bench_comms;
 pub mod demo;
 pub mod env;
 pub mod eval;
