@@ -53,7 +53,34 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     std::fs::write(&bad_map, "#####\n#S.?#\n#####\n").unwrap();
     let bad_cfg = dir.join("env.toml");
     std::fs::write(&bad_cfg, "[reward]\ndirty = 1.0\n").unwrap();
+    let bad_zenoh = dir.join("zenoh.json5");
+    std::fs::write(&bad_zenoh, "{ mode: peer, listen: {").unwrap();
+    let bad_script = dir.join("script.csv");
+    std::fs::write(&bad_script, "1,1,0.5\n1,1,nan?\n").unwrap();
+    let bad_dict = dir.join("dict.txt");
+    std::fs::write(&bad_dict, "robot:pw\nnocolon\n").unwrap();
+    let agent = |extra: &[&str]| -> Vec<String> {
+        ["agent", "--fleet", "f", "--id", "0", "--map", "paper-1"]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let bad_zenoh_s = bad_zenoh.display().to_string();
+    let bad_script_s = bad_script.display().to_string();
+    let bad_dict_s = bad_dict.display().to_string();
     let cases: Vec<(Vec<String>, &str)> = vec![
+        (agent(&["--zenoh-config", &bad_zenoh_s]), "zenoh.json5"),
+        (agent(&["--script", &bad_script_s]), "script.csv:2: score"),
+        (
+            agent(&[
+                "--fleet-credentials",
+                &bad_dict_s,
+                "--fleet-dictionary",
+                &bad_dict_s,
+            ]),
+            "dict.txt:2: expected user:password",
+        ),
         (
             vec!["env".into(), "show".into(), "paper-7".into()],
             "paper-7",

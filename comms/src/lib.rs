@@ -13,6 +13,7 @@ pub mod link;
 pub mod local_link;
 pub mod message;
 pub mod sampled_set;
+#[cfg(feature = "zenoh")]
 pub mod zenoh_link;
 
 pub use keys::FleetKeys;
@@ -20,4 +21,5 @@ pub use link::{FleetLink, Heard, LinkError, Traffic};
 pub use local_link::{LocalHub, LocalLink};
 pub use message::{Body, DropReason, Envelope, Pose, RobotId, Sample, Validator};
 pub use sampled_set::{Inserted, SampledSet};
+#[cfg(feature = "zenoh")]
 pub use zenoh_link::{ClosedFleet, ZenohLink, ZenohMode, ZenohOptions};

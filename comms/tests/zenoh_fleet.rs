@@ -67,9 +67,9 @@ fn raw_session(port: u16, options: Option<ZenohOptions>) -> zenoh::Result<zenoh:
 }
 
 #[test]
-fn four_members_share_every_sample_and_converge() {
-    let (mut links, _) = fleet("share", 4);
-    for k in 0..50u64 {
+fn eight_members_share_every_sample_and_converge() {
+    let (mut links, _) = fleet("share", 8);
+    for k in 0..25u64 {
         for (r, l) in links.iter_mut().enumerate() {
             l.publish_sample(cell(k + r as u64), 0.3, k as f64).unwrap();
         }
@@ -84,7 +84,7 @@ fn four_members_share_every_sample_and_converge() {
     // What a member hears is what the others sent, never itself.
     for (r, l) in links.iter_mut().enumerate() {
         let heard = l.receive();
-        assert_eq!(heard.len(), 150);
+        assert_eq!(heard.len(), 175);
         assert!(heard
             .iter()
             .all(|h| matches!(h, Heard::Sample { robot, .. } if *robot != r as u32)));
@@ -264,15 +264,15 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
 
 #[test]
 fn clients_reach_each_other_through_a_router() {
+    // The router is a session in router mode (the engine of `zenohd`); here
+    // a fleet member too, as `auditrl agent --mode router` would be.
     let router_port = free_port().unwrap();
     let router = ZenohOptions {
         mode: Some(ZenohMode::Router),
         listen: vec![loopback_endpoint(router_port)],
         ..ZenohOptions::default()
     };
-    let router = zenoh::open(router.config(&auditrl_comms::FleetKeys::new("r")).unwrap())
-        .wait()
-        .unwrap();
+    let router = ZenohLink::open(99, validator("routed"), &router).unwrap();
     let client = ZenohOptions {
         mode: Some(ZenohMode::Client),
         connect: vec![loopback_endpoint(router_port)],
@@ -281,21 +281,20 @@ fn clients_reach_each_other_through_a_router() {
     let mut links: Vec<ZenohLink> = (0..3)
         .map(|r| ZenohLink::open(r, validator("routed"), &client).unwrap())
         .collect();
-    for l in &links {
-        assert!(l.wait_for_members(&[0, 1, 2], T), "{:?}", l.members());
+    for l in links.iter().chain([&router]) {
+        assert!(l.wait_for_members(&[0, 1, 2, 99], T), "{:?}", l.members());
     }
     for k in 0..30u64 {
         links[k as usize % 3]
             .publish_sample(cell(k), 0.6, k as f64)
             .unwrap();
     }
-    for l in &links {
+    for l in links.iter().chain([&router]) {
         assert!(wait_for_count(l, 30));
     }
     let reference = links[0].sampled_set();
     assert!(links.iter().all(|l| l.sampled_set() == reference));
-    drop(links);
-    router.close().wait().unwrap();
+    assert_eq!(router.sampled_set(), reference);
 }
 
 #[test]
