@@ -134,10 +134,17 @@ impl EnvCore {
     /// Starts a new episode and writes its first observation. `Some(seed)`
     /// reseeds the sensor noise; `None` continues the current stream.
     pub fn reset_into(&mut self, seed: Option<u64>, obs: &mut [f32]) {
+        let start = self.map.start();
+        self.reset_at(seed, start, obs);
+    }
+
+    /// `reset_into`, starting on `start` (a free cell) rather than the map's
+    /// start: robots of a fleet start side by side.
+    pub fn reset_at(&mut self, seed: Option<u64>, start: Cell, obs: &mut [f32]) {
         if let Some(seed) = seed {
             self.rng = ChaCha8Rng::seed_from_u64(seed);
         }
-        self.pos = self.map.start();
+        self.pos = start;
         self.sampled.fill(0.0);
         self.steps = 0;
         self.episode_reward = 0.0;
@@ -150,6 +157,31 @@ impl EnvCore {
     /// written.
     #[inline]
     pub fn step_into(&mut self, action: usize, obs: &mut [f32]) -> Result<StepInfo, EnvError> {
+        self.step_among(action, obs, &[])
+    }
+
+    /// Records that `cell` was sampled with `score` by another robot of the
+    /// fleet, and updates `obs`. Returns false if this robot knew it already.
+    pub fn mark_sampled(&mut self, cell: Cell, score: f32, obs: &mut [f32]) -> bool {
+        let i = self.map.index(cell);
+        if self.sampled[i] > 0.0 {
+            return false;
+        }
+        self.sampled[i] = sampled_value(score);
+        self.encoder
+            .write_sampled_cell(&self.sampled, self.pos, cell, obs);
+        true
+    }
+
+    /// `step_into` among other robots: a move into a cell of `occupied` is a
+    /// collision, as into an obstacle.
+    #[inline]
+    pub fn step_among(
+        &mut self,
+        action: usize,
+        obs: &mut [f32],
+        occupied: &[Cell],
+    ) -> Result<StepInfo, EnvError> {
         if action >= self.num_actions {
             return Err(EnvError::ActionOutOfRange {
                 action,
@@ -169,7 +201,9 @@ impl EnvCore {
         let mut collided = false;
         if (dr, dc) != (0, 0) {
             match self.map.offset(from, dr, dc) {
-                Some(next) if !self.map.is_obstacle(next) => self.pos = next,
+                Some(next) if !self.map.is_obstacle(next) && !occupied.contains(&next) => {
+                    self.pos = next
+                }
                 _ => collided = true,
             }
         }

@@ -4,7 +4,8 @@
 //!   built-in maps, generator specs and files by name.
 //! - [`dirt`], [`generate`]: dirt models and the seeded map generator.
 //! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
-//!   the MDP's pieces; [`audit_env`]: one robot; [`vec_env`]: a batch.
+//!   the MDP's pieces; [`audit_env`]: one robot; [`fleet`]: several robots
+//!   on one map; [`vec_env`]: a batch (of robots or of fleets).
 //! - [`trial`]: the trial table and metrics of Tables 3-6.
 
 pub mod action;
@@ -13,6 +14,7 @@ pub mod catalog;
 pub mod config;
 pub mod dirt;
 pub mod error;
+pub mod fleet;
 pub mod generate;
 pub mod map;
 pub mod observation;
@@ -27,6 +29,7 @@ pub use catalog::{expand_spec, load_map, load_maps};
 pub use config::EnvConfig;
 pub use dirt::DirtModel;
 pub use error::{EnvError, MapError};
+pub use fleet::{fleet_starts, FleetEnv};
 pub use generate::{GenSpec, Layout};
 pub use map::{Cell, GridMap};
 pub use observation::{sampled_value, ObservationLayout};

@@ -192,6 +192,24 @@ impl ObservationEncoder {
         }
     }
 
+    /// Updates `out` (the observation of a robot at `pos`) after `cell` was
+    /// sampled by someone else: writes that cell's sampled value if the
+    /// observation shows it.
+    pub fn write_sampled_cell(&self, sampled: &[f32], pos: Cell, cell: Cell, out: &mut [f32]) {
+        let i = cell.row as usize * self.cols + cell.col as usize;
+        match self.layout {
+            ObservationLayout::Global => out[self.rows * self.cols + i] = sampled[i],
+            ObservationLayout::Egocentric { k } => {
+                let half = (k / 2) as isize;
+                let wr = cell.row as isize - pos.row as isize + half;
+                let wc = cell.col as isize - pos.col as isize + half;
+                if (0..k as isize).contains(&wr) && (0..k as isize).contains(&wc) {
+                    out[k * k + wr as usize * k + wc as usize] = sampled[i];
+                }
+            }
+        }
+    }
+
     fn write_window(&self, k: usize, sampled: &[f32], pos: Cell, out: &mut [f32]) {
         let half = (k / 2) as isize;
         let (obs_ch, rest) = out.split_at_mut(k * k);

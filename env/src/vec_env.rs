@@ -7,6 +7,11 @@
 //! the observation it ended on is kept in `final_observations`, so that a
 //! learner can bootstrap a truncated episode from it.
 //!
+//! A *fleet* batch (`new_fleet`) groups consecutive envs into fleets of
+//! `robots` robots on one map (see [`crate::fleet`]): env `i` is robot
+//! `i % robots` of fleet `i / robots`, and a fleet's robots step, share
+//! their samples, end and reset together.
+//!
 //! With more maps than envs, an env moves on to another map at each reset
 //! (env `i`'s `k`-th episode runs on map `(i + k * n) mod maps`), so that
 //! every map of a large training pool is used; with at most as many maps as
@@ -17,7 +22,9 @@ use std::sync::Arc;
 use crate::audit_env::{EnvCore, EnvSnapshot, StepInfo};
 use crate::config::EnvConfig;
 use crate::error::EnvError;
-use crate::map::GridMap;
+use crate::fleet::fleet_starts;
+use crate::map::{Cell, GridMap};
+use crate::reward::EpisodeConfig;
 
 #[derive(Debug, Clone)]
 pub struct VecEnv {
@@ -35,19 +42,68 @@ pub struct VecEnv {
     terminated: Vec<bool>,
     truncated: Vec<bool>,
     infos: Vec<Option<StepInfo>>,
+    /// Robots per fleet (1: independent envs).
+    robots: usize,
+    /// A fleet's episode limits (its robots' own cores are unlimited).
+    fleet_episode: EpisodeConfig,
+    /// Per map: where a fleet's robots start.
+    starts: Vec<Vec<Cell>>,
+    /// Scratch: the other robots' cells.
+    occupied: Vec<Cell>,
 }
 
 impl VecEnv {
     /// `n` envs; env `i` runs on `maps[i % maps.len()]`. Every map must give
     /// observations of the same size (same map size for `global`).
     pub fn new(maps: &[Arc<GridMap>], n: usize, config: EnvConfig) -> Result<Self, EnvError> {
+        Self::new_fleet(maps, n, 1, config)
+    }
+
+    /// `fleets` fleets of `robots` robots: `fleets * robots` envs. Fleet `f`
+    /// runs on `maps[f % maps.len()]` (rotating as for single envs).
+    pub fn new_fleet(
+        maps: &[Arc<GridMap>],
+        fleets: usize,
+        robots: usize,
+        config: EnvConfig,
+    ) -> Result<Self, EnvError> {
+        if robots == 0 {
+            return Err(EnvError::config("robots", "a fleet has at least one robot"));
+        }
+        let fleet_episode = config.episode;
+        let mut core_config = config;
+        if robots > 1 {
+            // The fleet decides when its episode ends.
+            core_config.episode = EpisodeConfig {
+                max_reward: f32::MAX,
+                max_steps: u32::MAX,
+            };
+        }
+        let starts = maps
+            .iter()
+            .map(|m| fleet_starts(m, robots))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut v = Self::build(maps, fleets * robots, robots, core_config)?;
+        v.fleet_episode = fleet_episode;
+        v.starts = starts;
+        v.reset(0);
+        Ok(v)
+    }
+
+    fn build(
+        maps: &[Arc<GridMap>],
+        n: usize,
+        robots: usize,
+        config: EnvConfig,
+    ) -> Result<Self, EnvError> {
         if maps.is_empty() || n == 0 {
             return Err(EnvError::config(
                 "num_envs",
                 "needs at least one map and one env",
             ));
         }
-        let rotate = maps.len() > n;
+        let groups = n / robots;
+        let rotate = maps.len() > groups;
         let pool = if rotate {
             maps.iter()
                 .map(|m| EnvCore::new(m.clone(), config))
@@ -56,9 +112,9 @@ impl VecEnv {
             Vec::new()
         };
         let envs = (0..n)
-            .map(|i| match pool.get(i) {
+            .map(|i| match pool.get(i / robots) {
                 Some(p) => Ok(p.clone()),
-                None => EnvCore::new(maps[i % maps.len()].clone(), config),
+                None => EnvCore::new(maps[(i / robots) % maps.len()].clone(), config),
             })
             .collect::<Result<Vec<_>, _>>()?;
         let obs_dim = envs[0].obs_dim();
@@ -80,22 +136,30 @@ impl VecEnv {
             });
         }
         let num_actions = envs[0].num_actions();
-        let mut v = Self {
+        let v = Self {
             obs: vec![0.0; n * obs_dim],
             final_obs: vec![0.0; n * obs_dim],
             rewards: vec![0.0; n],
             terminated: vec![false; n],
             truncated: vec![false; n],
             infos: vec![None; n],
-            map_index: (0..n).map(|i| i % maps.len()).collect(),
+            map_index: (0..n).map(|i| (i / robots) % maps.len()).collect(),
             episodes: vec![0; n],
             pool,
             envs,
             obs_dim,
             num_actions,
+            robots,
+            fleet_episode: config.episode,
+            starts: Vec::new(),
+            occupied: Vec::with_capacity(robots),
         };
-        v.reset(0);
         Ok(v)
+    }
+
+    /// Robots per fleet.
+    pub fn robots(&self) -> usize {
+        self.robots
     }
 
     /// Resets every env; env `i`'s sensor noise is seeded from `(seed, i)`.
@@ -107,7 +171,9 @@ impl VecEnv {
             .zip(self.obs.chunks_exact_mut(d))
             .enumerate()
         {
-            env.reset_into(Some(env_seed(seed, i)), row);
+            let m = self.map_index[i];
+            let start = self.starts[m][i % self.robots];
+            env.reset_at(Some(env_seed(seed, i)), start, row);
         }
         self.rewards.fill(0.0);
         self.terminated.fill(false);
@@ -134,6 +200,9 @@ impl VecEnv {
                 ),
             });
         }
+        if self.robots > 1 {
+            return self.step_fleets(actions);
+        }
         let d = self.obs_dim;
         for (i, (env, row)) in self
             .envs
@@ -156,6 +225,78 @@ impl VecEnv {
                     env.switch_map(&self.pool[m as usize]);
                 }
                 env.reset_into(None, row);
+            }
+        }
+        Ok(())
+    }
+
+    /// One lockstep of every fleet: robots move in id order (a move into a
+    /// cell another robot stands on is a collision), then every unique sample
+    /// is shared with the fleet's other robots; the fleet's episode ends when
+    /// its robots' rewards sum to `max_reward` per robot (terminated) or after
+    /// `max_steps` (truncated), for all its robots at once.
+    fn step_fleets(&mut self, actions: &[usize]) -> Result<(), EnvError> {
+        let (d, n) = (self.obs_dim, self.robots);
+        for lo in (0..self.envs.len()).step_by(n) {
+            for r in lo..lo + n {
+                self.occupied.clear();
+                self.occupied.extend(
+                    (lo..lo + n)
+                        .filter(|&q| q != r)
+                        .map(|q| self.envs[q].position()),
+                );
+                let row = &mut self.obs[r * d..(r + 1) * d];
+                let info = self.envs[r].step_among(actions[r], row, &self.occupied)?;
+                self.rewards[r] = info.reward;
+                self.infos[r] = Some(info);
+            }
+            for r in lo..lo + n {
+                let Some(StepInfo {
+                    unique: true,
+                    score: Some(score),
+                    waypoint,
+                    ..
+                }) = self.infos[r]
+                else {
+                    continue;
+                };
+                for q in (lo..lo + n).filter(|&q| q != r) {
+                    let row = &mut self.obs[q * d..(q + 1) * d];
+                    self.envs[q].mark_sampled(waypoint, score, row);
+                }
+            }
+            let total: f32 = self.envs[lo..lo + n]
+                .iter()
+                .map(EnvCore::episode_reward)
+                .sum();
+            let terminated = total >= self.fleet_episode.max_reward * n as f32;
+            let truncated = !terminated && self.envs[lo].steps() >= self.fleet_episode.max_steps;
+            for r in lo..lo + n {
+                self.terminated[r] = terminated;
+                self.truncated[r] = truncated;
+                if let Some(info) = self.infos[r].as_mut() {
+                    info.terminated = terminated;
+                    info.truncated = truncated;
+                }
+            }
+            if terminated || truncated {
+                self.final_obs[lo * d..(lo + n) * d]
+                    .copy_from_slice(&self.obs[lo * d..(lo + n) * d]);
+                let mut m = self.map_index[lo];
+                if !self.pool.is_empty() {
+                    let groups = (self.envs.len() / n) as u64;
+                    let k = self.episodes[lo] + 1;
+                    m = ((lo / n) as u64 + k * groups) as usize % self.pool.len();
+                    for r in lo..lo + n {
+                        self.episodes[r] = k;
+                        self.map_index[r] = m;
+                        self.envs[r].switch_map(&self.pool[m]);
+                    }
+                }
+                for r in lo..lo + n {
+                    let row = &mut self.obs[r * d..(r + 1) * d];
+                    self.envs[r].reset_at(None, self.starts[m][r - lo], row);
+                }
             }
         }
         Ok(())

@@ -1,0 +1,286 @@
+//! Several audit robots on one map (the paper's future work: multi-agent
+//! dirt exploration).
+//!
+//! A fleet's robots share one sampled set: each robot's observation (its
+//! sampled channel) and its R_unique count a cell sampled by *any* robot as
+//! sampled, so sampling a cell another robot sampled is a repeat. A robot may
+//! not move into a cell another robot stands on: that is a collision (the
+//! robot stays, R_collision). Robots step in lockstep, in id order within a
+//! step (robot 1 sees where robot 0 moved); samples are shared at the end of
+//! the step (two robots never stand on one cell, so no two samples of a step
+//! are of the same cell).
+//!
+//! The observation is the single robot's, so a policy trained alone runs in
+//! a fleet and the reverse; other robots' positions are not in it (they show
+//! only through collisions).
+//!
+//! Episode: the fleet's, not each robot's. It terminates when the robots'
+//! rewards sum to `max_reward` per robot, and is truncated after
+//! `max_steps`; every robot's transition carries the same flags, and all
+//! robots reset together, robot 0 on the map's start and the others on the
+//! free cells nearest to it (breadth first, deterministic).
+//!
+//! [`FleetEnv`] is one fleet with a Gym-style API; for training, a
+//! `VecEnv::new_fleet` batch steps many fleets at once.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use crate::audit_env::StepInfo;
+use crate::config::EnvConfig;
+use crate::error::EnvError;
+use crate::map::{Cell, GridMap};
+use crate::vec_env::VecEnv;
+
+/// Where `n` robots of a fleet start: the map's start, then the free cells
+/// nearest to it by 4-connected breadth-first search (N, E, S, W order).
+pub fn fleet_starts(map: &GridMap, n: usize) -> Result<Vec<Cell>, EnvError> {
+    let mut seen = vec![false; map.len()];
+    let mut queue = VecDeque::from([map.start()]);
+    seen[map.index(map.start())] = true;
+    let mut out = Vec::with_capacity(n);
+    while let Some(c) = queue.pop_front() {
+        if out.len() == n {
+            break;
+        }
+        out.push(c);
+        for (dr, dc) in [(-1, 0), (0, 1), (1, 0), (0, -1)] {
+            if let Some(next) = map.offset(c, dr, dc) {
+                let i = map.index(next);
+                if !seen[i] && !map.is_obstacle(next) {
+                    seen[i] = true;
+                    queue.push_back(next);
+                }
+            }
+        }
+    }
+    if out.len() < n {
+        return Err(EnvError::config(
+            "robots",
+            format!(
+                "{n} robots do not fit on map {}: it has {} free cells reachable from the start",
+                map.name,
+                out.len()
+            ),
+        ));
+    }
+    Ok(out)
+}
+
+/// One fleet of robots on one map.
+#[derive(Debug, Clone)]
+pub struct FleetEnv {
+    inner: VecEnv,
+}
+
+/// What one lockstep gave each robot.
+#[derive(Debug, Clone, Copy)]
+pub struct FleetStep<'a> {
+    /// `robots x obs_dim`, row-major: each robot's next observation.
+    pub observations: &'a [f32],
+    pub infos: &'a [Option<StepInfo>],
+}
+
+impl FleetEnv {
+    pub fn new(map: Arc<GridMap>, robots: usize, config: EnvConfig) -> Result<Self, EnvError> {
+        Ok(Self {
+            inner: VecEnv::new_fleet(&[map], 1, robots, config)?,
+        })
+    }
+
+    pub fn robots(&self) -> usize {
+        self.inner.robots()
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.inner.obs_dim()
+    }
+
+    pub fn num_actions(&self) -> usize {
+        self.inner.num_actions()
+    }
+
+    /// Starts an episode; robot `r`'s sensor noise is seeded from `(seed, r)`.
+    pub fn reset(&mut self, seed: u64) -> &[f32] {
+        self.inner.reset(seed);
+        self.inner.observations()
+    }
+
+    /// One lockstep with one action per robot. When the episode ends, the
+    /// returned observations are already the next episode's.
+    pub fn step(&mut self, actions: &[usize]) -> Result<FleetStep<'_>, EnvError> {
+        self.inner.step(actions)?;
+        Ok(FleetStep {
+            observations: self.inner.observations(),
+            infos: self.inner.infos(),
+        })
+    }
+
+    /// Each robot's cell.
+    pub fn positions(&self) -> Vec<Cell> {
+        self.inner.envs().iter().map(|e| e.position()).collect()
+    }
+
+    pub fn vec_env(&self) -> &VecEnv {
+        &self.inner
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::action::ActionSet;
+    use crate::catalog::load_map;
+
+    fn compass() -> EnvConfig {
+        EnvConfig {
+            action_set: ActionSet::Compass,
+            ..EnvConfig::default()
+        }
+    }
+
+    /// Compass action: movement m (0 stay, then N, NE, E, SE, S, SW, W, NW?)
+    /// is looked up by name so the test does not depend on the order.
+    fn act(set: ActionSet, dr: i32, dc: i32, sample: bool) -> usize {
+        let m = set
+            .deltas()
+            .iter()
+            .position(|&d| d == (dr, dc))
+            .expect("move in the set");
+        2 * m + sample as usize
+    }
+
+    #[test]
+    fn starts_are_the_start_and_its_nearest_free_cells() {
+        let map = load_map("paper-1").unwrap();
+        let s = fleet_starts(&map, 3).unwrap();
+        assert_eq!(s[0], map.start());
+        assert!(s.iter().all(|&c| !map.is_obstacle(c)));
+        let unique: std::collections::BTreeSet<_> = s.iter().collect();
+        assert_eq!(unique.len(), 3);
+        assert!(fleet_starts(&map, 1000).is_err());
+    }
+
+    #[test]
+    fn robots_share_samples_and_block_each_other() {
+        let map = Arc::new(load_map("paper-1").unwrap());
+        let cfg = compass();
+        let set = cfg.action_set;
+        let mut fleet = FleetEnv::new(map.clone(), 2, cfg).unwrap();
+        let d = fleet.obs_dim();
+        fleet.reset(0);
+        let [p0, p1] = [fleet.positions()[0], fleet.positions()[1]];
+        // Robot 0 samples where it stands; robot 1 stays.
+        let stay = act(set, 0, 0, false);
+        let step = fleet.step(&[act(set, 0, 0, true), stay]).unwrap();
+        let i0 = step.infos[0].unwrap();
+        assert!(i0.unique && i0.score.is_some());
+        // Robot 1's observation now shows p0 as sampled (global layout:
+        // the sampled channel follows the obstacle channel).
+        let n = map.len();
+        let idx = map.index(p0);
+        assert!(step.observations[d + n + idx] > 0.0);
+        // Robot 1 moves onto robot 0: a collision, it stays.
+        let (dr, dc) = (p0.row as i32 - p1.row as i32, p0.col as i32 - p1.col as i32);
+        let step = fleet.step(&[stay, act(set, dr, dc, false)]).unwrap();
+        let i1 = step.infos[1].unwrap();
+        assert!(i1.collided);
+        assert_eq!(i1.waypoint, p1);
+        // Robot 0 leaves; robot 1 steps onto p0 and samples it: a repeat.
+        let away = map
+            .offset(p0, 1, 0)
+            .filter(|c| !map.is_obstacle(*c) && *c != p1)
+            .map(|_| act(set, 1, 0, false))
+            .unwrap_or_else(|| act(set, 0, 1, false));
+        fleet.step(&[away, stay]).unwrap();
+        assert_ne!(fleet.positions()[0], p0);
+        let step = fleet.step(&[stay, act(set, dr, dc, true)]).unwrap();
+        let i1 = step.infos[1].unwrap();
+        assert_eq!(i1.waypoint, p0);
+        assert!(
+            !i1.unique,
+            "a cell robot 0 sampled is not unique for robot 1"
+        );
+        assert!(i1.reward < 0.0);
+    }
+
+    #[test]
+    fn the_fleet_episode_ends_for_all_robots_together() {
+        let map = Arc::new(load_map("paper-2").unwrap());
+        let mut cfg = compass();
+        cfg.episode.max_steps = 5;
+        let mut fleet = FleetEnv::new(map, 3, cfg).unwrap();
+        fleet.reset(1);
+        let stay = act(cfg.action_set, 0, 0, false);
+        for k in 1..=5 {
+            let step = fleet.step(&[stay; 3]).unwrap();
+            for info in step.infos {
+                assert_eq!(info.unwrap().truncated, k == 5);
+            }
+        }
+        // Reset together: steps start again.
+        let step = fleet.step(&[stay; 3]).unwrap();
+        assert_eq!(step.infos[0].unwrap().step, 1);
+    }
+
+    #[test]
+    fn a_fleet_batch_is_deterministic_and_one_robot_fleets_are_plain_envs() {
+        let maps = [Arc::new(load_map("paper-3").unwrap())];
+        let cfg = compass();
+        let mut a = VecEnv::new_fleet(&maps, 2, 3, cfg).unwrap();
+        let mut b = VecEnv::new_fleet(&maps, 2, 3, cfg).unwrap();
+        let mut single = VecEnv::new(&maps, 4, cfg).unwrap();
+        let mut one = VecEnv::new_fleet(&maps, 4, 1, cfg).unwrap();
+        a.reset(5);
+        b.reset(5);
+        single.reset(5);
+        one.reset(5);
+        let mut x = 7u64;
+        for _ in 0..500 {
+            let acts: Vec<usize> = (0..6)
+                .map(|_| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    (x >> 33) as usize % a.num_actions()
+                })
+                .collect();
+            a.step(&acts).unwrap();
+            b.step(&acts).unwrap();
+            single.step(&acts[..4]).unwrap();
+            one.step(&acts[..4]).unwrap();
+            assert_eq!(a.observations(), b.observations());
+            assert_eq!(a.rewards(), b.rewards());
+            assert_eq!(single.observations(), one.observations());
+            assert_eq!(single.rewards(), one.rewards());
+        }
+    }
+
+    #[test]
+    fn shared_samples_update_egocentric_observations_exactly() {
+        let maps = [Arc::new(load_map("gen:12x12:clusters:seed=3").unwrap())];
+        let cfg = EnvConfig {
+            observation: "egocentric:5".parse().unwrap(),
+            ..compass()
+        };
+        let mut v = VecEnv::new_fleet(&maps, 1, 4, cfg).unwrap();
+        v.reset(2);
+        let d = v.obs_dim();
+        let mut x = 11u64;
+        for _ in 0..400 {
+            let acts: Vec<usize> = (0..4)
+                .map(|_| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    (x >> 33) as usize % v.num_actions()
+                })
+                .collect();
+            v.step(&acts).unwrap();
+            // Each robot's incrementally updated row equals a full rewrite
+            // of its state.
+            for (r, env) in v.envs().iter().enumerate() {
+                let mut fresh = env.clone();
+                let mut row = vec![0.0; d];
+                fresh.restore(&env.snapshot(), &mut row).unwrap();
+                assert_eq!(&v.observations()[r * d..(r + 1) * d], &row[..]);
+            }
+        }
+    }
+}
