@@ -233,7 +233,7 @@ pub fn resume(path: &Path) -> Result<Trainer> {
     let net = load_network(&dir, &config)?;
     let train = config.train.clone();
     let maps = load_maps(&train.maps)?;
-    let mut venv = VecEnv::new(&maps, train.num_envs, train.env)?;
+    let mut venv = VecEnv::new_fleet(&maps, train.num_envs, train.robots, train.env)?;
     if venv.obs_dim() != config.obs_dim || venv.num_actions() != config.num_actions {
         return Err(AgentError::checkpoint(
             &dir,

@@ -38,6 +38,11 @@ pub struct TrainConfig {
     pub total_steps: u64,
     /// Parallel envs (Table 2's `num_workers`: 20).
     pub num_envs: usize,
+    /// Robots per env. Above 1, each env is a fleet (`auditrl_env::fleet`):
+    /// its robots share the sampled set and block each other, and all of
+    /// them act with the one policy being trained (parameter sharing, as in
+    /// IPPO/MAPPO), each from its own observation. Default 1.
+    pub robots: usize,
     /// Steps per env per rollout; a rollout is `num_envs * num_steps`
     /// transitions. Default 64: a few episodes of at most 35 steps per env.
     pub num_steps: usize,
@@ -71,6 +76,7 @@ impl Default for TrainConfig {
                 .to_vec(),
             total_steps: 200_000,
             num_envs: 20,
+            robots: 1,
             num_steps: 64,
             learning_rate: 5e-4,
             anneal_lr: true,
@@ -150,6 +156,9 @@ impl TrainConfig {
                 "num_envs and num_steps must be at least 1",
             ));
         }
+        if self.robots == 0 {
+            return Err(AgentError::config("robots", "must be at least 1"));
+        }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return Err(AgentError::config("learning_rate", "must be positive"));
         }
@@ -169,9 +178,14 @@ impl TrainConfig {
         self.algorithm.validate()
     }
 
+    /// Robots acting per step: `num_envs * robots`.
+    pub fn slots(&self) -> usize {
+        self.num_envs * self.robots
+    }
+
     /// Transitions per rollout.
     pub fn batch_size(&self) -> usize {
-        self.num_envs * self.num_steps
+        self.slots() * self.num_steps
     }
 
     /// Updates needed for `total_steps` (the last may overshoot).
@@ -247,7 +261,7 @@ impl Trainer {
     pub fn new(config: TrainConfig) -> Result<Self> {
         config.validate()?;
         let maps = load_maps(&config.maps)?;
-        let mut venv = VecEnv::new(&maps, config.num_envs, config.env)?;
+        let mut venv = VecEnv::new_fleet(&maps, config.num_envs, config.robots, config.env)?;
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
         let net = ActorCritic::new(
@@ -267,7 +281,7 @@ impl Trainer {
         learner: Learner,
         state: TrainState,
     ) -> Self {
-        let n = config.num_envs;
+        let n = config.slots();
         Self {
             buffer: RolloutBuffer::new(config.num_steps, n, venv.obs_dim(), venv.num_actions()),
             algo: config.algorithm.build(),
@@ -330,7 +344,7 @@ impl Trainer {
             self.config.seed ^ 0x05EE_D0FA_0D17,
             self.state.update as usize,
         ));
-        let (n, d) = (self.config.num_envs, self.venv.obs_dim());
+        let (n, d) = (self.config.slots(), self.venv.obs_dim());
         let width = self.venv.num_actions() + 1;
         let gamma = self.config.gamma;
         let mut logp = vec![0.0f32; width - 1];

@@ -98,6 +98,9 @@ pub struct Trial {
     pub dirty_samples: usize,
     pub max_speed: f64,
     pub seconds_per_sample: f64,
+    /// Where the robot started, metres in the map frame.
+    #[serde(default)]
+    pub start_location: (f32, f32),
     #[serde(skip)]
     sampled_dirty: BTreeSet<Cell>,
     #[serde(skip)]
@@ -113,6 +116,12 @@ pub struct Trial {
 impl Trial {
     /// Starts the record of a trial on `map` from its start cell.
     pub fn new(map: &GridMap, config: &EnvConfig) -> Self {
+        Self::starting_at(map, config, map.start())
+    }
+
+    /// Starts the record of a trial on `map` from `start` (a robot of a
+    /// fleet starts beside the map's start).
+    pub fn starting_at(map: &GridMap, config: &EnvConfig, start: Cell) -> Self {
         Self {
             map: map.name.clone(),
             waypoints: Vec::new(),
@@ -126,7 +135,8 @@ impl Trial {
             seconds_per_sample: config.seconds_per_sample as f64,
             sampled_dirty: BTreeSet::new(),
             sampled: BTreeSet::new(),
-            last: Some(map.cell_centre(map.start())),
+            start_location: map.cell_centre(start),
+            last: Some(map.cell_centre(start)),
             rows: map.rows(),
             cell_size: map.cell_size,
         }
@@ -153,6 +163,13 @@ impl Trial {
             info.collided,
         );
         self.total_reward += info.reward as f64;
+    }
+
+    /// Notes that `cell`'s score is known (another robot of the fleet
+    /// sampled it): not sampling it there is then a Success, as for a cell
+    /// this robot sampled itself.
+    pub fn mark_known(&mut self, cell: Cell) {
+        self.sampled.insert(cell);
     }
 
     /// Adds one waypoint whose location and ground truth come from elsewhere

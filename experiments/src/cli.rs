@@ -46,6 +46,9 @@ pub enum Command {
     /// Look at maps and play actions by hand.
     #[command(subcommand)]
     Env(commands::env::EnvCommand),
+    /// Audit missions of N robots sharing their samples over Zenoh, with and
+    /// without sharing; several sizes make a scaling study.
+    Fleet(commands::fleet::FleetArgs),
     /// One fleet member as its own process on its own Zenoh session
     /// (replays a scripted list of samples).
     Agent(commands::agent::AgentArgs),
@@ -67,6 +70,7 @@ pub fn main() -> ExitCode {
         Command::Sweep(a) => commands::sweep::run(a),
         Command::Env(c) => commands::env::run(c),
         Command::Agent(a) => commands::agent::run(a),
+        Command::Fleet(a) => commands::fleet::run(a),
         Command::Bench(c) => commands::bench::run(c),
     };
     match result {

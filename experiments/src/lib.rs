@@ -4,5 +4,6 @@
 pub mod cli;
 pub mod commands;
 pub mod config;
+pub mod mission;
 pub mod report;
 pub mod zenoh_args;

@@ -42,6 +42,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         maps: Some(MAPS.into()),
         steps: Some(a.steps),
         seed: Some(a.seed),
+        robots: None,
         out: Some(a.out.clone()),
         set: Vec::new(),
         resume: None,

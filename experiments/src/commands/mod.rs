@@ -6,5 +6,6 @@ pub mod bench_comms;
 pub mod demo;
 pub mod env;
 pub mod eval;
+pub mod fleet;
 pub mod sweep;
 pub mod train;

@@ -39,6 +39,10 @@ pub struct TrainArgs {
     pub steps: Option<u64>,
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Robots per env: above 1, each env is a fleet sharing its sampled
+    /// set, and one policy is trained for all robots (parameter sharing).
+    #[arg(long)]
+    pub robots: Option<usize>,
     /// The run directory (default runs/train-seed<S>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -86,6 +90,9 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     }
     if let Some(s) = a.seed {
         table.insert("seed".into(), toml::Value::Integer(s as i64));
+    }
+    if let Some(r) = a.robots {
+        table.insert("robots".into(), toml::Value::Integer(r as i64));
     }
     let what = a
         .config

@@ -163,20 +163,49 @@ pub fn trial_map(
     map: &GridMap,
     trials: &[(&str, &Trial)],
 ) -> anyhow::Result<()> {
+    trial_maps(path, map, &[(title, trials)])
+}
+
+/// Several trial maps side by side (e.g. a fleet with and without sharing).
+pub fn trial_maps(
+    path: &Path,
+    map: &GridMap,
+    panels: &[(&str, &[(&str, &Trial)])],
+) -> anyhow::Result<()> {
     let text = font_ready();
     let cs = map.cell_size as f64;
     let (w, h) = (map.cols() as f64 * cs, map.rows() as f64 * cs);
     let px = 640.0 / w.max(h);
-    let root = BitMapBackend::new(
-        path,
-        (
-            (w * px) as u32 + 60,
-            (h * px) as u32 + if text { 90 } else { 40 },
-        ),
-    )
-    .into_drawing_area();
+    let panel = (
+        (w * px) as u32 + 60,
+        (h * px) as u32 + if text { 90 } else { 40 },
+    );
+    let root = BitMapBackend::new(path, (panel.0 * panels.len().max(1) as u32, panel.1))
+        .into_drawing_area();
     root.fill(&WHITE)?;
-    let mut builder = ChartBuilder::on(&root);
+    for (area, (title, trials)) in root
+        .split_evenly((1, panels.len().max(1)))
+        .iter()
+        .zip(panels)
+    {
+        draw_trial_map(area, title, map, trials, text, px)?;
+    }
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+fn draw_trial_map(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    title: &str,
+    map: &GridMap,
+    trials: &[(&str, &Trial)],
+    text: bool,
+    px: f64,
+) -> anyhow::Result<()> {
+    let cs = map.cell_size as f64;
+    let (w, h) = (map.cols() as f64 * cs, map.rows() as f64 * cs);
+    let mut builder = ChartBuilder::on(root);
     builder.margin(20);
     if text {
         builder.caption(title, ("sans-serif", 20));
@@ -193,7 +222,8 @@ pub fn trial_map(
     let (sx, sy) = map.cell_centre(map.start());
     for (i, (name, trial)) in trials.iter().enumerate() {
         let colour = Palette99::pick(i + 1).to_rgba();
-        let mut line = vec![(sx as f64, sy as f64)];
+        let (tx, ty) = trial.start_location;
+        let mut line = vec![(tx as f64, ty as f64)];
         line.extend(
             trial
                 .waypoints
@@ -248,7 +278,5 @@ pub fn trial_map(
             .label_font(("sans-serif", 14))
             .draw()?;
     }
-    root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }

@@ -1,0 +1,321 @@
+//! `auditrl fleet`: audit missions of N robots, each with its own policy
+//! instance and its own Zenoh session, with and without sharing (see
+//! `mission.rs`). With several fleet sizes (`--robots 1,2,4,8`) it is a
+//! scaling study.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use anyhow::Context;
+use auditrl_agents::evaluation::EvalMode;
+use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_comms::RobotId;
+use auditrl_env::{load_maps, GridMap, Trial};
+use clap::Args;
+
+use crate::mission::{run_mission, MissionConfig, MissionReport};
+use crate::report::plots;
+
+#[derive(Debug, Args)]
+pub struct FleetArgs {
+    /// Fleet sizes; several (e.g. 1,2,4,8) make a scaling study.
+    #[arg(long, value_delimiter = ',', default_value = "3")]
+    pub robots: Vec<usize>,
+    /// The trained policy (a run or checkpoint directory); every robot
+    /// loads its own instance.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Maps (names, `gen:` specs with seed ranges, files).
+    #[arg(long, default_value = "paper-1,paper-2,paper-3,paper-4")]
+    pub maps: String,
+    /// Run only without sharing (by default both runs, side by side).
+    #[arg(long)]
+    pub no_share: bool,
+    /// End a mission once the fleet has sampled this share of the dirt.
+    #[arg(long, default_value_t = 0.9)]
+    pub recall: f64,
+    /// Steps per robot (default: twice the map's free cells).
+    #[arg(long)]
+    pub budget: Option<u32>,
+    /// Sample actions from the policy instead of greedy + loop guard.
+    #[arg(long)]
+    pub sample: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Fault injection: `R@T` closes robot R's session at T seconds of its
+    /// mission clock, as a crash would.
+    #[arg(long)]
+    pub lose: Option<String>,
+    #[arg(long, default_value = "runs/fleet")]
+    pub out: PathBuf,
+}
+
+fn parse_lose(s: &str) -> anyhow::Result<(RobotId, f64)> {
+    let (r, t) = s
+        .split_once('@')
+        .with_context(|| format!("--lose {s:?}: expected ROBOT@SECONDS"))?;
+    Ok((
+        r.parse().with_context(|| format!("--lose {s:?}: robot"))?,
+        t.parse()
+            .with_context(|| format!("--lose {s:?}: seconds"))?,
+    ))
+}
+
+fn opt_s(v: Option<f64>) -> String {
+    v.map_or("not reached".into(), |t| format!("{t:.0} s"))
+}
+
+/// The fleet totals of one mission, as table rows (metric, value).
+fn totals(r: &MissionReport) -> Vec<(String, String)> {
+    let mut rows = vec![
+        ("robots".into(), r.robots.to_string()),
+        (
+            "dirt recall".into(),
+            format!("{:.0} % of {} dirty cells", r.recall * 100.0, r.dirty_cells),
+        ),
+        ("time to 50 % recall".into(), opt_s(r.time_to_50)),
+        ("time to 90 % recall".into(), opt_s(r.time_to_90)),
+        ("samples".into(), r.samples.to_string()),
+        ("duplicate samples".into(), r.duplicates.to_string()),
+        ("Type-I errors".into(), r.type_i.to_string()),
+        ("Type-II errors".into(), r.type_ii.to_string()),
+        ("collisions".into(), r.collisions.to_string()),
+        (
+            "path per robot (m)".into(),
+            r.per_robot
+                .iter()
+                .map(|p| format!("{:.1}", p.trial.path_length_m))
+                .collect::<Vec<_>>()
+                .join(", "),
+        ),
+        (
+            "samples vetoed (cell known sampled)".into(),
+            r.per_robot
+                .iter()
+                .map(|p| p.vetoed_samples)
+                .sum::<usize>()
+                .to_string(),
+        ),
+        (
+            "messages / bytes sent".into(),
+            format!("{} / {}", r.messages_sent, r.bytes_sent),
+        ),
+        ("mission time".into(), format!("{:.0} s", r.end_time)),
+        ("ended".into(), r.end_reason.clone()),
+    ];
+    for (robot, at, members) in &r.lost {
+        rows.push((
+            format!("robot {robot} lost"),
+            format!("at {at:.0} s; the others then saw members {members:?}"),
+        ));
+    }
+    rows
+}
+
+fn comparison(runs: &[&MissionReport]) -> String {
+    let mut s = String::from("| |");
+    for r in runs {
+        let _ = write!(s, " {} |", if r.share { "shared" } else { "not shared" });
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(runs.len()));
+    s.push('\n');
+    let tables: Vec<_> = runs.iter().map(|r| totals(r)).collect();
+    for (i, (name, _)) in tables[0].iter().enumerate() {
+        let _ = write!(s, "| {name} |");
+        for t in &tables {
+            let _ = write!(s, " {} |", t.get(i).map_or("", |x| x.1.as_str()));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+pub fn run(a: FleetArgs) -> anyhow::Result<()> {
+    let maps: Vec<Arc<GridMap>> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
+    let lose = a.lose.as_deref().map(parse_lose).transpose()?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mode = EvalMode {
+        act: if a.sample {
+            ActMode::Sample
+        } else {
+            ActMode::Greedy
+        },
+        loop_guard: !a.sample,
+    };
+    tracing::info!(
+        seed = a.seed,
+        robots = ?a.robots,
+        maps = a.maps,
+        checkpoint = %a.checkpoint.display(),
+        recall = a.recall,
+        budget = ?a.budget,
+        mode = mode.label(),
+        "fleet missions"
+    );
+    let shares: &[bool] = if a.no_share { &[false] } else { &[true, false] };
+    let mut report = format!(
+        "# Fleet missions\n\ncheckpoint `{}`, seed {}, {} actions, recall target {:.0} %\n\n",
+        a.checkpoint.display(),
+        a.seed,
+        mode.label(),
+        a.recall * 100.0
+    );
+    let mut all: Vec<MissionReport> = Vec::new();
+    for map in &maps {
+        for &n in &a.robots {
+            let mut runs = Vec::new();
+            for &share in shares {
+                let policies = (0..n)
+                    .map(|_| Policy::load(&a.checkpoint))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let cfg = MissionConfig {
+                    robots: n,
+                    share,
+                    recall_target: a.recall,
+                    budget: a.budget,
+                    mode,
+                    seed: a.seed,
+                    lose,
+                    ..MissionConfig::default()
+                };
+                let r = run_mission(map.clone(), policies, &cfg)
+                    .with_context(|| format!("{n} robots on {}", map.name))?;
+                runs.push(r);
+            }
+            let refs: Vec<&MissionReport> = runs.iter().collect();
+            let table = comparison(&refs);
+            println!("{} robots on {}:\n\n{table}", n, map.name);
+            let _ = writeln!(report, "## {} robots on {}\n\n{table}", n, map.name);
+            let dir = a
+                .out
+                .join(format!("{}-robots{n}", map.name.replace([':', '/'], "_")));
+            std::fs::create_dir_all(&dir)?;
+            let mut panels: Vec<(String, Vec<(String, &Trial)>)> = Vec::new();
+            for r in &runs {
+                let kind = if r.share { "shared" } else { "not-shared" };
+                let _ = writeln!(report, "### Robot trial tables ({kind})\n");
+                for p in &r.per_robot {
+                    let _ = writeln!(
+                        report,
+                        "Robot {}: {}\n\n{}",
+                        p.robot,
+                        p.trial.summary_line(),
+                        p.trial.to_markdown()
+                    );
+                    std::fs::write(
+                        dir.join(format!("trial-{kind}-robot{}.csv", p.robot)),
+                        p.trial.to_csv(),
+                    )?;
+                }
+                panels.push((
+                    format!("{n} robots, {}", kind.replace('-', " ")),
+                    r.per_robot
+                        .iter()
+                        .map(|p| (format!("robot {}", p.robot), &p.trial))
+                        .collect(),
+                ));
+            }
+            let panel_refs: Vec<(Vec<(&str, &Trial)>, &str)> = panels
+                .iter()
+                .map(|(t, v)| {
+                    (
+                        v.iter().map(|(n, t)| (n.as_str(), *t)).collect(),
+                        t.as_str(),
+                    )
+                })
+                .collect();
+            let panel_args: Vec<(&str, &[(&str, &Trial)])> =
+                panel_refs.iter().map(|(v, t)| (*t, v.as_slice())).collect();
+            plots::trial_maps(&dir.join("fleet.png"), map, &panel_args)?;
+            all.extend(runs);
+        }
+    }
+    if a.robots.len() > 1 {
+        let table = scaling_table(&all, &a.robots);
+        println!("Scaling (mean over maps):\n\n{table}");
+        let _ = writeln!(report, "## Scaling (mean over maps)\n\n{table}");
+        let series: Vec<plots::Series> = [true, false]
+            .into_iter()
+            .filter(|s| shares.contains(s))
+            .map(|share| {
+                let pts = a
+                    .robots
+                    .iter()
+                    .filter_map(|&n| mean_time_to_90(&all, n, share).map(|t| (n as f64, t)))
+                    .collect();
+                plots::Series {
+                    name: if share { "shared" } else { "not shared" }.to_string(),
+                    points: pts,
+                    band: None,
+                }
+            })
+            .collect();
+        plots::line_chart(
+            &a.out.join("scaling.png"),
+            "Time to 90 % recall against fleet size",
+            "robots",
+            "seconds",
+            &series,
+        )?;
+    }
+    std::fs::write(a.out.join("fleet.md"), &report)?;
+    std::fs::write(
+        a.out.join("fleet.json"),
+        serde_json::to_string_pretty(&all)?,
+    )?;
+    println!("report: {}", a.out.join("fleet.md").display());
+    Ok(())
+}
+
+/// Mean time to 90 % recall over the missions of `n` robots that reached
+/// it, and how many of how many did.
+fn time_to_90_stats(all: &[MissionReport], n: usize, share: bool) -> (Option<f64>, usize, usize) {
+    let runs: Vec<&MissionReport> = all
+        .iter()
+        .filter(|r| r.robots == n && r.share == share)
+        .collect();
+    let t: Vec<f64> = runs.iter().filter_map(|r| r.time_to_90).collect();
+    let mean = (!t.is_empty()).then(|| t.iter().sum::<f64>() / t.len() as f64);
+    (mean, t.len(), runs.len())
+}
+
+fn mean_time_to_90(all: &[MissionReport], n: usize, share: bool) -> Option<f64> {
+    time_to_90_stats(all, n, share).0
+}
+
+fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
+    let mut s = String::from(
+        "| robots | time to 90 % (shared; maps reaching it) | vs 1 robot | duplicates (shared) | duplicates (not shared) | time to 90 % (not shared) |\n|---|---|---|---|---|---|\n",
+    );
+    let base = mean_time_to_90(all, 1, true);
+    for &n in sizes {
+        let (t, reached, runs) = time_to_90_stats(all, n, true);
+        let dups = |share: bool| -> String {
+            let v: Vec<usize> = all
+                .iter()
+                .filter(|r| r.robots == n && r.share == share)
+                .map(|r| r.duplicates)
+                .collect();
+            if v.is_empty() {
+                "-".into()
+            } else {
+                format!("{:.1}", v.iter().sum::<usize>() as f64 / v.len() as f64)
+            }
+        };
+        let ratio = match (t, base) {
+            (Some(t), Some(b)) if b > 0.0 => format!("{:.2}x", t / b),
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            s,
+            "| {n} | {} ({reached}/{runs}) | {ratio} | {} | {} | {} |",
+            opt_s(t),
+            dups(true),
+            dups(false),
+            opt_s(mean_time_to_90(all, n, false))
+        );
+    }
+    s
+}
