@@ -238,7 +238,7 @@ impl VecEnv {
     fn step_fleets(&mut self, actions: &[usize]) -> Result<(), EnvError> {
         let (d, n) = (self.obs_dim, self.robots);
         for lo in (0..self.envs.len()).step_by(n) {
-            for r in lo..lo + n {
+            for (r, &action) in actions.iter().enumerate().skip(lo).take(n) {
                 self.occupied.clear();
                 self.occupied.extend(
                     (lo..lo + n)
@@ -246,7 +246,7 @@ impl VecEnv {
                         .map(|q| self.envs[q].position()),
                 );
                 let row = &mut self.obs[r * d..(r + 1) * d];
-                let info = self.envs[r].step_among(actions[r], row, &self.occupied)?;
+                let info = self.envs[r].step_among(action, row, &self.occupied)?;
                 self.rewards[r] = info.reward;
                 self.infos[r] = Some(info);
             }

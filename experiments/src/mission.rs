@@ -244,14 +244,11 @@ pub fn run_mission(
     let mut end_reason = "every robot spent its budget".to_string();
     let mut end_time = 0.0f64;
 
-    loop {
-        // The robot whose clock is earliest acts next.
-        let Some(r) = (0..n)
-            .filter(|&i| !robots[i].done)
-            .min_by(|&a, &b| robots[a].clock.total_cmp(&robots[b].clock))
-        else {
-            break;
-        };
+    // The robot whose clock is earliest acts next.
+    while let Some(r) = (0..n)
+        .filter(|&i| !robots[i].done)
+        .min_by(|&a, &b| robots[a].clock.total_cmp(&robots[b].clock))
+    {
         if let Some((who, at)) = cfg.lose {
             if who as usize == r && robots[r].clock >= at {
                 let robot = &mut robots[r];
@@ -337,10 +334,11 @@ pub fn run_mission(
             robot.done = true;
         }
         if let Some(score) = info.score {
-            if sampled_by.contains_key(&to) {
-                duplicates += 1;
-            } else {
-                sampled_by.insert(to, robot.id);
+            match sampled_by.entry(to) {
+                std::collections::btree_map::Entry::Occupied(_) => duplicates += 1,
+                std::collections::btree_map::Entry::Vacant(v) => {
+                    v.insert(robot.id);
+                }
             }
             samples.push((now, to));
             if dirty.contains(&to) {
