@@ -250,6 +250,8 @@ struct Inner {
     /// Robots whose set we are about to query (so that a burst of gaps asks
     /// once).
     pending: BTreeSet<RobotId>,
+    /// Set queries queued or running.
+    syncing: usize,
 }
 
 struct Shared {
@@ -271,6 +273,7 @@ enum Job {
 /// Asks for `robot`'s set unless that is already pending.
 fn request_repair(inner: &mut Inner, jobs: &Mutex<Sender<Job>>, robot: RobotId) {
     if robot != inner.member.robot && inner.pending.insert(robot) {
+        inner.syncing += 1;
         let _ = jobs.lock().map(|tx| tx.send(Job::Repair(robot)));
     }
 }
@@ -280,6 +283,8 @@ pub struct MemberView<'a> {
     pub set: &'a SampledSet,
     pub members: &'a BTreeSet<RobotId>,
     pub drops: &'a BTreeMap<DropReason, u64>,
+    /// Set queries (join syncs, repairs) queued or running.
+    pub syncing: usize,
 }
 
 /// One fleet member on a Zenoh session.
@@ -321,6 +326,7 @@ impl ZenohLink {
                 member: MemberState::new(robot, epoch, validator),
                 members: BTreeSet::from([robot]),
                 pending: BTreeSet::new(),
+                syncing: 0,
             }),
             changed: Condvar::new(),
         });
@@ -341,6 +347,7 @@ impl ZenohLink {
                         None => inner.member.drop_payload(DropReason::BadKey, key),
                         Some(from) => {
                             if let Some(r) = inner.member.accept(key, Some(from), &bytes) {
+                                tracing::debug!(robot = r, key, "lost samples: asking for the set");
                                 request_repair(&mut inner, &jobs, r);
                             }
                         }
@@ -361,6 +368,7 @@ impl ZenohLink {
                 .declare_queryable(&set_key)
                 .callback(move |query| {
                     let chunks = shared.lock().member.set_chunks();
+                    tracing::debug!(chunks = chunks.len(), "answering a set query");
                     for chunk in chunks {
                         if let Err(e) = query.reply(&reply_key, chunk).wait() {
                             tracing::warn!("set reply failed: {e}");
@@ -384,10 +392,10 @@ impl ZenohLink {
                     match (k.robot_of(key), sample.kind()) {
                         (None, _) => inner.member.drop_payload(DropReason::BadKey, key),
                         (Some(r), SampleKind::Put) => {
-                            if r != inner.member.robot {
+                            // Sync with every member we see arrive (a token
+                            // seen twice, by history and live, syncs once).
+                            if r != inner.member.robot && inner.members.insert(r) {
                                 tracing::debug!(robot = r, "member joined");
-                                inner.members.insert(r);
-                                // Sync with every member we see arrive.
                                 request_repair(&mut inner, &jobs, r);
                             }
                         }
@@ -476,6 +484,7 @@ impl ZenohLink {
                 set: &inner.member.set,
                 members: &inner.members,
                 drops: &inner.member.drops,
+                syncing: inner.syncing,
             };
             if done(&view) {
                 return true;
@@ -510,6 +519,7 @@ fn repair_worker(
 ) {
     while let Ok(Job::Repair(robot)) = rx.recv() {
         let key = keys.set(robot);
+        tracing::debug!(robot, "asking for a set");
         // Clear `pending` before asking, so a gap seen during the query asks
         // again rather than being lost.
         shared.lock().pending.remove(&robot);
@@ -525,6 +535,8 @@ fn repair_worker(
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!(robot, "set query failed: {e}");
+                shared.lock().syncing -= 1;
+                shared.changed.notify_all();
                 continue;
             }
         };
@@ -546,6 +558,8 @@ fn repair_worker(
             shared.changed.notify_all();
         }
         tracing::debug!(robot, merged, "merged a member's set");
+        shared.lock().syncing -= 1;
+        shared.changed.notify_all();
     }
 }
 

@@ -202,6 +202,13 @@ pub fn run_mission(
                 );
             }
         }
+        // Let the join syncs finish before anyone samples, so that what is
+        // sent does not depend on the network's timing.
+        for l in links.iter().flatten() {
+            if !l.wait_until(WAIT, |v| v.syncing == 0) {
+                bail!("robot {} did not finish syncing with the fleet", l.robot());
+            }
+        }
     }
 
     let mut robots: Vec<Robot> = policies
@@ -233,6 +240,7 @@ pub fn run_mission(
         })
         .collect::<Result<_, _>>()?;
 
+    tracing::debug!(robots = n, share = cfg.share, "mission starts");
     let deltas = env_cfg.action_set.deltas();
     let cell_size = map.cell_size as f64;
     // Ground truth over the whole fleet.

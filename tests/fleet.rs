@@ -1,0 +1,145 @@
+//! End-to-end: a fleet policy trained with `train --robots 3`, then
+//! `auditrl fleet` missions over Zenoh on loopback, with and without
+//! sharing, and with a robot lost mid-mission.
+
+use std::path::{Path, PathBuf};
+mod common;
+use common::auditrl;
+use serde_json::Value;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("auditrl-fleet-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A two-row corridor: every robot has to pass the same cells, so robots
+/// that do not share sample each other's cells.
+fn corridor(dir: &Path) -> String {
+    let p = dir.join("corridor.map");
+    std::fs::write(&p, "#########\n#S.3.5.7#\n#..2.4.6#\n#########\n").unwrap();
+    p.display().to_string()
+}
+
+fn train_fleet_policy(dir: &Path, map: &str) -> String {
+    let run = dir.join("run").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "train",
+        "--robots",
+        "3",
+        "--maps",
+        map,
+        "--steps",
+        "3072",
+        "--out",
+        &run,
+        "--set",
+        "network.hidden=[32, 32]",
+        "--set",
+        "num_envs=4",
+        "--set",
+        "num_steps=32",
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    run
+}
+
+fn fleet(args: &[&str]) -> Vec<Value> {
+    let (ok, out, err) = auditrl(args);
+    assert!(ok, "{err}");
+    assert!(out.contains("| duplicate samples |"), "{out}");
+    let i = args.iter().position(|a| *a == "--out").unwrap();
+    let json = std::fs::read_to_string(Path::new(args[i + 1]).join("fleet.json")).unwrap();
+    serde_json::from_str::<Vec<Value>>(&json).unwrap()
+}
+
+#[test]
+fn sharing_over_zenoh_leaves_no_duplicates_and_not_sharing_does() {
+    let d = scratch("share");
+    let map = corridor(&d);
+    let run = train_fleet_policy(&d, &map);
+    let out = d.join("missions").display().to_string();
+    let args = [
+        "fleet",
+        "--robots",
+        "3",
+        "--checkpoint",
+        &run,
+        "--maps",
+        &map,
+        "--sample",
+        "--budget",
+        "30",
+        "--recall",
+        "1.0",
+        "--seed",
+        "4",
+        "--out",
+        &out,
+    ];
+    let runs = fleet(&args);
+    assert_eq!(runs.len(), 2);
+    let (shared, alone) = (&runs[0], &runs[1]);
+    assert_eq!(shared["share"], true);
+    assert_eq!(shared["duplicates"], 0, "{shared}");
+    assert!(shared["samples"].as_u64().unwrap() > 0);
+    assert!(shared["messages_sent"].as_u64().unwrap() > 0);
+    assert_eq!(alone["share"], false);
+    assert!(alone["duplicates"].as_u64().unwrap() > 0, "{alone}");
+    assert_eq!(alone["messages_sent"], 0);
+    assert_eq!(shared["per_robot"].as_array().unwrap().len(), 3);
+    let dir = d.join("missions/corridor-robots3");
+    assert!(dir.join("fleet.png").is_file());
+    assert!(dir.join("trial-shared-robot2.csv").is_file());
+
+    // Same seed, same numbers.
+    let again = fleet(&args);
+    assert_eq!(again, runs);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_lost_robot_is_reported_and_the_others_carry_on() {
+    let d = scratch("lose");
+    let map = corridor(&d);
+    let run = train_fleet_policy(&d, &map);
+    let out = d.join("missions").display().to_string();
+    let runs = fleet(&[
+        "fleet",
+        "--robots",
+        "3",
+        "--checkpoint",
+        &run,
+        "--maps",
+        &map,
+        "--sample",
+        "--budget",
+        "30",
+        "--recall",
+        "1.0",
+        "--lose",
+        "1@10",
+        "--out",
+        &out,
+    ]);
+    let shared = &runs[0];
+    let lost = shared["lost"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{shared}");
+    assert_eq!(lost[0][0], 1);
+    assert!(lost[0][1].as_f64().unwrap() >= 10.0);
+    assert_eq!(
+        lost[0][2],
+        serde_json::json!([0, 2]),
+        "the others see it gone"
+    );
+    let robots = shared["per_robot"].as_array().unwrap();
+    let steps = |r: usize| robots[r]["steps"].as_u64().unwrap();
+    assert!(steps(1) < steps(0) && steps(1) < steps(2));
+    assert!(robots[1]["lost_at"].is_number());
+    assert_eq!(shared["duplicates"], 0);
+    let md = std::fs::read_to_string(d.join("missions/fleet.md")).unwrap();
+    assert!(md.contains("robot 1 lost"), "{md}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
