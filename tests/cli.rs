@@ -144,6 +144,8 @@ fn demo_trains_evaluates_and_prints_the_summary() {
         "1280",
         "--episodes",
         "1",
+        "--fleet-steps",
+        "1536",
         "--out",
         &out_dir,
     ]);
@@ -158,5 +160,12 @@ fn demo_trains_evaluates_and_prints_the_summary() {
         "{out}"
     );
     assert!(dir.join("checkpoints/latest").is_file());
+    // The fleet part: 3 robots over Zenoh, with and without sharing.
+    assert!(
+        out.contains("| 3 | over Zenoh |") && out.contains("| 3 | none |"),
+        "{out}"
+    );
+    assert!(dir.join("fleet/fleet.json").is_file());
+    assert!(dir.join("fleet/paper-1-robots3/fleet.png").is_file());
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,6 +1,8 @@
 //! `auditrl demo`: the README's main job. Trains a policy on the four paper
 //! maps, evaluates it (sampled and greedy) against a random policy, and
-//! prints the summaries and one trial table.
+//! prints the summaries and one trial table; then trains one policy shared
+//! by a fleet of 3 robots and runs 3-robot audit missions over Zenoh, with
+//! and without sharing, and prints the comparison.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -11,6 +13,7 @@ use clap::Args;
 use rand::{Rng, SeedableRng};
 
 use super::eval::{self, EvalArgs};
+use super::fleet::{self, FleetArgs};
 use super::train::{self, TrainArgs};
 
 #[derive(Debug, Args)]
@@ -26,6 +29,12 @@ pub struct DemoArgs {
     /// Evaluation episodes per map (sampled policy).
     #[arg(long, default_value_t = 10)]
     pub episodes: usize,
+    /// Env steps (summed over robots) of the fleet policy's training.
+    #[arg(long, default_value_t = 300_000)]
+    pub fleet_steps: u64,
+    /// Robots of the demo's fleet.
+    #[arg(long, default_value_t = 3)]
+    pub robots: usize,
 }
 
 const MAPS: &str = "paper-1,paper-2,paper-3,paper-4";
@@ -88,6 +97,51 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         print!("{}", eval::summary_row(&name, &t));
     }
     println!("\nRun directory: {} (config.toml, metrics.csv, learning_curve.png, checkpoints/, eval reports)", run_dir.display());
+
+    let n = a.robots;
+    println!(
+        "\nFleet: train one policy shared by {n} robots on {MAPS} ({} env steps over all robots; \
+         robots share the sampled set and block each other), then {n}-robot audit missions \
+         (greedy + loop guard, until 90 % of the dirt is found or each robot has spent twice \
+         the map's free cells in steps), each robot with its own policy instance and Zenoh session.\n",
+        a.fleet_steps
+    );
+    let fleet_run = train::run(TrainArgs {
+        config: None,
+        profile: "default".into(),
+        algo: "ppo".into(),
+        maps: Some(MAPS.into()),
+        steps: Some(a.fleet_steps),
+        seed: Some(a.seed),
+        robots: Some(n),
+        out: Some(a.out.join("fleet-train")),
+        set: Vec::new(),
+        resume: None,
+        quiet: false,
+    })?;
+    let out = a.out.join("fleet");
+    let reports = fleet::missions(&FleetArgs {
+        robots: vec![n],
+        checkpoint: fleet_run,
+        maps: MAPS.into(),
+        no_share: false,
+        recall: 0.9,
+        budget: None,
+        sample: false,
+        seed: a.seed,
+        lose: None,
+        out: out.clone(),
+        brief: true,
+    })?;
+    println!(
+        "\n{n}-robot missions, mean over {MAPS} (sharing: every sample published over Zenoh and \
+         merged by the others before they act):\n"
+    );
+    print!("{}", fleet::mean_comparison(&reports));
+    println!(
+        "\nFleet reports: {} (fleet.md with every robot's trial table, fleet.json, fleet.png per map)",
+        out.display()
+    );
     Ok(())
 }
 

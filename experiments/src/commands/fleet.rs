@@ -49,6 +49,9 @@ pub struct FleetArgs {
     pub lose: Option<String>,
     #[arg(long, default_value = "runs/fleet")]
     pub out: PathBuf,
+    /// Print only the mean comparison (the demo's view), not every map's.
+    #[arg(skip)]
+    pub brief: bool,
 }
 
 fn parse_lose(s: &str) -> anyhow::Result<(RobotId, f64)> {
@@ -133,6 +136,59 @@ fn comparison(runs: &[&MissionReport]) -> String {
 }
 
 pub fn run(a: FleetArgs) -> anyhow::Result<()> {
+    missions(&a).map(|_| ())
+}
+
+/// Means over maps of the headline figures, shared against not shared, per
+/// fleet size.
+pub fn mean_comparison(all: &[MissionReport]) -> String {
+    let mut s = String::from(
+        "| robots | sharing | dirt recall | time to 50 % | duplicate samples | Type-I | Type-II | collisions | messages sent |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut sizes: Vec<usize> = all.iter().map(|r| r.robots).collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    for n in sizes {
+        for share in [true, false] {
+            let runs: Vec<&MissionReport> = all
+                .iter()
+                .filter(|r| r.robots == n && r.share == share)
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let m = |f: &dyn Fn(&MissionReport) -> f64| {
+                runs.iter().map(|r| f(r)).sum::<f64>() / runs.len() as f64
+            };
+            let t50: Vec<f64> = runs.iter().filter_map(|r| r.time_to_50).collect();
+            let t50 = if t50.is_empty() {
+                "not reached".to_string()
+            } else {
+                format!(
+                    "{:.0} s ({}/{} maps)",
+                    t50.iter().sum::<f64>() / t50.len() as f64,
+                    t50.len(),
+                    runs.len()
+                )
+            };
+            let _ = writeln!(
+                s,
+                "| {n} | {} | {:.0} % | {t50} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} |",
+                if share { "over Zenoh" } else { "none" },
+                100.0 * m(&|r| r.recall),
+                m(&|r| r.duplicates as f64),
+                m(&|r| r.type_i as f64),
+                m(&|r| r.type_ii as f64),
+                m(&|r| r.collisions as f64),
+                m(&|r| r.messages_sent as f64),
+            );
+        }
+    }
+    s
+}
+
+/// Runs every mission of `a`, writes the reports and returns them.
+pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
     let maps: Vec<Arc<GridMap>> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     let lose = a.lose.as_deref().map(parse_lose).transpose()?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
@@ -186,7 +242,9 @@ pub fn run(a: FleetArgs) -> anyhow::Result<()> {
             }
             let refs: Vec<&MissionReport> = runs.iter().collect();
             let table = comparison(&refs);
-            println!("{} robots on {}:\n\n{table}", n, map.name);
+            if !a.brief {
+                println!("{} robots on {}:\n\n{table}", n, map.name);
+            }
             let _ = writeln!(report, "## {} robots on {}\n\n{table}", n, map.name);
             let dir = a
                 .out
@@ -232,7 +290,7 @@ pub fn run(a: FleetArgs) -> anyhow::Result<()> {
             all.extend(runs);
         }
     }
-    if a.robots.len() > 1 {
+    if a.robots.len() > 1 && !a.brief {
         let table = scaling_table(&all, &a.robots);
         println!("Scaling (mean over maps):\n\n{table}");
         let _ = writeln!(report, "## Scaling (mean over maps)\n\n{table}");
@@ -260,13 +318,20 @@ pub fn run(a: FleetArgs) -> anyhow::Result<()> {
             &series,
         )?;
     }
+    let means = mean_comparison(&all);
+    if !a.brief {
+        println!("Mean over maps:\n\n{means}");
+    }
+    let _ = writeln!(report, "## Mean over maps\n\n{means}");
     std::fs::write(a.out.join("fleet.md"), &report)?;
     std::fs::write(
         a.out.join("fleet.json"),
         serde_json::to_string_pretty(&all)?,
     )?;
-    println!("report: {}", a.out.join("fleet.md").display());
-    Ok(())
+    if !a.brief {
+        println!("report: {}", a.out.join("fleet.md").display());
+    }
+    Ok(all)
 }
 
 /// Mean time to 90 % recall over the missions of `n` robots that reached
