@@ -24,6 +24,26 @@ pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
     if spec.starts_with("gen:") {
         return GenSpec::parse(spec)?.generate();
     }
+    // A ROS map_server map: `map.yaml`, or `map.yaml@CELL` for cells of
+    // CELL metres (default 0.5); dirt from the near-obstacles model.
+    let (file, cell) = match spec.rsplit_once('@') {
+        Some((f, c)) if f.ends_with(".yaml") || f.ends_with(".yml") => {
+            let cell = c
+                .parse::<f64>()
+                .map_err(|_| MapError::spec(spec, format!("cell size {c:?} is not a number")))?;
+            (f, cell)
+        }
+        _ => (spec, 0.5),
+    };
+    if file.ends_with(".yaml") || file.ends_with(".yml") {
+        let path = Path::new(file);
+        let name = path
+            .file_stem()
+            .map_or(file.into(), |s| s.to_string_lossy());
+        let grid = crate::ros_map::load_occupancy(path)?;
+        let dirt = crate::ros_map::DirtSource::Model(crate::dirt::DirtModel::NearObstacles, 0);
+        return Ok(grid.to_grid_map(&name, cell, None, &dirt)?.0);
+    }
     let path = Path::new(spec);
     if path.exists() {
         return GridMap::load(path);
@@ -32,7 +52,7 @@ pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
         spec,
         format!(
             "not a built-in map ({}), not a generator spec (gen:WxH[:DIRT][:LAYOUT][:seed=N]), \
-             and no file by that name",
+             not a ROS map (FILE.yaml[@CELL_METRES]), and no file by that name",
             BUILTIN.map(|(n, _)| n).join(", ")
         ),
     ))

@@ -6,6 +6,7 @@
 //! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
 //!   the MDP's pieces; [`audit_env`]: one robot; [`fleet`]: several robots
 //!   on one map; [`vec_env`]: a batch (of robots or of fleets).
+//! - [`path`]: A* on the grid (the robot's global planner).
 //! - [`ros_map`]: ROS map_server maps (YAML + PGM) reduced to the grid.
 //! - [`trial`]: the trial table and metrics of Tables 3-6.
 
@@ -19,6 +20,7 @@ pub mod fleet;
 pub mod generate;
 pub mod map;
 pub mod observation;
+pub mod path;
 pub mod reward;
 pub mod ros_map;
 pub mod sensor;

@@ -234,3 +234,22 @@ fn binary_pgm_reads_like_ascii() {
     assert_eq!(load_occupancy(&yaml).unwrap(), ascii);
     let _ = std::fs::remove_dir_all(d);
 }
+
+#[test]
+fn the_shipped_example_loads_as_a_valid_grid() {
+    let yaml = concat!(env!("CARGO_MANIFEST_DIR"), "/maps/ros/office.yaml");
+    let g = load_occupancy(Path::new(yaml)).unwrap();
+    assert_eq!((g.width, g.height, g.resolution), (120, 80, 0.05));
+    // map_server's grey 205 (occupancy 0.196) is unknown, not free: the
+    // comparison with free_thresh 0.196 is strict.
+    assert_eq!(g.data[(80 - 10) * 120 + 105], Occupancy::Unknown);
+    let m = auditrl_env::load_map(yaml).unwrap();
+    assert_eq!((m.rows(), m.cols(), m.cell_size), (8, 12, 0.5));
+    assert!(
+        m.is_obstacle(Cell::new(1, 10)),
+        "the unseen corner is not free"
+    );
+    let fine = auditrl_env::load_map(&format!("{yaml}@0.25")).unwrap();
+    assert_eq!((fine.rows(), fine.cols()), (16, 24));
+    assert!(auditrl_env::load_map(&format!("{yaml}@big")).is_err());
+}
