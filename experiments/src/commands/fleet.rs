@@ -15,6 +15,7 @@ use auditrl_env::{load_maps, GridMap, Trial};
 use clap::Args;
 
 use crate::mission::{run_mission, MissionConfig, MissionReport};
+use crate::report::kde::ScoredPoint;
 use crate::report::plots;
 
 #[derive(Debug, Args)]
@@ -287,6 +288,26 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             let panel_args: Vec<(&str, &[(&str, &Trial)])> =
                 panel_refs.iter().map(|(v, t)| (*t, v.as_slice())).collect();
             plots::trial_maps(&dir.join("fleet.png"), map, &panel_args)?;
+            // Dirt hot spots from every sample of the (first) run.
+            let points: Vec<ScoredPoint> = runs[0]
+                .per_robot
+                .iter()
+                .flat_map(|p| p.trial.waypoints.iter())
+                .filter_map(|w| {
+                    w.score.map(|s| ScoredPoint {
+                        x: w.location.0 as f64,
+                        y: w.location.1 as f64,
+                        score: s as f64,
+                    })
+                })
+                .collect();
+            plots::hotspots(
+                &dir.join("hotspots.png"),
+                &format!("Dirt hot spots, {n} robots on {}", map.name),
+                map,
+                &points,
+                map.cell_size as f64,
+            )?;
             all.extend(runs);
         }
     }

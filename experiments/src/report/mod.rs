@@ -1,4 +1,5 @@
 //! Reports: plots (PNG) and tables.
 
+pub mod kde;
 pub mod plots;
 pub mod stats;

@@ -280,3 +280,69 @@ fn draw_trial_map(
     }
     Ok(())
 }
+
+/// Dirt hot spots (the paper's Fig. 12): the score-weighted kernel-density
+/// estimate of `kde.rs` shaded over the map's free space (white to red),
+/// obstacles dark, each sample a dot.
+pub fn hotspots(
+    path: &Path,
+    title: &str,
+    map: &GridMap,
+    points: &[super::kde::ScoredPoint],
+    bandwidth: f64,
+) -> anyhow::Result<()> {
+    let text = font_ready();
+    let cs = map.cell_size as f64;
+    let (w, h) = (map.cols() as f64 * cs, map.rows() as f64 * cs);
+    let px = 640.0 / w.max(h);
+    let root = BitMapBackend::new(
+        path,
+        (
+            (w * px) as u32 + 60,
+            (h * px) as u32 + if text { 90 } else { 40 },
+        ),
+    )
+    .into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(20);
+    if text {
+        builder.caption(title, ("sans-serif", 20));
+    }
+    let mut chart = builder.build_cartesian_2d(0.0..w, 0.0..h)?;
+    // 8 x 8 squares per cell.
+    let sub = 8;
+    let (nx, ny) = (map.cols() * sub, map.rows() * sub);
+    let grid = super::kde::density_grid(points, bandwidth, (w, h), (nx, ny));
+    let top = grid.iter().cloned().fold(0.0f64, f64::max);
+    let (dx, dy) = (w / nx as f64, h / ny as f64);
+    chart.draw_series(
+        (0..ny)
+            .flat_map(|j| (0..nx).map(move |i| (i, j)))
+            .map(|(i, j)| {
+                let (x, y) = (i as f64 * dx, j as f64 * dy);
+                let cell = map
+                    .cell_at((map.rows() - 1 - (y / cs) as usize) * map.cols() + (x / cs) as usize);
+                let colour = if map.is_obstacle(cell) {
+                    RGBColor(60, 60, 60)
+                } else {
+                    let v = if top > 0.0 {
+                        grid[j * nx + i] / top
+                    } else {
+                        0.0
+                    };
+                    let lerp = |a: f64, b: f64| (a + (b - a) * v) as u8;
+                    RGBColor(255, lerp(255.0, 30.0), lerp(255.0, 20.0))
+                };
+                Rectangle::new([(x, y), (x + dx, y + dy)], colour.filled())
+            }),
+    )?;
+    chart.draw_series(
+        points
+            .iter()
+            .map(|p| Circle::new((p.x, p.y), 3, RGBColor(20, 60, 200).filled())),
+    )?;
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
