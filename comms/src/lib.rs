@@ -4,6 +4,7 @@
 //!   compact encoding and the checks a receiver applies;
 //! - [`sampled_set`]: the fleet's grow-only sampled set;
 //! - [`keys`]: the Zenoh key expressions of a fleet;
+//! - [`ros2`]: ROS 2 messages in CDR, as zenoh-bridge-ros2dds carries them;
 //! - [`link`]: the `FleetLink` trait, with two transports of the same
 //!   semantics: [`local_link`] (in-process, for training) and
 //!   [`zenoh_link`] (Zenoh sessions, for fleet experiments and robots).
@@ -12,6 +13,7 @@ pub mod keys;
 pub mod link;
 pub mod local_link;
 pub mod message;
+pub mod ros2;
 pub mod sampled_set;
 #[cfg(feature = "zenoh")]
 pub mod zenoh_link;
