@@ -2,17 +2,10 @@
 //! `auditrl fleet` missions over Zenoh on loopback, with and without
 //! sharing, and with a robot lost mid-mission.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 mod common;
-use common::auditrl;
+use common::{auditrl, scratch};
 use serde_json::Value;
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("auditrl-fleet-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// A two-row corridor: every robot has to pass the same cells, so robots
 /// that do not share sample each other's cells.

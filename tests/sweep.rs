@@ -1,15 +1,8 @@
 //! End-to-end: `auditrl sweep` on a tiny map, its resume and its shards.
 
 mod common;
-use common::auditrl;
+use common::{auditrl, scratch};
 use std::path::{Path, PathBuf};
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("auditrl-sweep-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 fn sweep_args<'a>(map: &'a str, out: &'a str) -> Vec<&'a str> {
     vec![

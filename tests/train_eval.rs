@@ -1,16 +1,9 @@
 //! End-to-end: `auditrl train`, `--resume` and `auditrl eval` as a user runs
 //! them, on a tiny map with a small network.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 mod common;
-use common::auditrl;
-
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("auditrl-e2e-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{auditrl, scratch};
 
 fn tiny_map(dir: &Path) -> String {
     let p = dir.join("tiny.map");

@@ -150,6 +150,16 @@ mod tests {
         2 * m + sample as usize
     }
 
+    /// `n` pseudo-random actions (an LCG, so tests need no RNG crate).
+    fn random_actions(x: &mut u64, n: usize, num_actions: usize) -> Vec<usize> {
+        (0..n)
+            .map(|_| {
+                *x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                (*x >> 33) as usize % num_actions
+            })
+            .collect()
+    }
+
     #[test]
     fn starts_are_the_start_and_its_nearest_free_cells() {
         let map = load_map("paper-1").unwrap();
@@ -237,12 +247,7 @@ mod tests {
         one.reset(5);
         let mut x = 7u64;
         for _ in 0..500 {
-            let acts: Vec<usize> = (0..6)
-                .map(|_| {
-                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-                    (x >> 33) as usize % a.num_actions()
-                })
-                .collect();
+            let acts = random_actions(&mut x, 6, a.num_actions());
             a.step(&acts).unwrap();
             b.step(&acts).unwrap();
             single.step(&acts[..4]).unwrap();
@@ -266,12 +271,7 @@ mod tests {
         let d = v.obs_dim();
         let mut x = 11u64;
         for _ in 0..400 {
-            let acts: Vec<usize> = (0..4)
-                .map(|_| {
-                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-                    (x >> 33) as usize % v.num_actions()
-                })
-                .collect();
+            let acts = random_actions(&mut x, 4, v.num_actions());
             v.step(&acts).unwrap();
             // Each robot's incrementally updated row equals a full rewrite
             // of its state.
