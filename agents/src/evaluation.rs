@@ -61,10 +61,7 @@ pub fn run_trial(
     mode: EvalMode,
     seed: u64,
 ) -> Result<(Trial, usize)> {
-    policy.check_env(
-        &env_config,
-        env_config.observation.dim(map.rows(), map.cols()),
-    )?;
+    policy.check_env(&env_config, env_config.obs_dim(map.rows(), map.cols()))?;
     let mut guard = LoopGuard::new();
     let mut overrides = 0;
     let trial = run_episode(map, env_config, seed, |env, rng| {

@@ -72,6 +72,13 @@ impl Policy {
                 env.action_set.name().into(),
             );
         }
+        if mine.robots_channel != env.robots_channel {
+            return mismatch(
+                "robots_channel",
+                mine.robots_channel.to_string(),
+                env.robots_channel.to_string(),
+            );
+        }
         if mine.observation != env.observation {
             return mismatch(
                 "observation",

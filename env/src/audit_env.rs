@@ -81,7 +81,11 @@ impl EnvCore {
         check_reachable(&map, config.action_set)?;
         let threshold = config.sensor.dirty_threshold;
         Ok(Self {
-            encoder: ObservationEncoder::new(config.observation, &map),
+            encoder: ObservationEncoder::with_robots_channel(
+                config.observation,
+                &map,
+                config.robots_channel,
+            ),
             deltas: config.action_set.deltas(),
             num_actions: config.action_set.num_actions(),
             truly_dirty: map
@@ -158,6 +162,12 @@ impl EnvCore {
     #[inline]
     pub fn step_into(&mut self, action: usize, obs: &mut [f32]) -> Result<StepInfo, EnvError> {
         self.step_among(action, obs, &[])
+    }
+
+    /// Rewrites the robots channel of `obs` (if the config has one) from the
+    /// other robots' cells.
+    pub fn write_robots(&self, others: &[Cell], obs: &mut [f32]) {
+        self.encoder.write_robots(self.pos, others, obs);
     }
 
     /// Records that `cell` was sampled with `score` by another robot of the

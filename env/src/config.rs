@@ -17,6 +17,10 @@ pub struct EnvConfig {
     pub action_set: ActionSet,
     /// `global` (the paper's) or `egocentric:K`.
     pub observation: ObservationLayout,
+    /// Not in the paper: one more observation channel marking the cells
+    /// other robots of the fleet stand on (the whole map, or the window),
+    /// between the sampled channel and the position. Default false.
+    pub robots_channel: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -48,11 +52,24 @@ impl EnvConfig {
     }
 }
 
+impl EnvConfig {
+    /// Floats in one observation on a `rows x cols` map.
+    pub fn obs_dim(&self, rows: usize, cols: usize) -> usize {
+        let base = self.observation.dim(rows, cols);
+        if self.robots_channel {
+            base + self.observation.view_cells(rows, cols)
+        } else {
+            base
+        }
+    }
+}
+
 impl Default for EnvConfig {
     fn default() -> Self {
         Self {
             action_set: ActionSet::default(),
             observation: ObservationLayout::default(),
+            robots_channel: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

@@ -260,6 +260,49 @@ mod tests {
     }
 
     #[test]
+    fn the_robots_channel_shows_where_the_others_stand() {
+        let map = Arc::new(load_map("paper-1").unwrap());
+        for (layout, k) in [("global", 0usize), ("egocentric:5", 5)] {
+            let cfg = EnvConfig {
+                observation: layout.parse().unwrap(),
+                robots_channel: true,
+                ..compass()
+            };
+            let mut fleet = FleetEnv::new(map.clone(), 3, cfg).unwrap();
+            let d = fleet.obs_dim();
+            let view = if k == 0 { map.len() } else { k * k };
+            assert_eq!(d, 3 * view + 2);
+            let mut x = 3u64;
+            fleet.reset(0);
+            for _ in 0..200 {
+                let acts = random_actions(&mut x, 3, fleet.num_actions());
+                let obs = fleet.step(&acts).unwrap().observations.to_vec();
+                let pos = fleet.positions();
+                for r in 0..3 {
+                    let ch = &obs[r * d + 2 * view..r * d + 3 * view];
+                    let marked: Vec<usize> = (0..view).filter(|&i| ch[i] == 1.0).collect();
+                    let mut want: Vec<usize> = (0..3)
+                        .filter(|&q| q != r)
+                        .filter_map(|q| {
+                            let (c, me) = (pos[q], pos[r]);
+                            if k == 0 {
+                                return Some(map.index(c));
+                            }
+                            let h = (k / 2) as i32;
+                            let wr = c.row as i32 - me.row as i32 + h;
+                            let wc = c.col as i32 - me.col as i32 + h;
+                            ((0..k as i32).contains(&wr) && (0..k as i32).contains(&wc))
+                                .then(|| wr as usize * k + wc as usize)
+                        })
+                        .collect();
+                    want.sort_unstable();
+                    assert_eq!(marked, want, "{layout}, robot {r}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn shared_samples_update_egocentric_observations_exactly() {
         let maps = [Arc::new(load_map("gen:12x12:clusters:seed=3").unwrap())];
         let cfg = EnvConfig {

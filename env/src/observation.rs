@@ -92,7 +92,16 @@ impl std::str::FromStr for ObservationLayout {
 }
 
 impl ObservationLayout {
-    /// Number of floats in one observation on a `rows x cols` map.
+    /// Cells one channel shows: the whole map, or the window.
+    pub fn view_cells(self, rows: usize, cols: usize) -> usize {
+        match self {
+            Self::Global => rows * cols,
+            Self::Egocentric { k } => k * k,
+        }
+    }
+
+    /// Number of floats in one observation on a `rows x cols` map (without
+    /// the optional robots channel: see `EnvConfig::obs_dim`).
     pub fn dim(self, rows: usize, cols: usize) -> usize {
         match self {
             Self::Global => 2 * rows * cols + 2,
@@ -112,10 +121,21 @@ pub struct ObservationEncoder {
     obstacle_f32: Vec<f32>,
     /// 1 / (cols - 1) and 1 / (rows - 1), or 0 on a one-cell side.
     pos_scale: (f32, f32),
+    /// With the robots channel (other robots' cells).
+    robots_channel: bool,
 }
 
 impl ObservationEncoder {
     pub fn new(layout: ObservationLayout, map: &GridMap) -> Self {
+        Self::with_robots_channel(layout, map, false)
+    }
+
+    /// An encoder whose observations carry the robots channel if asked.
+    pub fn with_robots_channel(
+        layout: ObservationLayout,
+        map: &GridMap,
+        robots_channel: bool,
+    ) -> Self {
         let scale = |n: usize| if n > 1 { 1.0 / (n - 1) as f32 } else { 0.0 };
         Self {
             layout,
@@ -123,6 +143,7 @@ impl ObservationEncoder {
             cols: map.cols(),
             obstacle_f32: map.obstacles().iter().map(|&o| o as u8 as f32).collect(),
             pos_scale: (scale(map.cols()), scale(map.rows())),
+            robots_channel,
         }
     }
 
@@ -131,7 +152,36 @@ impl ObservationEncoder {
     }
 
     pub fn dim(&self) -> usize {
-        self.layout.dim(self.rows, self.cols)
+        let base = self.layout.dim(self.rows, self.cols);
+        if self.robots_channel {
+            base + self.layout.view_cells(self.rows, self.cols)
+        } else {
+            base
+        }
+    }
+
+    /// Rewrites the robots channel (if any) of the observation of a robot
+    /// at `pos`: 1 on the cells of `others` it shows, else 0.
+    pub fn write_robots(&self, pos: Cell, others: &[Cell], out: &mut [f32]) {
+        if !self.robots_channel {
+            return;
+        }
+        let m = self.layout.view_cells(self.rows, self.cols);
+        let ch = &mut out[2 * m..3 * m];
+        ch.fill(0.0);
+        for &c in others {
+            match self.layout {
+                ObservationLayout::Global => ch[c.row as usize * self.cols + c.col as usize] = 1.0,
+                ObservationLayout::Egocentric { k } => {
+                    let half = (k / 2) as isize;
+                    let wr = c.row as isize - pos.row as isize + half;
+                    let wc = c.col as isize - pos.col as isize + half;
+                    if (0..k as isize).contains(&wr) && (0..k as isize).contains(&wc) {
+                        ch[wr as usize * k + wc as usize] = 1.0;
+                    }
+                }
+            }
+        }
     }
 
     #[inline]

@@ -175,6 +175,7 @@ impl VecEnv {
             let start = self.starts[m][i % self.robots];
             env.reset_at(Some(env_seed(seed, i)), start, row);
         }
+        self.refresh_robots();
         self.rewards.fill(0.0);
         self.terminated.fill(false);
         self.truncated.fill(false);
@@ -298,8 +299,33 @@ impl VecEnv {
                     self.envs[r].reset_at(None, self.starts[m][r - lo], row);
                 }
             }
+            self.refresh_group(lo);
         }
         Ok(())
+    }
+
+    /// Rewrites the robots channel (if the config has one) of fleet `lo`'s
+    /// robots from where the others stand.
+    fn refresh_group(&mut self, lo: usize) {
+        let (d, n) = (self.obs_dim, self.robots);
+        if n < 2 || !self.envs[lo].config().robots_channel {
+            return;
+        }
+        for r in lo..lo + n {
+            self.occupied.clear();
+            self.occupied.extend(
+                (lo..lo + n)
+                    .filter(|&q| q != r)
+                    .map(|q| self.envs[q].position()),
+            );
+            self.envs[r].write_robots(&self.occupied, &mut self.obs[r * d..(r + 1) * d]);
+        }
+    }
+
+    fn refresh_robots(&mut self) {
+        for lo in (0..self.envs.len()).step_by(self.robots.max(1)) {
+            self.refresh_group(lo);
+        }
     }
 
     pub fn num_envs(&self) -> usize {
@@ -377,6 +403,7 @@ impl VecEnv {
         }
         self.map_index.clone_from(&snapshot.map_index);
         self.episodes.clone_from(&snapshot.episodes);
+        self.refresh_robots();
         Ok(())
     }
 

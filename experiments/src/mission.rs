@@ -163,7 +163,7 @@ pub fn run_mission(
         bail!("{} policies for {n} robots", policies.len());
     }
     let env_cfg = mission_env(&policies[0]);
-    let obs_dim = env_cfg.observation.dim(map.rows(), map.cols());
+    let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
     for p in &policies {
         p.check_env(&env_cfg, obs_dim)
             .with_context(|| format!("the policy cannot run on map {}", map.name))?;
@@ -303,7 +303,9 @@ pub fn run_mission(
             }
         }
 
-        // Decide.
+        // Decide (the robots channel, if the policy has one, shows where
+        // the others stand now).
+        robot.env.write_robots(&others, &mut robot.obs);
         let (logp, _) = robot.policy.evaluate(&robot.obs)?;
         let mut action = match (cfg.mode.act, cfg.mode.loop_guard) {
             (ActMode::Sample, _) => sample(&logp, &mut robot.rng),

@@ -86,7 +86,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
         let rate = steps_per_second(&maps, a.envs, config, a.seed, a.seconds)?;
         println!(
             "| {layout} | {} | {:.2} M | {:.1} |",
-            config.observation.dim(maps[0].rows(), maps[0].cols()),
+            config.obs_dim(maps[0].rows(), maps[0].cols()),
             rate / 1e6,
             1e9 / rate
         );

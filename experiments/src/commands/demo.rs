@@ -101,7 +101,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let n = a.robots;
     println!(
         "\nFleet: train one policy shared by {n} robots on {MAPS} ({} env steps over all robots; \
-         robots share the sampled set and block each other), then {n}-robot audit missions \
+         robots share the sampled set, block each other and see each other), then {n}-robot audit missions \
          (greedy + loop guard, until 90 % of the dirt is found or each robot has spent twice \
          the map's free cells in steps), each robot with its own policy instance and Zenoh session.\n",
         a.fleet_steps
@@ -115,7 +115,9 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         seed: Some(a.seed),
         robots: Some(n),
         out: Some(a.out.join("fleet-train")),
-        set: Vec::new(),
+        // Each robot sees where the others stand (recall 68 % against 48 %
+        // without, 3 robots on the paper maps, seed 0).
+        set: vec!["env.robots_channel=true".into()],
         resume: None,
         quiet: false,
     })?;
