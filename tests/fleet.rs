@@ -39,6 +39,29 @@ fn train_fleet_policy(dir: &Path, map: &str) -> String {
     run
 }
 
+/// `auditrl fleet` with 3 robots on `map`, sampled actions, 30 steps each,
+/// until all the dirt is found, then `extra`.
+fn mission_args<'a>(run: &'a str, map: &'a str, out: &'a str, extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "fleet",
+        "--robots",
+        "3",
+        "--checkpoint",
+        run,
+        "--maps",
+        map,
+        "--sample",
+        "--budget",
+        "30",
+        "--recall",
+        "1.0",
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
 fn fleet(args: &[&str]) -> Vec<Value> {
     let (ok, out, err) = auditrl(args);
     assert!(ok, "{err}");
@@ -54,24 +77,7 @@ fn sharing_over_zenoh_leaves_no_duplicates_and_not_sharing_does() {
     let map = corridor(&d);
     let run = train_fleet_policy(&d, &map);
     let out = d.join("missions").display().to_string();
-    let args = [
-        "fleet",
-        "--robots",
-        "3",
-        "--checkpoint",
-        &run,
-        "--maps",
-        &map,
-        "--sample",
-        "--budget",
-        "30",
-        "--recall",
-        "1.0",
-        "--seed",
-        "4",
-        "--out",
-        &out,
-    ];
+    let args = mission_args(&run, &map, &out, &["--seed", "4"]);
     let runs = fleet(&args);
     assert_eq!(runs.len(), 2);
     let (shared, alone) = (&runs[0], &runs[1]);
@@ -99,24 +105,7 @@ fn a_lost_robot_is_reported_and_the_others_carry_on() {
     let map = corridor(&d);
     let run = train_fleet_policy(&d, &map);
     let out = d.join("missions").display().to_string();
-    let runs = fleet(&[
-        "fleet",
-        "--robots",
-        "3",
-        "--checkpoint",
-        &run,
-        "--maps",
-        &map,
-        "--sample",
-        "--budget",
-        "30",
-        "--recall",
-        "1.0",
-        "--lose",
-        "1@10",
-        "--out",
-        &out,
-    ]);
+    let runs = fleet(&mission_args(&run, &map, &out, &["--lose", "1@10"]));
     let shared = &runs[0];
     let lost = shared["lost"].as_array().unwrap();
     assert_eq!(lost.len(), 1, "{shared}");

@@ -174,31 +174,24 @@ pub fn read_map_yaml(path: &Path) -> Result<MapYaml, MapError> {
                 resolution = Some(r);
             }
             "origin" => {
-                let inner = value
+                let parts: Option<Vec<f64>> = value
                     .strip_prefix('[')
                     .and_then(|v| v.strip_suffix(']'))
-                    .ok_or_else(|| {
-                        parse_err(
-                            path,
-                            line_no,
-                            column,
-                            "field `origin`: expected [x, y, yaw]",
-                        )
-                    })?;
-                let parts: Vec<f64> = inner
-                    .split(',')
-                    .map(|p| p.trim().parse::<f64>())
-                    .collect::<Result<_, _>>()
-                    .ok()
-                    .filter(|v: &Vec<f64>| v.len() == 3 && v.iter().all(|x| x.is_finite()))
-                    .ok_or_else(|| {
-                        parse_err(
-                            path,
-                            line_no,
-                            column,
-                            "field `origin`: expected [x, y, yaw]",
-                        )
-                    })?;
+                    .and_then(|inner| {
+                        inner
+                            .split(',')
+                            .map(|p| p.trim().parse::<f64>().ok().filter(|x| x.is_finite()))
+                            .collect()
+                    })
+                    .filter(|v: &Vec<f64>| v.len() == 3);
+                let parts = parts.ok_or_else(|| {
+                    parse_err(
+                        path,
+                        line_no,
+                        column,
+                        "field `origin`: expected [x, y, yaw]",
+                    )
+                })?;
                 origin = Some([parts[0], parts[1], parts[2]]);
             }
             "negate" => {

@@ -263,7 +263,8 @@ pub fn run_mission(
                 robot.done = true;
                 robot.lost_at = Some(robot.clock);
                 if let Some(l) = robot.link.take() {
-                    robot.traffic = (l.traffic().messages, l.traffic().payload_bytes, 0);
+                    let t = l.traffic();
+                    robot.traffic = (t.messages, t.payload_bytes, 0);
                     drop(l); // the session closes, as a crash would
                 }
                 let clock = robot.clock;
