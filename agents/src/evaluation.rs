@@ -22,6 +22,23 @@ pub struct EvalMode {
 }
 
 impl EvalMode {
+    /// The action `policy` takes on `obs` in this mode (`guard` keeps the
+    /// loop guard's memory from one decision to the next).
+    pub fn choose<R: rand::Rng + ?Sized>(
+        &self,
+        policy: &Policy,
+        guard: &mut LoopGuard,
+        obs: &[f32],
+        rng: &mut R,
+    ) -> Result<usize> {
+        let (logp, _) = policy.evaluate(obs)?;
+        Ok(match (self.act, self.loop_guard) {
+            (ActMode::Sample, _) => sample(&logp, rng),
+            (ActMode::Greedy, false) => argmax(&logp),
+            (ActMode::Greedy, true) => guard.choose(obs, &logp),
+        })
+    }
+
     pub fn label(&self) -> &'static str {
         match (self.act, self.loop_guard) {
             (ActMode::Sample, _) => "sampled",
@@ -65,17 +82,9 @@ pub fn run_trial(
     let mut guard = LoopGuard::new();
     let mut overrides = 0;
     let trial = run_episode(map, env_config, seed, |env, rng| {
-        let obs = env.observation();
-        let (logp, _) = policy.evaluate(obs)?;
-        Ok(match (mode.act, mode.loop_guard) {
-            (ActMode::Sample, _) => sample(&logp, rng),
-            (ActMode::Greedy, false) => argmax(&logp),
-            (ActMode::Greedy, true) => {
-                let a = guard.choose(obs, &logp);
-                overrides += guard.overriding() as usize;
-                a
-            }
-        })
+        let a = mode.choose(policy, &mut guard, env.observation(), rng)?;
+        overrides += (mode.loop_guard && guard.overriding()) as usize;
+        Ok(a)
     })?;
     Ok((trial, overrides))
 }

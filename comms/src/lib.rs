@@ -4,6 +4,9 @@
 //!   compact encoding and the checks a receiver applies;
 //! - [`sampled_set`]: the fleet's grow-only sampled set;
 //! - [`keys`]: the Zenoh key expressions of a fleet;
+//! - [`robot`]: the robot protocol of `deploy` / `sim-robot` (keys and
+//!   JSON payloads under `auditrl/robot/<name>/`), carried by
+//!   [`robot_link`];
 //! - [`ros2`]: ROS 2 messages in CDR, as zenoh-bridge-ros2dds carries them;
 //! - [`link`]: the `FleetLink` trait, with two transports of the same
 //!   semantics: [`local_link`] (in-process, for training) and
@@ -13,6 +16,9 @@ pub mod keys;
 pub mod link;
 pub mod local_link;
 pub mod message;
+pub mod robot;
+#[cfg(feature = "zenoh")]
+pub mod robot_link;
 pub mod ros2;
 pub mod sampled_set;
 #[cfg(feature = "zenoh")]

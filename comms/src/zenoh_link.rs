@@ -135,8 +135,10 @@ impl ZenohOptions {
         })
     }
 
-    /// The Zenoh configuration for a member of the fleet with `keys`.
-    pub fn config(&self, keys: &FleetKeys) -> Result<Config, LinkError> {
+    /// The Zenoh configuration of a session whose traffic, in a closed
+    /// fleet, may only use the key expressions `allowed` (a fleet member:
+    /// `FleetKeys::all()`; a robot link: `RobotKeys::all()`).
+    pub fn config(&self, allowed: &[String]) -> Result<Config, LinkError> {
         let mut config = match &self.config_file {
             Some(path) => Config::from_file(path)
                 .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?,
@@ -199,7 +201,7 @@ impl ZenohOptions {
                         ],
                         "flows": ["egress", "ingress"],
                         "permission": "allow",
-                        "key_exprs": [keys.all()],
+                        "key_exprs": allowed,
                     }],
                     "subjects": [{ "id": "every-link" }],
                     "policies": [{ "rules": ["fleet"], "subjects": ["every-link"] }],
@@ -316,7 +318,9 @@ impl ZenohLink {
         options: &ZenohOptions,
     ) -> Result<Self, LinkError> {
         let keys = FleetKeys::new(&validator.fleet);
-        let session = zenoh::open(options.config(&keys)?).wait().map_err(zerr)?;
+        let session = zenoh::open(options.config(&[keys.all()])?)
+            .wait()
+            .map_err(zerr)?;
         // A new epoch per incarnation: wall-clock microseconds.
         let epoch = SystemTime::now()
             .duration_since(UNIX_EPOCH)

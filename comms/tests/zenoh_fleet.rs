@@ -61,7 +61,7 @@ fn raw_session(port: u16, options: Option<ZenohOptions>) -> zenoh::Result<zenoh:
     o.connect = vec![loopback_endpoint(port)];
     o.listen = vec![loopback_endpoint(free_port().unwrap())];
     let config = o
-        .config(&auditrl_comms::FleetKeys::new("unused"))
+        .config(&[auditrl_comms::FleetKeys::new("unused").all()])
         .map_err(|e| e.to_string())?;
     zenoh::open(config).wait()
 }
@@ -378,7 +378,7 @@ fn a_closed_fleet_keeps_outsiders_out() {
     // gets in, but the members' access-control list lets only the fleet's
     // keys through.
     let mut config = peer(free_port().unwrap(), &ports[..1])
-        .config(&auditrl_comms::FleetKeys::new("closed"))
+        .config(&[auditrl_comms::FleetKeys::new("closed").all()])
         .unwrap();
     config
         .insert_json5(

@@ -183,6 +183,23 @@ impl EnvCore {
         true
     }
 
+    /// Puts the robot on `cell` (where a real robot's localisation says it
+    /// is) and updates `obs`; no reward, no step counted. Deployment uses
+    /// it with [`mark_sampled`](Self::mark_sampled) to keep the policy's
+    /// observation in step with the robot.
+    pub fn relocate(&mut self, cell: Cell, obs: &mut [f32]) -> Result<(), EnvError> {
+        if !self.map.contains(cell) || self.map.is_obstacle(cell) {
+            return Err(EnvError::Map(MapError::invalid(
+                &self.map.name,
+                format!("cell {cell} is off the map or an obstacle"),
+            )));
+        }
+        let from = self.pos;
+        self.pos = cell;
+        self.encoder.update(&self.sampled, from, cell, None, obs);
+        Ok(())
+    }
+
     /// `step_into` among other robots: a move into a cell of `occupied` is a
     /// collision, as into an obstacle.
     #[inline]

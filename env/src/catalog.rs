@@ -7,6 +7,7 @@ use std::path::Path;
 use crate::error::MapError;
 use crate::generate::GenSpec;
 use crate::map::GridMap;
+use crate::ros_map::MapFrame;
 
 /// The built-in maps: the paper's four training environments (Figs. 4-7).
 pub const BUILTIN: [(&str, &str); 4] = [
@@ -18,11 +19,38 @@ pub const BUILTIN: [(&str, &str); 4] = [
 
 /// Resolves a map by name, generator spec or path.
 pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
+    load_map_framed(spec, None).map(|(map, _)| map)
+}
+
+/// [`load_map`], with where the grid lies in the metric map frame: a ROS
+/// map's frame from its `map.yaml` origin; for every other map the grid's
+/// lower-left corner is the origin (x east, y north). `dirt_layer`: a PGM
+/// of a ROS map's image size giving its dirt (0 clean, maxval dirtiest)
+/// instead of the near-obstacles dirt model.
+pub fn load_map_framed(
+    spec: &str,
+    dirt_layer: Option<&Path>,
+) -> Result<(GridMap, MapFrame), MapError> {
+    let with_grid_frame = |map: GridMap| {
+        let frame = MapFrame::of_grid(&map);
+        (map, frame)
+    };
+    if let Some(layer) = dirt_layer {
+        if !(spec.contains(".yaml") || spec.contains(".yml")) {
+            return Err(MapError::spec(
+                spec,
+                format!(
+                    "a dirt layer ({}) goes with a ROS map (FILE.yaml); this map has its own dirt",
+                    layer.display()
+                ),
+            ));
+        }
+    }
     if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == spec) {
-        return GridMap::parse(name, text);
+        return GridMap::parse(name, text).map(with_grid_frame);
     }
     if spec.starts_with("gen:") {
-        return GenSpec::parse(spec)?.generate();
+        return GenSpec::parse(spec)?.generate().map(with_grid_frame);
     }
     // A ROS map_server map: `map.yaml`, or `map.yaml@CELL` for cells of
     // CELL metres (default 0.5); dirt from the near-obstacles model.
@@ -41,12 +69,16 @@ pub fn load_map(spec: &str) -> Result<GridMap, MapError> {
             .file_stem()
             .map_or(file.into(), |s| s.to_string_lossy());
         let grid = crate::ros_map::load_occupancy(path)?;
-        let dirt = crate::ros_map::DirtSource::Model(crate::dirt::DirtModel::NearObstacles, 0);
-        return Ok(grid.to_grid_map(&name, cell, None, &dirt)?.0);
+        let dirt = match dirt_layer {
+            Some(layer) => crate::ros_map::DirtSource::Layer(layer.to_path_buf()),
+            None => crate::ros_map::DirtSource::Model(crate::dirt::DirtModel::NearObstacles, 0),
+        };
+        return grid.to_grid_map(&name, cell, None, &dirt);
     }
+
     let path = Path::new(spec);
     if path.exists() {
-        return GridMap::load(path);
+        return GridMap::load(path).map(with_grid_frame);
     }
     Err(MapError::spec(
         spec,

@@ -78,6 +78,24 @@ pub struct MapFrame {
 }
 
 impl MapFrame {
+    /// The frame of a plain grid map: its lower-left corner at the origin,
+    /// x east, y north (so `pose_of` agrees with `GridMap::cell_centre`).
+    pub fn of_grid(map: &GridMap) -> Self {
+        Self {
+            origin: Isometry2::identity(),
+            cell_size: map.cell_size as f64,
+            rows: map.rows(),
+            cols: map.cols(),
+        }
+    }
+
+    /// A map-frame position in the grid's own frame (lower-left corner at
+    /// 0, 0), where trial tables and plots draw.
+    pub fn to_grid(&self, x: f64, y: f64) -> (f64, f64) {
+        let p = self.origin.inverse_transform_point(&Point2::new(x, y));
+        (p.x, p.y)
+    }
+
     /// The cell under a metric position of the map frame, if on the grid.
     pub fn cell_of(&self, pose: &Isometry2<f64>) -> Option<Cell> {
         let local = self

@@ -507,3 +507,44 @@ fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
         assert_eq!(a.map_indices(), b.map_indices());
     }
 }
+
+#[test]
+fn relocate_and_mark_sampled_keep_the_observation_exact() {
+    // Deployment moves the robot to where its localisation says it is
+    // (jumps of any length) and marks the scores it reports: the kept
+    // observation equals one written from scratch, and a jump into an
+    // obstacle or off the map is refused.
+    use auditrl_env::observation::ObservationEncoder;
+    use auditrl_env::EnvCore;
+    use rand::{Rng, SeedableRng};
+    let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
+    let free: Vec<Cell> = map.free_cells().collect();
+    for layout in [
+        ObservationLayout::Global,
+        ObservationLayout::Egocentric { k: 5 },
+    ] {
+        let c = EnvConfig {
+            observation: layout,
+            action_set: ActionSet::Compass,
+            ..EnvConfig::default()
+        };
+        let mut e = EnvCore::new(map.clone(), c).unwrap();
+        let mut obs = vec![0.0; e.obs_dim()];
+        e.reset_into(Some(1), &mut obs);
+        let enc = ObservationEncoder::new(layout, &map);
+        let mut full = vec![0.0; e.obs_dim()];
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(3);
+        for _ in 0..500 {
+            let cell = free[rng.random_range(0..free.len())];
+            e.relocate(cell, &mut obs).unwrap();
+            if rng.random_bool(0.5) {
+                e.mark_sampled(cell, rng.random_range(0.0..1.0), &mut obs);
+            }
+            enc.write_full(e.sampled_channel(), e.position(), &mut full);
+            assert_eq!(obs, full, "{layout}");
+        }
+        let wall = map.cells().find(|&c| map.is_obstacle(c)).unwrap();
+        assert!(e.relocate(wall, &mut obs).is_err());
+        assert!(e.relocate(Cell::new(99, 0), &mut obs).is_err());
+    }
+}

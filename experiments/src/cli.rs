@@ -52,6 +52,12 @@ pub enum Command {
     /// One fleet member as its own process on its own Zenoh session
     /// (replays a scripted list of samples).
     Agent(commands::agent::AgentArgs),
+    /// Drive one robot (real, bridged or `sim-robot`) with a trained
+    /// policy over Zenoh: the paper's Algorithm 2 and its trial report.
+    Deploy(commands::deploy::DeployArgs),
+    /// An emulated audit robot behind the robot protocol (A*, 0.25 m/s,
+    /// time per sample, sensor noise).
+    SimRobot(commands::sim_robot::SimRobotArgs),
     /// Benchmarks (run them in release mode).
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -72,6 +78,8 @@ pub fn main() -> ExitCode {
         Command::Agent(a) => commands::agent::run(a),
         Command::Fleet(a) => commands::fleet::run(a),
         Command::Bench(c) => commands::bench::run(c),
+        Command::Deploy(a) => commands::deploy::run(a),
+        Command::SimRobot(a) => commands::sim_robot::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

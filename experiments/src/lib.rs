@@ -4,6 +4,8 @@
 pub mod cli;
 pub mod commands;
 pub mod config;
+pub mod deploy;
 pub mod mission;
 pub mod report;
+pub mod sim_robot;
 pub mod zenoh_args;

@@ -28,7 +28,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use auditrl_agents::distribution::{argmax, sample};
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_agents::policy::{ActMode, LoopGuard, Policy};
 use auditrl_comms::zenoh_link::{free_port, loopback_endpoint};
@@ -307,12 +306,9 @@ pub fn run_mission(
         // Decide (the robots channel, if the policy has one, shows where
         // the others stand now).
         robot.env.write_robots(&others, &mut robot.obs);
-        let (logp, _) = robot.policy.evaluate(&robot.obs)?;
-        let mut action = match (cfg.mode.act, cfg.mode.loop_guard) {
-            (ActMode::Sample, _) => sample(&logp, &mut robot.rng),
-            (ActMode::Greedy, false) => argmax(&logp),
-            (ActMode::Greedy, true) => robot.guard.choose(&robot.obs, &logp),
-        };
+        let mut action =
+            cfg.mode
+                .choose(&robot.policy, &mut robot.guard, &robot.obs, &mut robot.rng)?;
         let pos = robot.env.position();
         let (dr, dc) = deltas[action >> 1];
         let target = map

@@ -1,0 +1,585 @@
+//! Deployment (`auditrl deploy`): the paper's Algorithm 2 driving one robot
+//! over the robot protocol (`auditrl_comms::robot`).
+//!
+//! Each step: take in the robot's pose (its localisation), put the robot
+//! on that cell of the policy's observation, let the policy act (greedy,
+//! with the loop guard, by default), send the waypoint goal (the next
+//! cell's centre, heading as at the start), wait until the goal is reached
+//! (within the tolerance) or has failed, then, if the action samples, send
+//! the sampling command and wait for the audit score; record the waypoint;
+//! repeat until the episode ends (the policy's reward cap or step limit).
+//!
+//! A move the map says is blocked is not sent: the robot stays, as in the
+//! env (a collision). A failed goal is recorded and the robot carries on
+//! from where its pose says it is. A message that does not parse, a score
+//! outside [0, 1] or a pose off the map is refused (logged and counted) and
+//! does not count as the robot answering. When nothing valid comes from the
+//! robot for `timeout`, deployment stops and the partial report is kept.
+//!
+//! Ground truth for the trial table: a sampled waypoint is dirty when its
+//! audit score is above `dirty_threshold` (the paper's 0.25); a waypoint
+//! not sampled is judged by the map's dirt layer (the dirt laid out for the
+//! trial), which is all a Type-II error can be measured against.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use auditrl_agents::evaluation::EvalMode;
+use auditrl_agents::policy::{LoopGuard, Policy};
+use auditrl_comms::robot::{
+    angle_diff, to_json, GoalMsg, GoalState, GoalStatusMsg, PoseMsg, RobotKeys, Ros2Keys,
+    SampleCmd, ScoreMsg,
+};
+use auditrl_comms::robot_link::{Received, RobotLink};
+use auditrl_comms::ZenohOptions;
+use auditrl_env::reward::SampleOutcome;
+use auditrl_env::ros_map::MapFrame;
+use auditrl_env::{Cell, Decision, EnvCore, GridMap, Trial};
+use nalgebra::{Isometry2, Vector2};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use std::sync::Arc;
+
+#[derive(Debug, Clone)]
+pub struct DeployConfig {
+    pub robot: String,
+    /// A goal is reached within this distance, metres (the paper's 0.4).
+    pub goal_tolerance_m: f64,
+    /// ...and this heading error, radians (0.2).
+    pub yaw_tolerance: f64,
+    /// Stop when nothing valid comes from the robot for this long.
+    pub timeout: Duration,
+    /// A goal not reached in this long (wall time) counts as failed.
+    pub goal_timeout: Duration,
+    /// A score above this is dirty (the paper's real sensor: 0.25).
+    pub dirty_threshold: f32,
+    /// Steps of the episode (default: the policy's episode limit).
+    pub max_steps: Option<u32>,
+    pub mode: EvalMode,
+    /// Seeds action sampling (with `--sample`).
+    pub seed: u64,
+    /// Speak ROS 2 for goal and pose.
+    pub ros2: Option<Ros2Keys>,
+}
+
+impl DeployConfig {
+    pub fn new(robot: &str) -> Self {
+        Self {
+            robot: robot.into(),
+            goal_tolerance_m: 0.4,
+            yaw_tolerance: 0.2,
+            timeout: Duration::from_secs(30),
+            goal_timeout: Duration::from_secs(600),
+            dirty_threshold: auditrl_env::sensor::REAL_SENSOR_DIRTY_THRESHOLD,
+            max_steps: None,
+            mode: EvalMode {
+                act: auditrl_agents::policy::ActMode::Greedy,
+                loop_guard: true,
+            },
+            seed: 0,
+            ros2: None,
+        }
+    }
+}
+
+/// One waypoint as the robot did it.
+#[derive(Debug, Clone, Serialize)]
+pub struct DeployWaypoint {
+    pub index: usize,
+    pub action: usize,
+    /// The goal sent (map frame), or None for a move the map blocks.
+    pub goal: Option<(f64, f64, f64)>,
+    /// "reached", "blocked by the map", or "failed: <reason>".
+    pub goal_result: String,
+    /// The pose the robot reported after the goal (map frame).
+    pub pose: (f64, f64, f64),
+    pub cell: Cell,
+    pub decision: Decision,
+    pub score: Option<f64>,
+    pub outcome: auditrl_env::Outcome,
+    /// The robot's clock when the waypoint was done, seconds.
+    pub time: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DeployReport {
+    pub robot: String,
+    pub map: String,
+    pub trial: Trial,
+    pub waypoints: Vec<DeployWaypoint>,
+    /// Path length summed over the poses heard, metres.
+    pub driven_m: f64,
+    /// Robot clock from the first pose to the last message, seconds.
+    pub robot_time_s: f64,
+    pub wall_time_s: f64,
+    pub failed_goals: usize,
+    pub episode_reward: f64,
+    /// Refused payloads by reason.
+    pub refused: BTreeMap<String, u64>,
+    /// Why deployment ended.
+    pub ended: String,
+    /// False when it stopped early (the robot stopped answering).
+    pub complete: bool,
+}
+
+enum Event {
+    Pose(PoseMsg),
+    Status(GoalStatusMsg),
+    Score(ScoreMsg),
+}
+
+struct Robot<'a> {
+    link: RobotLink,
+    keys: RobotKeys,
+    cfg: &'a DeployConfig,
+    frame: MapFrame,
+    pose: Option<PoseMsg>,
+    first_time: Option<f64>,
+    last_time: f64,
+    last_heard: Instant,
+    driven_m: f64,
+    refused: BTreeMap<String, u64>,
+}
+
+impl Robot<'_> {
+    fn goal_key(&self) -> String {
+        match &self.cfg.ros2 {
+            Some(r) => r.goal_pose.clone(),
+            None => self.keys.goal(),
+        }
+    }
+
+    fn refuse(&mut self, kind: &str, message: String) {
+        let n = self.refused.entry(kind.to_string()).or_insert(0);
+        *n += 1;
+        if *n <= 3 {
+            tracing::warn!("refused: {message}");
+        }
+    }
+
+    fn parse(&mut self, r: Received) -> Option<Event> {
+        let pose_key = match &self.cfg.ros2 {
+            Some(k) => k.amcl_pose.clone(),
+            None => self.keys.pose(),
+        };
+        let event = if r.key == pose_key {
+            let p = match &self.cfg.ros2 {
+                Some(_) => PoseMsg::decode_ros2(&r.key, &r.payload),
+                None => PoseMsg::decode(&r.key, &r.payload),
+            };
+            match p {
+                Ok(p) => match self.frame.cell_of(&iso(p.x, p.y)) {
+                    Some(_) => Event::Pose(p),
+                    None => {
+                        self.refuse(
+                            "pose off the map",
+                            format!("{}: pose ({:.2}, {:.2}) is off the map", r.key, p.x, p.y),
+                        );
+                        return None;
+                    }
+                },
+                Err(e) => {
+                    self.refuse("malformed pose", e.to_string());
+                    return None;
+                }
+            }
+        } else if r.key == self.keys.goal_status() {
+            match GoalStatusMsg::decode(&r.key, &r.payload) {
+                Ok(s) => Event::Status(s),
+                Err(e) => {
+                    self.refuse("malformed goal status", e.to_string());
+                    return None;
+                }
+            }
+        } else if r.key == self.keys.score() {
+            match ScoreMsg::decode(&r.key, &r.payload) {
+                Ok(s) => Event::Score(s),
+                Err(e) => {
+                    let kind = match e {
+                        auditrl_comms::robot::RobotMsgError::BadScore { .. } => {
+                            "score outside [0, 1]"
+                        }
+                        _ => "malformed score",
+                    };
+                    self.refuse(kind, e.to_string());
+                    return None;
+                }
+            }
+        } else {
+            return None;
+        };
+        self.last_heard = Instant::now();
+        let time = match &event {
+            Event::Pose(p) => Some(p.time),
+            Event::Score(s) => Some(s.time),
+            Event::Status(_) => None,
+        };
+        if let Some(t) = time {
+            self.first_time.get_or_insert(t);
+            self.last_time = self.last_time.max(t);
+        }
+        if let Event::Pose(p) = &event {
+            if let Some(old) = self.pose {
+                self.driven_m += (p.x - old.x).hypot(p.y - old.y);
+            }
+            self.pose = Some(*p);
+        }
+        Some(event)
+    }
+
+    /// Waits for an event `pick` accepts. `Ok(None)` at `deadline`; an
+    /// error when the robot has said nothing valid for the timeout (if
+    /// `silence_stops`).
+    fn wait_for<T>(
+        &mut self,
+        what: &str,
+        deadline: Instant,
+        silence_stops: bool,
+        mut pick: impl FnMut(&Self, &Event) -> Option<T>,
+    ) -> anyhow::Result<Option<T>> {
+        loop {
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(None);
+            }
+            let silent_for = now.duration_since(self.last_heard);
+            if silence_stops && silent_for >= self.cfg.timeout {
+                bail!(
+                    "robot {} stopped answering: nothing valid on {} for {:.0} s while waiting for {what}",
+                    self.cfg.robot,
+                    self.keys.all(),
+                    silent_for.as_secs_f64()
+                );
+            }
+            let wait = (deadline - now)
+                .min(self.cfg.timeout.saturating_sub(silent_for))
+                .max(Duration::from_millis(1));
+            if let Some(r) = self.link.recv_timeout(wait)? {
+                if let Some(e) = self.parse(r) {
+                    if let Some(t) = pick(self, &e) {
+                        return Ok(Some(t));
+                    }
+                }
+            }
+        }
+    }
+
+    fn near(&self, goal: &GoalMsg) -> bool {
+        self.pose.is_some_and(|p| {
+            (p.x - goal.x).hypot(p.y - goal.y) <= self.cfg.goal_tolerance_m
+                && angle_diff(p.yaw, goal.yaw).abs() <= self.cfg.yaw_tolerance
+        })
+    }
+
+    /// Sends `goal` and waits for its end: Ok(None) reached, Ok(Some(why))
+    /// failed.
+    fn drive(&mut self, goal: &GoalMsg) -> anyhow::Result<Option<String>> {
+        let payload = match &self.cfg.ros2 {
+            Some(_) => auditrl_comms::ros2::encode(&goal.to_ros2(self.last_time)),
+            None => to_json(goal),
+        };
+        self.link.put(&self.goal_key(), payload)?;
+        let deadline = Instant::now() + self.cfg.goal_timeout;
+        let what = format!("goal {} to be reached", goal.id);
+        let ended = match &self.cfg.ros2 {
+            // Nav2's goal has no status topic here: reached = the pose is
+            // within the tolerance.
+            Some(_) => {
+                if self.near(goal) {
+                    Some(None)
+                } else {
+                    self.wait_for(&what, deadline, false, |me, e| {
+                        matches!(e, Event::Pose(_) if me.near(goal)).then_some(None)
+                    })?
+                }
+            }
+            None => self.wait_for(&what, deadline, true, |_, e| match e {
+                Event::Status(s) if s.id == goal.id => match s.status {
+                    GoalState::Active => None,
+                    GoalState::Succeeded => Some(None),
+                    GoalState::Failed => Some(Some(
+                        s.reason.clone().unwrap_or_else(|| "no reason given".into()),
+                    )),
+                },
+                _ => None,
+            })?,
+        };
+        Ok(match ended {
+            Some(r) => r,
+            None => Some(format!(
+                "not reached within {:.0} s",
+                self.cfg.goal_timeout.as_secs_f64()
+            )),
+        })
+    }
+
+    fn sample(&mut self, id: u64) -> anyhow::Result<ScoreMsg> {
+        self.link
+            .put(&self.keys.sample(), to_json(&SampleCmd { id }))?;
+        let far = Instant::now() + Duration::from_secs(365 * 24 * 3600);
+        let s = self.wait_for(
+            &format!("the score of sample {id}"),
+            far,
+            true,
+            |_, e| match e {
+                Event::Score(s) if s.id == id => Some(*s),
+                _ => None,
+            },
+        )?;
+        s.context("no score")
+    }
+}
+
+fn iso(x: f64, y: f64) -> Isometry2<f64> {
+    Isometry2::new(Vector2::new(x, y), 0.0)
+}
+
+/// Runs Algorithm 2 with `policy` on the robot. Errors before the first
+/// waypoint (no session, no pose) are returned; a robot that stops
+/// answering later ends the run with `complete = false` and the report of
+/// what was done.
+pub fn run_deploy(
+    policy: &Policy,
+    map: Arc<GridMap>,
+    frame: MapFrame,
+    options: &ZenohOptions,
+    cfg: &DeployConfig,
+) -> anyhow::Result<DeployReport> {
+    let started = Instant::now();
+    let mut env_cfg = crate::mission::mission_env(policy);
+    env_cfg.sensor.dirty_threshold = cfg.dirty_threshold;
+    let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
+    policy
+        .check_env(&env_cfg, obs_dim)
+        .with_context(|| format!("the policy cannot run on map {}", map.name))?;
+    let episode = policy.env_config().episode;
+    let max_steps = cfg.max_steps.unwrap_or(episode.max_steps);
+    let keys = RobotKeys::new(&cfg.robot);
+    let (reads, writes) = match &cfg.ros2 {
+        Some(r) => (
+            vec![r.amcl_pose.clone(), keys.score()],
+            vec![r.goal_pose.clone(), keys.sample()],
+        ),
+        None => (
+            vec![keys.pose(), keys.goal_status(), keys.score()],
+            vec![keys.goal(), keys.sample()],
+        ),
+    };
+    let mut allowed = vec![keys.all()];
+    if let Some(r) = &cfg.ros2 {
+        allowed.extend([r.goal_pose.clone(), r.amcl_pose.clone()]);
+    }
+    let link = RobotLink::open(options, &reads, &writes, &allowed)
+        .context("opening deploy's Zenoh session")?;
+    let mut robot = Robot {
+        link,
+        keys,
+        cfg,
+        frame,
+        pose: None,
+        first_time: None,
+        last_time: 0.0,
+        last_heard: Instant::now(),
+        driven_m: 0.0,
+        refused: BTreeMap::new(),
+    };
+
+    // Where is the robot?
+    let start_pose = robot
+        .wait_for(
+            "its first pose",
+            Instant::now() + cfg.timeout,
+            true,
+            |_, e| match e {
+                Event::Pose(p) => Some(*p),
+                _ => None,
+            },
+        )
+        .and_then(|p| p.context("no pose"))
+        .with_context(|| format!("robot {} is not there", cfg.robot))?;
+    let goal_key = robot.goal_key();
+    if !robot.link.wait_for_reader(&goal_key, cfg.timeout) {
+        bail!("nobody subscribes to {goal_key}: is the robot's bridge up?");
+    }
+    let start = map_cell(&map, &frame, &start_pose).with_context(|| {
+        format!(
+            "the robot's pose ({:.2}, {:.2}) is not on a free cell of {}",
+            start_pose.x, start_pose.y, map.name
+        )
+    })?;
+    let heading = frame.origin.rotation.angle();
+    tracing::info!(
+        robot = cfg.robot,
+        map = map.name,
+        x = start_pose.x,
+        y = start_pose.y,
+        cell = %start,
+        max_steps,
+        "deployment starts"
+    );
+
+    let mut env = EnvCore::new(map.clone(), env_cfg)?;
+    let mut obs = vec![0.0; obs_dim];
+    env.reset_at(Some(cfg.seed), start, &mut obs);
+    let mut trial = Trial::starting_at(&map, &env_cfg, start);
+    let grid_xy = |p: &PoseMsg| {
+        let (x, y) = frame.to_grid(p.x, p.y);
+        (x as f32, y as f32)
+    };
+    trial.start_location = grid_xy(&start_pose);
+    let mut guard = LoopGuard::new();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let deltas = env_cfg.action_set.deltas();
+    let mut waypoints = Vec::new();
+    let mut reward = 0.0f64;
+    let mut failed_goals = 0;
+    let mut ended = String::new();
+    let mut complete = true;
+    let mut cell = start;
+
+    for step in 0..max_steps {
+        let action = cfg.mode.choose(policy, &mut guard, &obs, &mut rng)?;
+        let sample = action & 1 == 1;
+        let (dr, dc) = deltas[action >> 1];
+        let target = map.offset(cell, dr, dc).filter(|c| !map.is_obstacle(*c));
+        let id = step as u64 + 1;
+        let mut blocked = false;
+        let (goal, goal_result) = match target {
+            None => {
+                blocked = true;
+                (None, "blocked by the map".to_string())
+            }
+            Some(t) => {
+                let p = frame.pose_of(t, 0.0);
+                let goal = GoalMsg {
+                    id,
+                    x: p.translation.x,
+                    y: p.translation.y,
+                    yaw: heading,
+                };
+                let result = match robot.drive(&goal) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        ended = format!("{e:#}");
+                        complete = false;
+                        break;
+                    }
+                };
+                match result {
+                    None => {
+                        if !robot.near(&goal) {
+                            tracing::warn!(
+                                id,
+                                "the robot says goal {id} succeeded, but its pose is beyond the tolerance"
+                            );
+                        }
+                        cell = t;
+                        (Some((goal.x, goal.y, goal.yaw)), "reached".to_string())
+                    }
+                    Some(why) => {
+                        failed_goals += 1;
+                        blocked = true;
+                        tracing::warn!(id, "goal failed: {why}");
+                        // Carry on from where the robot is.
+                        if let Some(c) = robot.pose.and_then(|p| map_cell(&map, &frame, &p)) {
+                            cell = c;
+                        }
+                        (Some((goal.x, goal.y, goal.yaw)), format!("failed: {why}"))
+                    }
+                }
+            }
+        };
+        env.relocate(cell, &mut obs)?;
+        let mut score = None;
+        if sample {
+            match robot.sample(id) {
+                Ok(s) => score = Some(s),
+                Err(e) => {
+                    ended = format!("{e:#}");
+                    complete = false;
+                    break;
+                }
+            }
+        }
+        let unique = !env.is_sampled(cell);
+        if let Some(s) = score {
+            env.mark_sampled(cell, s.score as f32, &mut obs);
+        }
+        let truly_dirty = match score {
+            Some(s) => s.score as f32 > cfg.dirty_threshold,
+            None => map.dirt(cell) > cfg.dirty_threshold,
+        };
+        let pose = robot.pose.unwrap_or(start_pose);
+        let decision = if sample {
+            Decision::Sample
+        } else {
+            Decision::NotSample
+        };
+        trial.push(
+            cell,
+            grid_xy(&pose),
+            decision,
+            truly_dirty,
+            score.map(|s| s.score as f32),
+            blocked,
+        );
+        let outcome = score.map(|s| SampleOutcome {
+            dirty: s.score as f32 > cfg.dirty_threshold,
+            unique,
+        });
+        let r = env_cfg.reward.terms(blocked, outcome).total() as f64;
+        reward += r;
+        trial.total_reward = reward;
+        let rec = trial.waypoints.last().copied().context("a waypoint")?;
+        waypoints.push(DeployWaypoint {
+            index: rec.index,
+            action,
+            goal,
+            goal_result,
+            pose: (pose.x, pose.y, pose.yaw),
+            cell,
+            decision,
+            score: score.map(|s| s.score),
+            outcome: rec.outcome,
+            time: robot.last_time,
+        });
+        tracing::info!(
+            waypoint = rec.index,
+            cell = %cell,
+            decision = decision.label(),
+            score = ?score.map(|s| s.score),
+            result = rec.outcome.label(),
+            "waypoint done"
+        );
+        if reward >= episode.max_reward as f64 {
+            ended = format!("reward cap {} reached", episode.max_reward);
+            break;
+        }
+    }
+    if ended.is_empty() {
+        ended = format!("{max_steps} steps done");
+    }
+    Ok(DeployReport {
+        robot: cfg.robot.clone(),
+        map: map.name.clone(),
+        trial,
+        waypoints,
+        driven_m: robot.driven_m,
+        robot_time_s: robot.last_time - robot.first_time.unwrap_or(0.0),
+        wall_time_s: started.elapsed().as_secs_f64(),
+        failed_goals,
+        episode_reward: reward,
+        refused: robot.refused,
+        ended,
+        complete,
+    })
+}
+
+/// The free cell under a pose, if any.
+fn map_cell(map: &GridMap, frame: &MapFrame, p: &PoseMsg) -> Option<Cell> {
+    frame
+        .cell_of(&iso(p.x, p.y))
+        .filter(|c| !map.is_obstacle(*c))
+}
