@@ -8,7 +8,8 @@
 //! (0.25 m/s) and turning in place at once. A goal off the map, in an
 //! obstacle or not reachable is answered `failed` with the reason. A sample
 //! takes `seconds_per_sample` (press, wind, capture) and scores the cell it
-//! stands on: its dirt level plus Gaussian noise, clamped to [0, 1].
+//! stands on: its dirt level plus Gaussian noise, clamped to [0, 1]; a
+//! sample asked for while driving is taken on arrival.
 //!
 //! Time. The robot's clock runs `speedup` times faster than the wall clock;
 //! poses are published every `pose_period` seconds of robot time while it
@@ -53,6 +54,9 @@ pub struct SimRobotConfig {
     pub stop_after_goals: Option<u64>,
     /// Exit after this many wall seconds without a command (None: never).
     pub idle_exit: Option<f64>,
+    /// Fault injection: before each score, publish a score outside [0, 1]
+    /// and a pose off the map (what deploy must refuse).
+    pub inject_garbage: bool,
 }
 
 impl Default for SimRobotConfig {
@@ -68,6 +72,7 @@ impl Default for SimRobotConfig {
             seed: 0,
             stop_after_goals: None,
             idle_exit: None,
+            inject_garbage: false,
         }
     }
 }
@@ -102,6 +107,9 @@ pub struct SimRobot {
     silent: bool,
     /// Ids for ROS 2 goals, which carry none.
     next_ros2_id: u64,
+    /// A sample asked for while driving: taken on arrival (a robot does not
+    /// sample on the move).
+    pending_sample: Option<u64>,
 }
 
 impl SimRobot {
@@ -158,6 +166,7 @@ impl SimRobot {
             goals: 0,
             silent: false,
             next_ros2_id: 0,
+            pending_sample: None,
             cfg,
         })
     }
@@ -281,12 +290,15 @@ impl SimRobot {
             }
         } else if r.key == self.keys.sample() {
             match SampleCmd::decode(&r.key, &r.payload) {
-                Ok(cmd) => {
-                    self.task = Task::Sampling {
-                        id: cmd.id,
-                        until: now + self.cfg.seconds_per_sample,
+                Ok(cmd) => match self.task {
+                    Task::Driving { .. } => self.pending_sample = Some(cmd.id),
+                    _ => {
+                        self.task = Task::Sampling {
+                            id: cmd.id,
+                            until: now + self.cfg.seconds_per_sample,
+                        }
                     }
-                }
+                },
                 Err(e) => tracing::warn!("sample command refused: {e}"),
             }
         }
@@ -318,7 +330,13 @@ impl SimRobot {
                 if points.is_empty() {
                     self.pose.2 = *yaw;
                     let id = *id;
-                    self.task = Task::Idle;
+                    self.task = match self.pending_sample.take() {
+                        Some(id) => Task::Sampling {
+                            id,
+                            until: now + self.cfg.seconds_per_sample,
+                        },
+                        None => Task::Idle,
+                    };
                     self.publish_pose(now)?;
                     self.status(id, GoalState::Succeeded, None)?;
                 }
@@ -332,6 +350,20 @@ impl SimRobot {
                         .cell_of(&Isometry2::new(Vector2::new(self.pose.0, self.pose.1), 0.0));
                     let dirt = cell.map_or(0.0, |c| self.map.dirt(c));
                     let score = self.sensor.score(dirt, &mut self.rng) as f64;
+                    if self.cfg.inject_garbage {
+                        self.put(
+                            &self.keys.score(),
+                            to_json(&ScoreMsg {
+                                id,
+                                score: 1.5,
+                                time: now,
+                            }),
+                        )?;
+                        let (x, y, yaw) = self.pose;
+                        self.pose = (x - 1000.0, y, yaw);
+                        self.publish_pose(now)?;
+                        self.pose = (x, y, yaw);
+                    }
                     self.put(
                         &self.keys.score(),
                         to_json(&ScoreMsg {

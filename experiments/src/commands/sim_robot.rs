@@ -53,6 +53,10 @@ pub struct SimRobotArgs {
     /// Exit after this many seconds without a command.
     #[arg(long)]
     pub idle_exit: Option<f64>,
+    /// Fault injection: before each score, publish a score outside [0, 1]
+    /// and a pose off the map.
+    #[arg(long)]
+    pub inject_garbage: bool,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -70,6 +74,7 @@ pub fn run(a: SimRobotArgs) -> anyhow::Result<()> {
         seed: a.seed,
         stop_after_goals: a.stop_after_goals,
         idle_exit: a.idle_exit,
+        inject_garbage: a.inject_garbage,
         ..SimRobotConfig::default()
     };
     tracing::info!(
