@@ -1,5 +1,5 @@
-//! The Zenoh options every fleet command shares (`agent`, `bench comms`,
-//! and later `fleet`, `deploy`, `sim-robot`).
+//! The Zenoh options the commands on Zenoh share (`agent`, `deploy`,
+//! `sim-robot`).
 
 use std::path::PathBuf;
 
