@@ -125,3 +125,66 @@ fn a_lost_robot_is_reported_and_the_others_carry_on() {
     assert!(md.contains("robot 1 lost"), "{md}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
+    // `fleet --processes`: each robot an `auditrl agent` process with its
+    // own policy and Zenoh session, in scaled real time.
+    let d = scratch("processes");
+    let map = corridor(&d);
+    let run = train_fleet_policy(&d, &map);
+    let out = d.join("missions").display().to_string();
+    let fast = ["--processes", "--speedup", "200", "--seed", "4"];
+    let runs = fleet(&mission_args(&run, &map, &out, &fast));
+    let (shared, alone) = (&runs[0], &runs[1]);
+    assert_eq!(shared["duplicates"], 0, "{shared}");
+    assert!(shared["samples"].as_u64().unwrap() > 0);
+    assert!(alone["duplicates"].as_u64().unwrap() > 0, "{alone}");
+    for r in shared["per_robot"].as_array().unwrap() {
+        assert!(r["steps"].as_u64().unwrap() > 0, "{r}");
+    }
+
+    // Kill robot 1's process at 10 s of its clock; restart it 20 s later.
+    let mut args = fast.to_vec();
+    args.extend(["--kill", "1@10", "--restart-after", "20", "--no-share"]);
+    args.retain(|a| *a != "--no-share"); // both runs
+    let runs = fleet(&mission_args(&run, &map, &out, &args));
+    let shared = &runs[0];
+    let lost = shared["lost"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{shared}");
+    assert_eq!(lost[0][0], 1);
+    assert!(lost[0][1].as_f64().unwrap() >= 10.0);
+    assert_eq!(
+        lost[0][2],
+        serde_json::json!([0, 2]),
+        "the others see it gone"
+    );
+    let ended = shared["end_reason"].as_str().unwrap();
+    assert!(ended.contains("robot 1's process was killed"), "{ended}");
+    // It came back under the same id holding the fleet's set.
+    let recovered: u64 = ended
+        .split("it recovered ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no restart in {ended}"));
+    let robots = shared["per_robot"].as_array().unwrap();
+    let lost_at = lost[0][1].as_f64().unwrap();
+    let samples_before: usize = robots
+        .iter()
+        .flat_map(|r| r["trial"]["waypoints"].as_array().unwrap().iter())
+        .filter(|w| w["score"].is_number())
+        .count();
+    assert!(
+        recovered > 0 && recovered as usize <= samples_before,
+        "{ended}"
+    );
+    // ...and went on after the restart.
+    assert!(
+        robots[1]["end_time"].as_f64().unwrap() > lost_at + 20.0,
+        "{}",
+        robots[1]
+    );
+    assert_eq!(shared["duplicates"], 0, "{shared}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -214,6 +214,22 @@ impl Trial {
         });
     }
 
+    /// Adds a waypoint recorded elsewhere (another process's trial), its
+    /// outcome as that trial judged it.
+    pub fn push_record(&mut self, rec: &WaypointRecord, truly_dirty: bool) {
+        let before = self.waypoints.len();
+        self.push(
+            rec.cell,
+            rec.location,
+            rec.decision,
+            truly_dirty,
+            rec.score,
+            rec.collided,
+        );
+        let last = &mut self.waypoints[before];
+        last.outcome = rec.outcome;
+    }
+
     pub fn count(&self, outcome: Outcome) -> usize {
         self.waypoints
             .iter()

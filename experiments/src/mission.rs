@@ -379,22 +379,6 @@ pub fn run_mission(
         }
     }
 
-    // The recall curve, in mission time.
-    samples.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut seen = BTreeSet::new();
-    let mut recall_curve = Vec::new();
-    for &(t, c) in &samples {
-        if dirty.contains(&c) && seen.insert(c) {
-            recall_curve.push((t, seen.len() as f64 / dirty.len() as f64));
-        }
-    }
-    let time_to = |share: f64| {
-        recall_curve
-            .iter()
-            .find(|&&(_, r)| r >= share - 1e-9)
-            .map(|&(t, _)| t)
-    };
-    let (time_to_50, time_to_90) = (time_to(0.5), time_to(0.9));
     let per_robot: Vec<RobotReport> = robots
         .into_iter()
         .map(|r| {
@@ -420,16 +404,78 @@ pub fn run_mission(
             }
         })
         .collect();
-    Ok(MissionReport {
-        map: map.name.clone(),
+    Ok(assemble(
+        Outcomes {
+            map: map.name.clone(),
+            share: cfg.share,
+            budget,
+            dirty: &dirty,
+            samples,
+            duplicates,
+            end_time,
+            end_reason,
+            lost,
+        },
+        per_robot,
+    ))
+}
+
+/// What a mission produced, before its totals.
+pub struct Outcomes<'a> {
+    pub map: String,
+    pub share: bool,
+    pub budget: u32,
+    /// The map's truly dirty cells.
+    pub dirty: &'a BTreeSet<Cell>,
+    /// (time the sample completed, cell), every robot's.
+    pub samples: Vec<(f64, Cell)>,
+    pub duplicates: usize,
+    pub end_time: f64,
+    pub end_reason: String,
+    pub lost: Vec<(RobotId, f64, Vec<RobotId>)>,
+}
+
+/// The fleet totals of a mission from its robots' reports and samples
+/// (shared by in-process missions and `fleet --processes`).
+pub fn assemble(o: Outcomes<'_>, per_robot: Vec<RobotReport>) -> MissionReport {
+    let Outcomes {
+        map,
+        share,
+        budget,
+        dirty,
+        mut samples,
+        duplicates,
+        end_time,
+        end_reason,
+        lost,
+    } = o;
+    let n = per_robot.len();
+    // The recall curve, in mission time.
+    samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut seen = BTreeSet::new();
+    let mut recall_curve = Vec::new();
+    for &(t, c) in &samples {
+        if dirty.contains(&c) && seen.insert(c) {
+            recall_curve.push((t, seen.len() as f64 / dirty.len() as f64));
+        }
+    }
+    let time_to = |share: f64| {
+        recall_curve
+            .iter()
+            .find(|&&(_, r)| r >= share - 1e-9)
+            .map(|&(t, _)| t)
+    };
+    let (time_to_50, time_to_90) = (time_to(0.5), time_to(0.9));
+    MissionReport {
+        map,
         robots: n,
-        share: cfg.share,
+        share,
         budget,
         dirty_cells: dirty.len(),
         recall: if dirty.is_empty() {
             1.0
         } else {
-            found.len() as f64 / dirty.len() as f64
+            recall_curve.last().map_or(0.0, |&(_, r)| r)
         },
         recall_curve,
         samples: samples.len(),
@@ -445,5 +491,5 @@ pub fn run_mission(
         bytes_sent: per_robot.iter().map(|r| r.bytes_sent).sum(),
         per_robot,
         lost,
-    })
+    }
 }

@@ -1,10 +1,12 @@
 //! `auditrl agent`: one fleet member as its own process, on its own Zenoh
-//! session. Until fleet policies drive it (`auditrl fleet`), it replays a
-//! scripted list of samples, so that the protocol can be exercised across
-//! processes and machines.
+//! session. With `--checkpoint` a trained policy drives it through an audit
+//! mission in scaled real time (`fleet --processes` starts N of them; see
+//! `fleet_member.rs`); with `--script` it replays a list of samples, so that
+//! the protocol can be exercised across processes and machines.
 //!
-//! It prints one JSON line to stdout whenever what it knows changes
-//! (members, samples held, drops), so that scripts and tests can follow it.
+//! It prints JSON lines to stdout (scripted: whenever what it knows
+//! changes, i.e. members, samples held, drops; driven: one per step), so
+//! that scripts and tests can follow it.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -52,6 +54,11 @@ pub struct AgentArgs {
     /// Largest payload accepted, bytes.
     #[arg(long, default_value_t = DEFAULT_MAX_PAYLOAD)]
     pub max_payload: usize,
+    /// Drive the robot with this trained policy (instead of a script).
+    #[arg(long, conflicts_with = "script")]
+    pub checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    pub mission: crate::fleet_member::MemberArgs,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -131,7 +138,7 @@ fn status(event: &'static str, link: &ZenohLink, set: &SampledSet) -> Status {
     }
 }
 
-fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
+pub fn print_json(value: &impl Serialize) -> anyhow::Result<()> {
     let mut out = std::io::stdout().lock();
     serde_json::to_writer(&mut out, value)?;
     writeln!(out)?;
@@ -169,6 +176,17 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
         "listen": options.listen,
         "connect": options.connect,
     }))?;
+    if let Some(ckpt) = &a.checkpoint {
+        let policy = auditrl_agents::policy::Policy::load(ckpt)?;
+        return crate::fleet_member::run(
+            &a.mission,
+            &mut link,
+            map,
+            policy,
+            a.wait_members,
+            a.linger,
+        );
+    }
 
     let start = Instant::now();
     if a.wait_members > 1

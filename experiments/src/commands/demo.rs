@@ -132,6 +132,10 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         sample: false,
         seed: a.seed,
         lose: None,
+        processes: false,
+        speedup: 20.0,
+        kill: None,
+        restart_after: None,
         out: out.clone(),
         brief: true,
     })?;

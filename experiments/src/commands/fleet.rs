@@ -6,14 +6,16 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::time::Duration;
 
 use anyhow::Context;
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_agents::policy::{ActMode, Policy};
 use auditrl_comms::RobotId;
-use auditrl_env::{load_maps, GridMap, Trial};
+use auditrl_env::{expand_spec, load_map, GridMap, Trial};
 use clap::Args;
 
+use crate::fleet_processes::{run_processes, ProcessOptions};
 use crate::mission::{run_mission, MissionConfig, MissionReport};
 use crate::report::kde::ScoredPoint;
 use crate::report::plots;
@@ -48,6 +50,21 @@ pub struct FleetArgs {
     /// mission clock, as a crash would.
     #[arg(long)]
     pub lose: Option<String>,
+    /// Run every robot as its own `auditrl agent` process (scaled real
+    /// time; not reproducible to the bit, see `fleet_processes.rs`).
+    #[arg(long, conflicts_with = "lose")]
+    pub processes: bool,
+    /// With --processes: mission seconds per wall second.
+    #[arg(long, default_value_t = 20.0, requires = "processes")]
+    pub speedup: f64,
+    /// With --processes: `R@T` kills robot R's process (SIGKILL) once its
+    /// clock passes T seconds.
+    #[arg(long, requires = "processes")]
+    pub kill: Option<String>,
+    /// With --kill: restart the robot under the same id this many mission
+    /// seconds later (it recovers the fleet's set and goes on).
+    #[arg(long, requires = "kill")]
+    pub restart_after: Option<f64>,
     #[arg(long, default_value = "runs/fleet")]
     pub out: PathBuf,
     /// Print only the mean comparison (the demo's view), not every map's.
@@ -55,14 +72,15 @@ pub struct FleetArgs {
     pub brief: bool,
 }
 
-fn parse_lose(s: &str) -> anyhow::Result<(RobotId, f64)> {
+fn parse_robot_at(flag: &str, s: &str) -> anyhow::Result<(RobotId, f64)> {
     let (r, t) = s
         .split_once('@')
-        .with_context(|| format!("--lose {s:?}: expected ROBOT@SECONDS"))?;
+        .with_context(|| format!("--{flag} {s:?}: expected ROBOT@SECONDS"))?;
     Ok((
-        r.parse().with_context(|| format!("--lose {s:?}: robot"))?,
+        r.parse()
+            .with_context(|| format!("--{flag} {s:?}: robot"))?,
         t.parse()
-            .with_context(|| format!("--lose {s:?}: seconds"))?,
+            .with_context(|| format!("--{flag} {s:?}: seconds"))?,
     ))
 }
 
@@ -109,10 +127,12 @@ fn totals(r: &MissionReport) -> Vec<(String, String)> {
         ("ended".into(), r.end_reason.clone()),
     ];
     for (robot, at, members) in &r.lost {
-        rows.push((
-            format!("robot {robot} lost"),
-            format!("at {at:.0} s; the others then saw members {members:?}"),
-        ));
+        let seen = if members.is_empty() {
+            String::new()
+        } else {
+            format!("; the others then saw members {members:?}")
+        };
+        rows.push((format!("robot {robot} lost"), format!("at {at:.0} s{seen}")));
     }
     rows
 }
@@ -190,8 +210,34 @@ pub fn mean_comparison(all: &[MissionReport]) -> String {
 
 /// Runs every mission of `a`, writes the reports and returns them.
 pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
-    let maps: Vec<Arc<GridMap>> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
-    let lose = a.lose.as_deref().map(parse_lose).transpose()?;
+    let mut specs = Vec::new();
+    for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        specs.extend(expand_spec(spec)?);
+    }
+    let maps: Vec<(String, Arc<GridMap>)> = specs
+        .into_iter()
+        .map(|s| load_map(&s).map(|m| (s, Arc::new(m))))
+        .collect::<Result<_, _>>()?;
+    let lose = a
+        .lose
+        .as_deref()
+        .map(|s| parse_robot_at("lose", s))
+        .transpose()?;
+    let processes = ProcessOptions {
+        checkpoint: a.checkpoint.clone(),
+        speedup: a.speedup,
+        recall: a.recall,
+        budget: a.budget,
+        seed: a.seed,
+        sample_actions: a.sample,
+        kill: a
+            .kill
+            .as_deref()
+            .map(|s| parse_robot_at("kill", s))
+            .transpose()?,
+        restart_after: a.restart_after,
+        wall_limit: Duration::from_secs(1800),
+    };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mode = EvalMode {
         act: if a.sample {
@@ -220,10 +266,16 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         a.recall * 100.0
     );
     let mut all: Vec<MissionReport> = Vec::new();
-    for map in &maps {
+    for (spec, map) in &maps {
         for &n in &a.robots {
             let mut runs = Vec::new();
             for &share in shares {
+                if a.processes {
+                    let r = run_processes(map.clone(), spec, n, share, &processes)
+                        .with_context(|| format!("{n} robot processes on {}", map.name))?;
+                    runs.push(r);
+                    continue;
+                }
                 let policies = (0..n)
                     .map(|_| Policy::load(&a.checkpoint))
                     .collect::<Result<Vec<_>, _>>()?;
