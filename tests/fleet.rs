@@ -16,8 +16,12 @@ fn corridor(dir: &Path) -> String {
 }
 
 fn train_fleet_policy(dir: &Path, map: &str) -> String {
+    train_fleet_policy_with(dir, map, &[])
+}
+
+fn train_fleet_policy_with(dir: &Path, map: &str, extra: &[&str]) -> String {
     let run = dir.join("run").display().to_string();
-    let (ok, _, err) = auditrl(&[
+    let mut args = vec![
         "train",
         "--robots",
         "3",
@@ -34,7 +38,9 @@ fn train_fleet_policy(dir: &Path, map: &str) -> String {
         "--set",
         "num_steps=32",
         "--quiet",
-    ]);
+    ];
+    args.extend_from_slice(extra);
+    let (ok, _, err) = auditrl(&args);
     assert!(ok, "{err}");
     run
 }
@@ -186,5 +192,26 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
         robots[1]
     );
     assert_eq!(shared["duplicates"], 0, "{shared}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn a_separate_policy_per_robot_trains_and_drives_its_robot() {
+    let d = scratch("separate");
+    let map = corridor(&d);
+    let run = train_fleet_policy_with(&d, &map, &["--separate-policies"]);
+    let latest = std::fs::read_to_string(Path::new(&run).join("checkpoints/latest")).unwrap();
+    let ck = Path::new(&run).join("checkpoints").join(latest.trim());
+    for f in [
+        "model.safetensors",
+        "model-robot1.safetensors",
+        "model-robot2.safetensors",
+    ] {
+        assert!(ck.join(f).is_file(), "{f} missing");
+    }
+    let out = d.join("missions").display().to_string();
+    let runs = fleet(&mission_args(&run, &map, &out, &["--seed", "4"]));
+    assert_eq!(runs[0]["duplicates"], 0, "{}", runs[0]);
+    assert_eq!(runs[0]["per_robot"].as_array().unwrap().len(), 3);
     std::fs::remove_dir_all(&d).unwrap();
 }

@@ -12,6 +12,11 @@
 //! RUN/checkpoints/latest     the name of the newest complete checkpoint
 //! ```
 //!
+//! A run with a separate policy per robot (`separate_policies`) keeps robot
+//! 0's in `model.safetensors` / `optimizer.safetensors` (so anything that
+//! loads one policy gets robot 0's) and robot r's in
+//! `model-robot<r>.safetensors` / `optimizer-robot<r>.safetensors`.
+//!
 //! A checkpoint is written into `update-N.tmp/` and renamed into place only
 //! when complete, and `latest` is replaced by rename, so a crash mid-write
 //! leaves the last good checkpoint in force.
@@ -56,6 +61,26 @@ struct ResumeState {
     #[serde(default)]
     algorithm: serde_json::Value,
     envs: VecEnvSnapshot,
+    /// Robots 1.. of a run with separate policies: (adam_t, algorithm).
+    #[serde(default)]
+    more_learners: Vec<(u64, serde_json::Value)>,
+}
+
+/// The weights file of learner `g` (robot g's policy, or the shared one).
+pub fn model_file(g: usize) -> String {
+    if g == 0 {
+        "model.safetensors".into()
+    } else {
+        format!("model-robot{g}.safetensors")
+    }
+}
+
+fn optimizer_file(g: usize) -> String {
+    if g == 0 {
+        "optimizer.safetensors".into()
+    } else {
+        format!("optimizer-robot{g}.safetensors")
+    }
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {
@@ -81,29 +106,32 @@ pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    for (g, learner) in trainer.learners().iter().enumerate() {
+        let net = &learner.net;
+        check_finite(net)?;
+        net.save(&tmp.join(model_file(g)))?;
+        let mut moments = HashMap::new();
+        for ((name, m), v) in net
+            .parameter_names()
+            .iter()
+            .zip(&learner.adam.m)
+            .zip(&learner.adam.v)
+        {
+            moments.insert(
+                format!("m.{name}"),
+                Tensor::from_slice(m, m.len(), net.device())?,
+            );
+            moments.insert(
+                format!("v.{name}"),
+                Tensor::from_slice(v, v.len(), net.device())?,
+            );
+        }
+        let opt = tmp.join(optimizer_file(g));
+        candle_core::safetensors::save(&moments, &opt)
+            .map_err(|e| AgentError::checkpoint(&opt, e.to_string()))?;
+    }
     let learner = trainer.learner();
     let net = &learner.net;
-    check_finite(net)?;
-    net.save(&tmp.join("model.safetensors"))?;
-    let mut moments = HashMap::new();
-    for ((name, m), v) in net
-        .parameter_names()
-        .iter()
-        .zip(&learner.adam.m)
-        .zip(&learner.adam.v)
-    {
-        moments.insert(
-            format!("m.{name}"),
-            Tensor::from_slice(m, m.len(), net.device())?,
-        );
-        moments.insert(
-            format!("v.{name}"),
-            Tensor::from_slice(v, v.len(), net.device())?,
-        );
-    }
-    let opt = tmp.join("optimizer.safetensors");
-    candle_core::safetensors::save(&moments, &opt)
-        .map_err(|e| AgentError::checkpoint(&opt, e.to_string()))?;
     let config = CheckpointConfig {
         format: FORMAT.into(),
         version: VERSION,
@@ -120,8 +148,11 @@ pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
     std::fs::write(tmp.join("config.json"), json).map_err(io(&tmp))?;
     let state = ResumeState {
         adam_t: learner.adam.t,
-        algorithm: trainer.algorithm_state(),
+        algorithm: trainer.algorithm_state(0),
         envs: trainer.venv().snapshot(),
+        more_learners: (1..trainer.learners().len())
+            .map(|g| (trainer.learners()[g].adam.t, trainer.algorithm_state(g)))
+            .collect(),
     };
     std::fs::write(
         tmp.join("state.json"),
@@ -212,8 +243,15 @@ pub fn read_config(dir: &Path) -> Result<CheckpointConfig> {
     Ok(c)
 }
 
-/// Builds the network a checkpoint describes and loads its weights.
+/// Builds the network a checkpoint describes and loads its (shared, or
+/// robot 0's) weights.
 pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic> {
+    load_network_of(dir, config, 0)
+}
+
+/// Robot `g`'s network of a checkpoint with separate policies (learner 0,
+/// the shared one, otherwise).
+pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Result<ActorCritic> {
     // The init is overwritten by the saved weights.
     let mut init = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let mut net = ActorCritic::new(
@@ -222,7 +260,7 @@ pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic
         config.num_actions,
         &mut init,
     )?;
-    net.load(&dir.join("model.safetensors"))?;
+    net.load(&dir.join(model_file(g)))?;
     Ok(net)
 }
 
@@ -252,31 +290,61 @@ pub fn resume(path: &Path) -> Result<Trainer> {
         .map_err(|e| AgentError::checkpoint(&sp, format!("malformed: {e}")))?;
     venv.restore(&state.envs)
         .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
-    let mut learner = Learner::new(net, train.adam, train.max_grad_norm);
-    let op = dir.join("optimizer.safetensors");
-    let moments = candle_core::safetensors::load(&op, learner.net.device())
-        .map_err(|e| AgentError::checkpoint(&op, format!("cannot read: {e}")))?;
-    let names = learner.net.parameter_names();
-    for (i, name) in names.iter().enumerate() {
-        for (which, slot) in [("m", &mut learner.adam.m[i]), ("v", &mut learner.adam.v[i])] {
-            let key = format!("{which}.{name}");
-            let t = moments
-                .get(&key)
-                .ok_or_else(|| AgentError::checkpoint(&op, format!("no tensor `{key}`")))?;
-            let v = t.flatten_all()?.to_vec1::<f32>()?;
-            if v.len() != slot.len() {
-                return Err(AgentError::checkpoint(
-                    &op,
-                    format!("`{key}` has {} values, needs {}", v.len(), slot.len()),
-                ));
-            }
-            *slot = v;
-        }
+    let k = train.policies();
+    if state.more_learners.len() + 1 != k {
+        return Err(AgentError::checkpoint(
+            &sp,
+            format!(
+                "holds the state of {} learners, the run has {k}",
+                state.more_learners.len() + 1
+            ),
+        ));
     }
-    learner.adam.t = state.adam_t;
-    let mut trainer = Trainer::assemble(train, venv, learner, config.state);
-    trainer
-        .load_algorithm_state(&state.algorithm)
-        .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
+    let mut learners = Vec::new();
+    let mut first = Some(net);
+    for g in 0..k {
+        let net = match first.take() {
+            Some(n) => n,
+            None => load_network_of(&dir, &config, g)?,
+        };
+        let mut learner = Learner::new(net, train.adam, train.max_grad_norm);
+        let op = dir.join(optimizer_file(g));
+        let moments = candle_core::safetensors::load(&op, learner.net.device())
+            .map_err(|e| AgentError::checkpoint(&op, format!("cannot read: {e}")))?;
+        let names = learner.net.parameter_names();
+        for (i, name) in names.iter().enumerate() {
+            for (which, slot) in [("m", &mut learner.adam.m[i]), ("v", &mut learner.adam.v[i])] {
+                let key = format!("{which}.{name}");
+                let t = moments
+                    .get(&key)
+                    .ok_or_else(|| AgentError::checkpoint(&op, format!("no tensor `{key}`")))?;
+                let v = t.flatten_all()?.to_vec1::<f32>()?;
+                if v.len() != slot.len() {
+                    return Err(AgentError::checkpoint(
+                        &op,
+                        format!("`{key}` has {} values, needs {}", v.len(), slot.len()),
+                    ));
+                }
+                *slot = v;
+            }
+        }
+        learner.adam.t = if g == 0 {
+            state.adam_t
+        } else {
+            state.more_learners[g - 1].0
+        };
+        learners.push(learner);
+    }
+    let mut trainer = Trainer::assemble(train, venv, learners, config.state);
+    for g in 0..k {
+        let s = if g == 0 {
+            &state.algorithm
+        } else {
+            &state.more_learners[g - 1].1
+        };
+        trainer
+            .load_algorithm_state(g, s)
+            .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
+    }
     Ok(trainer)
 }

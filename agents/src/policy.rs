@@ -50,6 +50,17 @@ impl Policy {
         Ok(Self { net, config })
     }
 
+    /// Robot `robot`'s policy of a fleet checkpoint: its own if the run
+    /// trained a separate policy per robot (robot r of a larger fleet takes
+    /// policy r mod the policies trained), else the shared one.
+    pub fn load_robot(path: &Path, robot: usize) -> Result<Self> {
+        let dir = checkpoint::resolve(path)?;
+        let config = checkpoint::read_config(&dir)?;
+        let g = robot % config.train.policies();
+        let net = checkpoint::load_network_of(&dir, &config, g)?;
+        Ok(Self { net, config })
+    }
+
     /// The env settings the policy was trained with.
     pub fn env_config(&self) -> &EnvConfig {
         &self.config.train.env

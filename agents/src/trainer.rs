@@ -43,6 +43,11 @@ pub struct TrainConfig {
     /// them act with the one policy being trained (parameter sharing, as in
     /// IPPO/MAPPO), each from its own observation. Default 1.
     pub robots: usize,
+    /// With `robots` above 1: train a separate policy per robot (robot r of
+    /// every fleet acts with, and learns into, policy r; each has its own
+    /// network, optimiser, rollout buffer and update), instead of one
+    /// shared policy. Default false.
+    pub separate_policies: bool,
     /// Steps per env per rollout; a rollout is `num_envs * num_steps`
     /// transitions. Default 64: a few episodes of at most 35 steps per env.
     pub num_steps: usize,
@@ -77,6 +82,7 @@ impl Default for TrainConfig {
             total_steps: 200_000,
             num_envs: 20,
             robots: 1,
+            separate_policies: false,
             num_steps: 64,
             learning_rate: 5e-4,
             anneal_lr: true,
@@ -159,6 +165,12 @@ impl TrainConfig {
         if self.robots == 0 {
             return Err(AgentError::config("robots", "must be at least 1"));
         }
+        if self.separate_policies && self.robots < 2 {
+            return Err(AgentError::config(
+                "separate_policies",
+                "needs robots of 2 or more (one policy per robot of a fleet)",
+            ));
+        }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return Err(AgentError::config("learning_rate", "must be positive"));
         }
@@ -176,6 +188,15 @@ impl TrainConfig {
         self.network.validate()?;
         self.env.validate()?;
         self.algorithm.validate()
+    }
+
+    /// Policies trained: one, or one per robot.
+    pub fn policies(&self) -> usize {
+        if self.separate_policies {
+            self.robots
+        } else {
+            1
+        }
     }
 
     /// Robots acting per step: `num_envs * robots`.
@@ -228,20 +249,42 @@ pub struct Trainer {
     pub config: TrainConfig,
     pub state: TrainState,
     venv: VecEnv,
-    learner: Learner,
-    algo: Box<dyn OnPolicyAlgorithm>,
-    buffer: RolloutBuffer,
+    /// One learner (shared policy), or one per robot (`separate_policies`).
+    learners: Vec<Learner>,
+    algos: Vec<Box<dyn OnPolicyAlgorithm>>,
+    /// Each learner's rollout buffer, over its slots.
+    buffers: Vec<RolloutBuffer>,
+    /// The slots (env indices) each learner acts for, in order.
+    groups: Vec<Vec<usize>>,
     started: Instant,
     // Rollout scratch.
     actions: Vec<usize>,
-    actions_u32: Vec<u32>,
-    log_probs: Vec<f32>,
-    values: Vec<f32>,
     rewards: Vec<f32>,
     dones: Vec<bool>,
     final_rows: Vec<f32>,
     /// The envs whose episode was truncated by the last step.
     truncated: Vec<usize>,
+    /// A group's observations, gathered (separate policies only).
+    group_obs: Vec<f32>,
+}
+
+/// The learners' update statistics averaged, name by name (one learner:
+/// its own).
+fn mean_stats(mut all: Vec<UpdateStats>) -> UpdateStats {
+    if all.len() == 1 {
+        return all.pop().unwrap_or_default();
+    }
+    let k = all.len() as f64;
+    let mut out = all.first().cloned().unwrap_or_default();
+    for (i, (_, v)) in out.iter_mut().enumerate() {
+        *v = all
+            .iter()
+            .filter_map(|s| s.get(i))
+            .map(|x| x.1)
+            .sum::<f64>()
+            / k;
+    }
+    out
 }
 
 /// Loads the maps of a config.
@@ -264,31 +307,57 @@ impl Trainer {
         let mut venv = VecEnv::new_fleet(&maps, config.num_envs, config.robots, config.env)?;
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
-        let net = ActorCritic::new(
-            &config.network,
-            venv.obs_dim(),
-            venv.num_actions(),
-            &mut init_rng,
-        )?;
-        let learner = Learner::new(net, config.adam, config.max_grad_norm);
-        Ok(Self::assemble(config, venv, learner, TrainState::default()))
+        let mut learners = Vec::new();
+        for _ in 0..config.policies() {
+            let net = ActorCritic::new(
+                &config.network,
+                venv.obs_dim(),
+                venv.num_actions(),
+                &mut init_rng,
+            )?;
+            learners.push(Learner::new(net, config.adam, config.max_grad_norm));
+        }
+        Ok(Self::assemble(
+            config,
+            venv,
+            learners,
+            TrainState::default(),
+        ))
     }
 
     /// Puts a run together from its parts (a fresh run or a checkpoint).
     pub(crate) fn assemble(
         config: TrainConfig,
         venv: VecEnv,
-        learner: Learner,
+        learners: Vec<Learner>,
         state: TrainState,
     ) -> Self {
         let n = config.slots();
+        let k = learners.len();
+        // Slot e is robot e % robots of fleet e / robots.
+        let groups: Vec<Vec<usize>> = (0..k)
+            .map(|g| {
+                (0..n)
+                    .filter(|e| k == 1 || e % config.robots == g)
+                    .collect()
+            })
+            .collect();
         Self {
-            buffer: RolloutBuffer::new(config.num_steps, n, venv.obs_dim(), venv.num_actions()),
-            algo: config.algorithm.build(),
+            buffers: groups
+                .iter()
+                .map(|g| {
+                    RolloutBuffer::new(
+                        config.num_steps,
+                        g.len(),
+                        venv.obs_dim(),
+                        venv.num_actions(),
+                    )
+                })
+                .collect(),
+            algos: (0..k).map(|_| config.algorithm.build()).collect(),
+            groups,
+            group_obs: Vec::new(),
             actions: vec![0; n],
-            actions_u32: vec![0; n],
-            log_probs: vec![0.0; n],
-            values: vec![0.0; n],
             rewards: vec![0.0; n],
             dones: vec![false; n],
             final_rows: Vec::new(),
@@ -297,21 +366,27 @@ impl Trainer {
             config,
             state,
             venv,
-            learner,
+            learners,
         }
     }
 
-    /// The algorithm's own state (for checkpoints).
-    pub fn algorithm_state(&self) -> serde_json::Value {
-        self.algo.state()
+    /// The algorithm's own state of learner `g` (for checkpoints).
+    pub fn algorithm_state(&self, g: usize) -> serde_json::Value {
+        self.algos[g].state()
     }
 
-    pub(crate) fn load_algorithm_state(&mut self, s: &serde_json::Value) -> Result<()> {
-        self.algo.load_state(s)
+    pub(crate) fn load_algorithm_state(&mut self, g: usize, s: &serde_json::Value) -> Result<()> {
+        self.algos[g].load_state(s)
     }
 
+    /// The (first) learner: the shared policy's.
     pub fn learner(&self) -> &Learner {
-        &self.learner
+        &self.learners[0]
+    }
+
+    /// Every learner: one, or one per robot.
+    pub fn learners(&self) -> &[Learner] {
+        &self.learners
     }
     pub fn venv(&self) -> &VecEnv {
         &self.venv
@@ -336,7 +411,7 @@ impl Trainer {
         }
     }
 
-    /// One rollout and one update.
+    /// One rollout and one update (of every learner).
     pub fn run_update(&mut self) -> Result<UpdateRecord> {
         let t0 = Instant::now();
         let lr = self.learning_rate();
@@ -346,43 +421,77 @@ impl Trainer {
         ));
         let (n, d) = (self.config.slots(), self.venv.obs_dim());
         let width = self.venv.num_actions() + 1;
+        let na = width - 1;
         let gamma = self.config.gamma;
-        let mut logp = vec![0.0f32; width - 1];
+        let mut logp = vec![0.0f32; na];
         let mut finished: Vec<f32> = Vec::new();
-        self.buffer.clear();
+        // Per group, its slots' values in group order.
+        let mut g_actions: Vec<Vec<u32>> = self.groups.iter().map(|g| vec![0; g.len()]).collect();
+        let mut g_logp: Vec<Vec<f32>> = self.groups.iter().map(|g| vec![0.0; g.len()]).collect();
+        let mut g_values = g_logp.clone();
+        let mut g_rewards = g_logp.clone();
+        let mut g_dones: Vec<Vec<bool>> =
+            self.groups.iter().map(|g| vec![false; g.len()]).collect();
+        // The learner of each slot.
+        let mut group_of = vec![0usize; n];
+        for (g, slots) in self.groups.iter().enumerate() {
+            for &e in slots {
+                group_of[e] = g;
+            }
+        }
+        for b in &mut self.buffers {
+            b.clear();
+        }
         for t in 0..self.config.num_steps {
-            self.buffer
-                .obs_row_mut(t)
-                .copy_from_slice(self.venv.observations());
-            let out = self.learner.outputs(self.venv.observations(), n)?;
-            let na = width - 1;
-            for e in 0..n {
-                let row = &out[e * width..(e + 1) * width];
-                log_softmax(&row[1..], &mut logp);
-                self.buffer.policy_row_mut(t)[e * na..(e + 1) * na].copy_from_slice(&logp);
-                let a = sample(&logp, &mut rng);
-                self.actions[e] = a;
-                self.actions_u32[e] = a as u32;
-                self.log_probs[e] = logp[a];
-                self.values[e] = row[0];
+            for (g, slots) in self.groups.iter().enumerate() {
+                let obs: &[f32] = if slots.len() == n {
+                    self.venv.observations()
+                } else {
+                    self.group_obs.clear();
+                    for &e in slots {
+                        self.group_obs
+                            .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
+                    }
+                    &self.group_obs
+                };
+                self.buffers[g].obs_row_mut(t).copy_from_slice(obs);
+                let out = self.learners[g].outputs(obs, slots.len())?;
+                for (i, &e) in slots.iter().enumerate() {
+                    let row = &out[i * width..(i + 1) * width];
+                    log_softmax(&row[1..], &mut logp);
+                    self.buffers[g].policy_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(&logp);
+                    let a = sample(&logp, &mut rng);
+                    self.actions[e] = a;
+                    g_actions[g][i] = a as u32;
+                    g_logp[g][i] = logp[a];
+                    g_values[g][i] = row[0];
+                }
             }
             self.venv.step(&self.actions)?;
             self.rewards.copy_from_slice(self.venv.rewards());
             // Truncated episodes bootstrap from the value of the observation
-            // they ended on.
+            // they ended on (by the slot's own learner).
             self.truncated.clear();
             self.truncated
                 .extend((0..n).filter(|&e| self.venv.truncated()[e]));
-            if !self.truncated.is_empty() {
+            for (g, learner) in self.learners.iter().enumerate() {
                 self.final_rows.clear();
-                for &e in &self.truncated {
+                let mut ends = 0;
+                for &e in self.truncated.iter().filter(|&&e| group_of[e] == g) {
                     self.final_rows
                         .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
+                    ends += 1;
                 }
-                let v = self
-                    .learner
-                    .outputs(&self.final_rows, self.truncated.len())?;
-                for (k, &e) in self.truncated.iter().enumerate() {
+                if ends == 0 {
+                    continue;
+                }
+                let v = learner.outputs(&self.final_rows, ends)?;
+                for (k, &e) in self
+                    .truncated
+                    .iter()
+                    .filter(|&&e| group_of[e] == g)
+                    .enumerate()
+                {
                     self.rewards[e] += gamma * v[k * width];
                 }
             }
@@ -394,27 +503,45 @@ impl Trainer {
                     }
                 }
             }
-            self.buffer.push(
-                &self.actions_u32,
-                &self.log_probs,
-                &self.values,
-                &self.rewards,
-                &self.dones,
-            );
+            for (g, slots) in self.groups.iter().enumerate() {
+                for (i, &e) in slots.iter().enumerate() {
+                    g_rewards[g][i] = self.rewards[e];
+                    g_dones[g][i] = self.dones[e];
+                }
+                self.buffers[g].push(
+                    &g_actions[g],
+                    &g_logp[g],
+                    &g_values[g],
+                    &g_rewards[g],
+                    &g_dones[g],
+                );
+            }
         }
-        let out = self.learner.outputs(self.venv.observations(), n)?;
-        let last: Vec<f32> = (0..n).map(|e| out[e * width]).collect();
-        self.buffer.compute_gae(
-            &last,
-            GaeConfig {
-                gamma,
-                lambda: self.config.gae_lambda,
-            },
-        );
-        let stats = self
-            .algo
-            .update(&mut self.learner, &self.buffer, lr, &mut rng)?;
-        let steps = self.buffer.len() as u64;
+        let mut stats = Vec::new();
+        for (g, slots) in self.groups.iter().enumerate() {
+            self.group_obs.clear();
+            for &e in slots {
+                self.group_obs
+                    .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
+            }
+            let out = self.learners[g].outputs(&self.group_obs, slots.len())?;
+            let last: Vec<f32> = (0..slots.len()).map(|i| out[i * width]).collect();
+            self.buffers[g].compute_gae(
+                &last,
+                GaeConfig {
+                    gamma,
+                    lambda: self.config.gae_lambda,
+                },
+            );
+            stats.push(self.algos[g].update(
+                &mut self.learners[g],
+                &self.buffers[g],
+                lr,
+                &mut rng,
+            )?);
+        }
+        let stats = mean_stats(stats);
+        let steps = self.buffers.iter().map(|b| b.len() as u64).sum::<u64>();
         self.state.update += 1;
         self.state.env_steps += steps;
         self.state.episodes += finished.len() as u64;

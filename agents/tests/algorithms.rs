@@ -98,13 +98,13 @@ fn a_resumed_ppo_kl_run_matches_an_unbroken_one() {
         first.run_update().unwrap();
     }
     assert_ne!(
-        first.algorithm_state()["beta"],
+        first.algorithm_state(0)["beta"],
         serde_json::json!(0.2),
         "beta should have adapted"
     );
     checkpoint::save(&first, &run).unwrap();
     let mut resumed = checkpoint::resume(&run).unwrap();
-    assert_eq!(resumed.algorithm_state(), first.algorithm_state());
+    assert_eq!(resumed.algorithm_state(0), first.algorithm_state(0));
     while !resumed.is_done() {
         resumed.run_update().unwrap();
     }

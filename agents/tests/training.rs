@@ -195,3 +195,71 @@ fn non_finite_weights_stop_training_and_keep_the_last_good_checkpoint() {
     assert_eq!(p.net.flat_parameters().unwrap(), good);
     std::fs::remove_dir_all(&run).unwrap();
 }
+
+#[test]
+fn separate_policies_train_and_resume_exactly() {
+    // Two robots per fleet, a policy each: each learner updates from its
+    // own robot's transitions only; a resumed run ends with the same two
+    // networks as an unbroken one, and each robot loads its own policy.
+    let mut cfg = tiny_config(11, 2048);
+    cfg.robots = 2;
+    cfg.num_envs = 4;
+    cfg.separate_policies = true;
+    let mut unbroken = Trainer::new(cfg.clone()).unwrap();
+    assert_eq!(unbroken.learners().len(), 2);
+    while !unbroken.is_done() {
+        unbroken.run_update().unwrap();
+    }
+    let weights = |t: &Trainer, g: usize| t.learners()[g].net.flat_parameters().unwrap();
+    assert_ne!(weights(&unbroken, 0), weights(&unbroken, 1));
+    // Both learners took every update.
+    assert_eq!(unbroken.learners()[0].adam.t, unbroken.learners()[1].adam.t);
+    assert!(unbroken.learners()[1].adam.t > 0);
+
+    let run = temp_run("separate");
+    let mut first = Trainer::new(cfg.clone()).unwrap();
+    for _ in 0..2 {
+        first.run_update().unwrap();
+    }
+    checkpoint::save(&first, &run).unwrap();
+    drop(first);
+    let mut resumed = checkpoint::resume(&run).unwrap();
+    while !resumed.is_done() {
+        resumed.run_update().unwrap();
+    }
+    for g in 0..2 {
+        assert_eq!(weights(&resumed, g), weights(&unbroken, g), "robot {g}");
+        assert_eq!(resumed.learners()[g].adam, unbroken.learners()[g].adam);
+    }
+    let final_dir = checkpoint::save(&resumed, &run).unwrap();
+    assert!(final_dir.join("model-robot1.safetensors").is_file());
+    for (robot, g) in [(0, 0), (1, 1), (2, 0), (3, 1)] {
+        let p = Policy::load_robot(&run, robot).unwrap();
+        assert_eq!(
+            p.net.flat_parameters().unwrap(),
+            weights(&resumed, g),
+            "robot {robot}"
+        );
+    }
+
+    // A shared-policy checkpoint gives every robot the one policy.
+    cfg.separate_policies = false;
+    let shared = Trainer::new(cfg.clone()).unwrap();
+    let run2 = temp_run("shared-one");
+    checkpoint::save(&shared, &run2).unwrap();
+    assert_eq!(
+        Policy::load_robot(&run2, 1)
+            .unwrap()
+            .net
+            .flat_parameters()
+            .unwrap(),
+        weights(&shared, 0)
+    );
+    // One robot cannot have a separate policy.
+    cfg.robots = 1;
+    cfg.separate_policies = true;
+    let e = Trainer::new(cfg).err().unwrap().to_string();
+    assert!(e.contains("separate_policies"), "{e}");
+    std::fs::remove_dir_all(&run).unwrap();
+    std::fs::remove_dir_all(&run2).unwrap();
+}

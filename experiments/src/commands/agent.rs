@@ -177,7 +177,7 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
         "connect": options.connect,
     }))?;
     if let Some(ckpt) = &a.checkpoint {
-        let policy = auditrl_agents::policy::Policy::load(ckpt)?;
+        let policy = auditrl_agents::policy::Policy::load_robot(ckpt, a.id as usize)?;
         return crate::fleet_member::run(
             &a.mission,
             &mut link,

@@ -52,6 +52,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         steps: Some(a.steps),
         seed: Some(a.seed),
         robots: None,
+        separate_policies: false,
         out: Some(a.out.clone()),
         set: Vec::new(),
         resume: None,
@@ -114,6 +115,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         steps: Some(a.fleet_steps),
         seed: Some(a.seed),
         robots: Some(n),
+        separate_policies: false,
         out: Some(a.out.join("fleet-train")),
         // Each robot sees where the others stand (recall 68 % against 48 %
         // without, 3 robots on the paper maps, seed 0).

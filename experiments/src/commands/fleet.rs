@@ -277,7 +277,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
                     continue;
                 }
                 let policies = (0..n)
-                    .map(|_| Policy::load(&a.checkpoint))
+                    .map(|i| Policy::load_robot(&a.checkpoint, i))
                     .collect::<Result<Vec<_>, _>>()?;
                 let cfg = MissionConfig {
                     robots: n,

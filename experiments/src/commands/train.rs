@@ -43,6 +43,9 @@ pub struct TrainArgs {
     /// set, and one policy is trained for all robots (parameter sharing).
     #[arg(long)]
     pub robots: Option<usize>,
+    /// With --robots: a separate policy per robot instead of one shared.
+    #[arg(long)]
+    pub separate_policies: bool,
     /// The run directory (default runs/train-seed<S>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -93,6 +96,9 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     }
     if let Some(r) = a.robots {
         table.insert("robots".into(), toml::Value::Integer(r as i64));
+    }
+    if a.separate_policies {
+        table.insert("separate_policies".into(), toml::Value::Boolean(true));
     }
     let what = a
         .config
