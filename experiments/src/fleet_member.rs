@@ -230,16 +230,14 @@ pub fn run(
         let info = env.step_among(action, &mut obs, &occupied)?;
         trial.record(&info);
         steps += 1;
-        let (from, to) = (info.from, info.waypoint);
-        let cells = (from.row as f64 - to.row as f64).hypot(from.col as f64 - to.col as f64);
-        let mut duration = cells * cell_size / env_cfg.max_speed as f64;
-        if info.score.is_some() {
-            duration += env_cfg.seconds_per_sample as f64;
-        }
-        if duration == 0.0 {
-            duration = 1.0; // a stay or a blocked move: one control period
-        }
-        let done_at = started + duration;
+        let to = info.waypoint;
+        let done_at = started
+            + crate::mission::step_seconds(
+                &info,
+                &env_cfg,
+                cell_size,
+                crate::mission::MissionConfig::default().seconds_per_stay,
+            );
         let (x, y) = map.cell_centre(to);
         link.publish_pose(to, [x, y, 0.0], started)?;
         if let Some(score) = info.score {

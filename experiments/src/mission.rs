@@ -141,6 +141,27 @@ struct Robot {
     traffic: (u64, u64, u64),
 }
 
+/// How long a step takes a robot, by the paper's motion model: the move's
+/// length over the top speed, plus the time per sample if it sampled; a
+/// stay or a blocked move takes `seconds_per_stay` (a control period).
+pub fn step_seconds(
+    info: &auditrl_env::StepInfo,
+    env: &EnvConfig,
+    cell_size: f64,
+    seconds_per_stay: f64,
+) -> f64 {
+    let (from, to) = (info.from, info.waypoint);
+    let cells = (from.row as f64 - to.row as f64).hypot(from.col as f64 - to.col as f64);
+    let mut t = cells * cell_size / env.max_speed as f64;
+    if info.score.is_some() {
+        t += env.seconds_per_sample as f64;
+    }
+    if t == 0.0 {
+        t = seconds_per_stay;
+    }
+    t
+}
+
 /// The env settings a mission runs a policy with: the policy's own, with
 /// the episode limits lifted (the mission decides when to stop).
 pub fn mission_env(policy: &Policy) -> EnvConfig {
@@ -324,18 +345,8 @@ pub fn run_mission(
         let info = robot.env.step_among(action, &mut robot.obs, &others)?;
         robot.trial.record(&info);
         robot.steps += 1;
-        let (from, to) = (info.from, info.waypoint);
-        let cells = ((from.row as f64 - to.row as f64).powi(2)
-            + (from.col as f64 - to.col as f64).powi(2))
-        .sqrt();
-        let mut duration = cells * cell_size / env_cfg.max_speed as f64;
-        if info.score.is_some() {
-            duration += env_cfg.seconds_per_sample as f64;
-        }
-        if duration == 0.0 {
-            duration = cfg.seconds_per_stay;
-        }
-        robot.clock += duration;
+        let to = info.waypoint;
+        robot.clock += step_seconds(&info, &env_cfg, cell_size, cfg.seconds_per_stay);
         let now = robot.clock;
         if robot.steps >= budget {
             robot.done = true;
