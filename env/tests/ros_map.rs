@@ -253,3 +253,40 @@ fn the_shipped_example_loads_as_a_valid_grid() {
     assert_eq!((fine.rows(), fine.cols()), (16, 24));
     assert!(auditrl_env::load_map(&format!("{yaml}@big")).is_err());
 }
+
+#[test]
+fn a_map_spec_with_its_frame_and_a_dirt_layer() {
+    let yaml = concat!(env!("CARGO_MANIFEST_DIR"), "/maps/ros/office.yaml");
+    // The frame of office.yaml: origin (-1, -2); a cell centre and back.
+    let (m, frame) = auditrl_env::load_map_framed(yaml, None).unwrap();
+    let p = frame.pose_of(Cell::new(7, 0), 0.0);
+    assert!((p.translation.x - -0.75).abs() < 1e-9 && (p.translation.y - -1.75).abs() < 1e-9);
+    assert_eq!(frame.cell_of(&p), Some(Cell::new(7, 0)));
+    assert_eq!(frame.to_grid(-0.75, -1.75), (0.25, 0.25));
+    // A dirt layer: the left half dirtiest, the right half clean.
+    let d = dir("layer");
+    let mut pgm = String::from("P2\n120 80\n255\n");
+    for _ in 0..80 {
+        let row: Vec<&str> = (0..120).map(|x| if x < 60 { "255" } else { "0" }).collect();
+        pgm += &row.join(" ");
+        pgm += "\n";
+    }
+    let layer = d.join("dirt.pgm");
+    std::fs::write(&layer, pgm).unwrap();
+    let (dirty, _) = auditrl_env::load_map_framed(yaml, Some(&layer)).unwrap();
+    for c in dirty.free_cells() {
+        let want = if c.col < 6 { 1.0 } else { 0.0 };
+        assert_eq!(dirty.dirt(c), want, "{c}");
+    }
+    assert_eq!(dirty.free_cells().count(), m.free_cells().count());
+    // A grid map has its own dirt: a layer is refused, by name.
+    let e = auditrl_env::load_map_framed("paper-1", Some(&layer)).unwrap_err();
+    assert!(e.to_string().contains("goes with a ROS map"), "{e}");
+    // Plain maps: the grid's lower-left corner is the origin.
+    let (p1, f1) = auditrl_env::load_map_framed("paper-1", None).unwrap();
+    let c = Cell::new(1, 2);
+    let (x, y) = p1.cell_centre(c);
+    let q = f1.pose_of(c, 0.0);
+    assert_eq!((q.translation.x as f32, q.translation.y as f32), (x, y));
+    let _ = std::fs::remove_dir_all(d);
+}
