@@ -285,12 +285,14 @@ impl Robot<'_> {
         let what = format!("goal {} to be reached", goal.id);
         let ended = match &self.cfg.ros2 {
             // Nav2's goal has no status topic here: reached = the pose is
-            // within the tolerance.
+            // within the tolerance. AMCL publishes as the robot moves, so a
+            // robot silent for the timeout while short of its goal has
+            // stopped answering (or is stuck: raise --timeout for that).
             Some(_) => {
                 if self.near(goal) {
                     Some(None)
                 } else {
-                    self.wait_for(&what, deadline, false, |me, e| {
+                    self.wait_for(&what, deadline, true, |me, e| {
                         matches!(e, Event::Pose(_) if me.near(goal)).then_some(None)
                     })?
                 }
