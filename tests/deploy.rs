@@ -181,19 +181,26 @@ fn deploy_in_ros2_mode_speaks_goal_pose_and_amcl_pose() {
 #[test]
 fn a_robot_that_stops_answering_ends_deploy_with_a_partial_report() {
     let ckpt = policy(OFFICE);
-    let dir = scratch("deploy-silent");
-    let (sim, port) = sim_robot(OFFICE, "b2", &["--stop-after-goals", "4"]);
-    let (ok, _, err) = deploy(&ckpt, OFFICE, "b2", port, &dir, &["--timeout", "1"]);
-    stop(sim);
-    assert!(!ok);
-    assert!(err.contains("robot b2 stopped answering"), "{err}");
-    assert!(err.contains("partial report"), "{err}");
-    let r = report(&dir);
-    assert_eq!(r["complete"], false);
-    // Blocked moves send no goal, so at least the 4 answered goals are in.
-    let n = r["waypoints"].as_array().unwrap().len();
-    assert!((4..35).contains(&n), "{n} waypoints");
-    assert!(dir.join("trial.png").is_file());
+    for ros2 in [false, true] {
+        let dir = scratch(&format!("deploy-silent-{ros2}"));
+        let mode: &[&str] = if ros2 { &["--ros2"] } else { &[] };
+        let mut sim_args = vec!["--stop-after-goals", "4"];
+        sim_args.extend(mode);
+        let (sim, port) = sim_robot(OFFICE, "b2", &sim_args);
+        let mut args = vec!["--timeout", "1"];
+        args.extend(mode);
+        let (ok, _, err) = deploy(&ckpt, OFFICE, "b2", port, &dir, &args);
+        stop(sim);
+        assert!(!ok, "ros2 {ros2}");
+        assert!(err.contains("robot b2 stopped answering"), "{err}");
+        assert!(err.contains("partial report"), "{err}");
+        let r = report(&dir);
+        assert_eq!(r["complete"], false);
+        // Blocked moves send no goal, so at least the 4 answered goals are in.
+        let n = r["waypoints"].as_array().unwrap().len();
+        assert!((4..35).contains(&n), "{n} waypoints (ros2 {ros2})");
+        assert!(dir.join("trial.png").is_file());
+    }
 }
 
 #[test]
