@@ -108,13 +108,55 @@ impl Default for ZenohOptions {
     }
 }
 
-/// A TCP port free on loopback now. (Zenoh 1.10 has no stable way to read
-/// back a port bound as `:0`.)
+/// A TCP port free on loopback now, for a session to listen on. (Zenoh
+/// 1.10 has no stable way to read back a port bound as `:0`.)
+///
+/// The port is drawn below the kernel's ephemeral range: a port from that
+/// range, free when checked, can be taken as the local end of an outgoing
+/// connection (another session's `connect`) before our session binds it,
+/// which was seen here ("Address already in use" in a 20-map mission
+/// study). A port is handed out once per process.
 pub fn free_port() -> Result<u16, LinkError> {
+    use std::collections::HashSet;
+    use std::sync::OnceLock;
+    static GIVEN: OnceLock<Mutex<(u64, HashSet<u16>)>> = OnceLock::new();
+    let lo = ephemeral_low().unwrap_or(32768);
+    let (first, last) = (10_000u16, lo.saturating_sub(1));
+    if last > first + 1000 {
+        let given = GIVEN.get_or_init(|| {
+            let seed = SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(1, |d| d.as_nanos() as u64)
+                ^ ((std::process::id() as u64) << 32);
+            Mutex::new((seed | 1, HashSet::new()))
+        });
+        let mut g = given.lock().unwrap_or_else(|e| e.into_inner());
+        for _ in 0..200 {
+            // xorshift64: spread over the range, different per process.
+            let x = &mut g.0;
+            *x ^= *x << 13;
+            *x ^= *x >> 7;
+            *x ^= *x << 17;
+            let port = first + (*x % (last - first) as u64) as u16;
+            if g.1.contains(&port) {
+                continue;
+            }
+            if TcpListener::bind(("127.0.0.1", port)).is_ok() {
+                g.1.insert(port);
+                return Ok(port);
+            }
+        }
+    }
     let l = TcpListener::bind("127.0.0.1:0").map_err(|e| LinkError::Zenoh(e.to_string()))?;
     l.local_addr()
         .map(|a| a.port())
         .map_err(|e| LinkError::Zenoh(e.to_string()))
+}
+
+/// The first port of the kernel's ephemeral range (Linux).
+fn ephemeral_low() -> Option<u16> {
+    let s = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range").ok()?;
+    s.split_whitespace().next()?.parse().ok()
 }
 
 /// `tcp/127.0.0.1:<port>`.
