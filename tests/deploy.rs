@@ -5,7 +5,6 @@
 
 mod common;
 
-use std::net::TcpListener;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
@@ -15,12 +14,9 @@ use serde_json::Value;
 
 const OFFICE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/env/maps/ros/office.yaml");
 
+/// A port to listen on (below the ephemeral range: see comms' free_port).
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    auditrl_comms::zenoh_link::free_port().unwrap()
 }
 
 /// A tiny policy for `map` (compass moves, global observation), trained once

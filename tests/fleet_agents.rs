@@ -3,7 +3,6 @@
 //! the same id, it recovers the fleet's whole set.
 
 use std::io::{BufRead, BufReader};
-use std::net::TcpListener;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
@@ -11,12 +10,9 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+/// A port to listen on (below the ephemeral range: see comms' free_port).
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    auditrl_comms::zenoh_link::free_port().unwrap()
 }
 
 fn endpoint(port: u16) -> String {
