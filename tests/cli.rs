@@ -169,3 +169,45 @@ fn demo_trains_evaluates_and_prints_the_summary() {
     assert!(dir.join("fleet/paper-1-robots3/fleet.png").is_file());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn fleet_flags_that_do_not_parse_are_named() {
+    let (ok, _, err) = auditrl(&[
+        "fleet",
+        "--checkpoint",
+        "nowhere",
+        "--size-checkpoint",
+        "1",
+        "--maps",
+        "paper-1",
+    ]);
+    assert!(!ok);
+    assert!(
+        err.contains("--size-checkpoint \"1\": expected N=DIR"),
+        "{err}"
+    );
+    let (ok, _, err) = auditrl(&[
+        "fleet",
+        "--checkpoint",
+        "nowhere",
+        "--processes",
+        "--kill",
+        "1@x",
+        "--maps",
+        "paper-1",
+    ]);
+    assert!(!ok);
+    assert!(err.contains("--kill \"1@x\": seconds"), "{err}");
+    // --kill needs --processes; --restart-after needs --kill.
+    let (ok, _, err) = auditrl(&["fleet", "--checkpoint", "x", "--kill", "1@5"]);
+    assert!(!ok && err.contains("--processes"), "{err}");
+    let (ok, _, err) = auditrl(&[
+        "fleet",
+        "--checkpoint",
+        "x",
+        "--processes",
+        "--restart-after",
+        "5",
+    ]);
+    assert!(!ok && err.contains("--kill"), "{err}");
+}

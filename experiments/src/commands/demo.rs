@@ -127,6 +127,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let reports = fleet::missions(&FleetArgs {
         robots: vec![n],
         checkpoint: fleet_run,
+        size_checkpoints: Vec::new(),
         maps: MAPS.into(),
         no_share: false,
         recall: 0.9,

@@ -3,6 +3,7 @@
 //! `mission.rs`). With several fleet sizes (`--robots 1,2,4,8`) it is a
 //! scaling study.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,6 +30,10 @@ pub struct FleetArgs {
     /// loads its own instance.
     #[arg(long)]
     pub checkpoint: PathBuf,
+    /// `N=DIR`: fleets of N robots use this checkpoint instead (e.g. a
+    /// policy trained alone for 1 robot in a scaling study); repeatable.
+    #[arg(long = "size-checkpoint", value_name = "N=DIR")]
+    pub size_checkpoints: Vec<String>,
     /// Maps (names, `gen:` specs with seed ranges, files).
     #[arg(long, default_value = "paper-1,paper-2,paper-3,paper-4")]
     pub maps: String,
@@ -257,6 +262,18 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         mode = mode.label(),
         "fleet missions"
     );
+    let mut size_checkpoints: BTreeMap<usize, PathBuf> = BTreeMap::new();
+    for s in &a.size_checkpoints {
+        let (n, dir) = s
+            .split_once('=')
+            .with_context(|| format!("--size-checkpoint {s:?}: expected N=DIR"))?;
+        let n: usize = n
+            .trim()
+            .parse()
+            .with_context(|| format!("--size-checkpoint {s:?}: N"))?;
+        size_checkpoints.insert(n, PathBuf::from(dir));
+    }
+    let checkpoint_for = |n: usize| size_checkpoints.get(&n).unwrap_or(&a.checkpoint);
     let shares: &[bool] = if a.no_share { &[false] } else { &[true, false] };
     let mut report = format!(
         "# Fleet missions\n\ncheckpoint `{}`, seed {}, {} actions, recall target {:.0} %\n\n",
@@ -265,19 +282,26 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         mode.label(),
         a.recall * 100.0
     );
+    for (n, dir) in &size_checkpoints {
+        let _ = writeln!(report, "{n} robots: checkpoint `{}`\n", dir.display());
+    }
     let mut all: Vec<MissionReport> = Vec::new();
     for (spec, map) in &maps {
         for &n in &a.robots {
             let mut runs = Vec::new();
             for &share in shares {
                 if a.processes {
+                    let processes = ProcessOptions {
+                        checkpoint: checkpoint_for(n).clone(),
+                        ..processes.clone()
+                    };
                     let r = run_processes(map.clone(), spec, n, share, &processes)
                         .with_context(|| format!("{n} robot processes on {}", map.name))?;
                     runs.push(r);
                     continue;
                 }
                 let policies = (0..n)
-                    .map(|i| Policy::load_robot(&a.checkpoint, i))
+                    .map(|i| Policy::load_robot(checkpoint_for(n), i))
                     .collect::<Result<Vec<_>, _>>()?;
                 let cfg = MissionConfig {
                     robots: n,
