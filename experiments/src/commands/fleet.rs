@@ -447,11 +447,41 @@ fn mean_time_to_90(all: &[MissionReport], n: usize, share: bool) -> Option<f64> 
     time_to_90_stats(all, n, share).0
 }
 
+/// Time to 90 % recall of `n` robots over that of one robot, map by map
+/// (shared runs, maps where both reached it): median, min, max and how
+/// many maps. A ratio of means over different map sets would flatter
+/// whichever fleet skipped the hard maps.
+fn per_map_ratio(all: &[MissionReport], n: usize) -> Option<(f64, f64, f64, usize)> {
+    let t90 = |size: usize, map: &str| {
+        all.iter()
+            .find(|r| r.robots == size && r.share && r.map == map)
+            .and_then(|r| r.time_to_90)
+    };
+    let mut ratios: Vec<f64> = all
+        .iter()
+        .filter(|r| r.robots == n && r.share)
+        .filter_map(|r| match (r.time_to_90, t90(1, &r.map)) {
+            (Some(t), Some(b)) if b > 0.0 => Some(t / b),
+            _ => None,
+        })
+        .collect();
+    if ratios.is_empty() {
+        return None;
+    }
+    ratios.sort_by(f64::total_cmp);
+    let k = ratios.len();
+    Some((
+        crate::report::stats::median(&ratios),
+        ratios[0],
+        ratios[k - 1],
+        k,
+    ))
+}
+
 fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
     let mut s = String::from(
-        "| robots | time to 90 % (shared; maps reaching it) | vs 1 robot | duplicates (shared) | duplicates (not shared) | time to 90 % (not shared) |\n|---|---|---|---|---|---|\n",
+        "| robots | time to 90 % (shared; maps reaching it) | vs 1 robot, map by map | duplicates (shared) | duplicates (not shared) | time to 90 % (not shared) |\n|---|---|---|---|---|---|\n",
     );
-    let base = mean_time_to_90(all, 1, true);
     for &n in sizes {
         let (t, reached, runs) = time_to_90_stats(all, n, true);
         let dups = |share: bool| -> String {
@@ -466,10 +496,9 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
                 format!("{:.1}", v.iter().sum::<usize>() as f64 / v.len() as f64)
             }
         };
-        let ratio = match (t, base) {
-            (Some(t), Some(b)) if b > 0.0 => format!("{:.2}x", t / b),
-            _ => "-".into(),
-        };
+        let ratio = per_map_ratio(all, n).map_or("-".into(), |(median, lo, hi, k)| {
+            format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
+        });
         let _ = writeln!(
             s,
             "| {n} | {} ({reached}/{runs}) | {ratio} | {} | {} | {} |",
