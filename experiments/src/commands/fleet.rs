@@ -510,3 +510,52 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(map: &str, robots: usize, t90: Option<f64>) -> MissionReport {
+        MissionReport {
+            map: map.into(),
+            robots,
+            share: true,
+            budget: 10,
+            dirty_cells: 1,
+            recall_curve: Vec::new(),
+            recall: 1.0,
+            samples: 0,
+            duplicates: 0,
+            type_i: 0,
+            type_ii: 0,
+            collisions: 0,
+            time_to_50: None,
+            time_to_90: t90,
+            end_time: 0.0,
+            end_reason: String::new(),
+            messages_sent: 0,
+            bytes_sent: 0,
+            per_robot: Vec::new(),
+            lost: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_scaling_ratio_is_taken_map_by_map_where_both_reached_it() {
+        let all = vec![
+            report("a", 1, Some(100.0)),
+            report("a", 4, Some(20.0)),
+            report("b", 1, Some(400.0)),
+            report("b", 4, Some(40.0)),
+            report("c", 1, None), // one robot never got there: left out
+            report("c", 4, Some(1.0)),
+            report("d", 1, Some(50.0)),
+            report("d", 4, Some(15.0)),
+        ];
+        let (median, lo, hi, k) = per_map_ratio(&all, 4).unwrap();
+        assert_eq!(k, 3);
+        assert!((lo - 0.1).abs() < 1e-12 && (hi - 0.3).abs() < 1e-12);
+        assert!((median - 0.2).abs() < 1e-12);
+        assert!(per_map_ratio(&all, 8).is_none());
+    }
+}
