@@ -22,6 +22,19 @@ pub struct EvalMode {
 }
 
 impl EvalMode {
+    /// From a command's flags: sample pi(a|s), or act greedily (with the
+    /// loop guard if `loop_guard`; it only applies to greedy actions).
+    pub fn new(sample: bool, loop_guard: bool) -> Self {
+        Self {
+            act: if sample {
+                ActMode::Sample
+            } else {
+                ActMode::Greedy
+            },
+            loop_guard,
+        }
+    }
+
     /// The action `policy` takes on `obs` in this mode (`guard` keeps the
     /// loop guard's memory from one decision to the next).
     pub fn choose<R: rand::Rng + ?Sized>(

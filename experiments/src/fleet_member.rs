@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::{ActMode, LoopGuard, Policy};
+use auditrl_agents::policy::{LoopGuard, Policy};
 use auditrl_comms::{FleetLink, Heard, RobotId, ZenohLink};
 use auditrl_env::{fleet_starts, Cell, EnvCore, GridMap, Trial, WaypointRecord};
 use clap::Args;
@@ -145,14 +145,7 @@ pub fn run(
     let budget = a.budget.unwrap_or(2 * map.free_cells().count() as u32);
     let threshold = env_cfg.sensor.dirty_threshold;
     let dirty: Vec<Cell> = map.dirty_cells(threshold).collect();
-    let mode = EvalMode {
-        act: if a.sample_actions {
-            ActMode::Sample
-        } else {
-            ActMode::Greedy
-        },
-        loop_guard: !a.sample_actions,
-    };
+    let mode = EvalMode::new(a.sample_actions, !a.sample_actions);
 
     if fleet_size > 1
         && !link.wait_until(Duration::from_secs(30), |v| v.members.len() >= fleet_size)

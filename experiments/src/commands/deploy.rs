@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_agents::policy::Policy;
 use auditrl_comms::robot::Ros2Keys;
 use auditrl_env::load_map_framed;
 use auditrl_env::trial::percent;
@@ -23,7 +23,7 @@ use clap::Args;
 use serde::Serialize;
 
 use crate::deploy::{run_deploy, DeployConfig, DeployReport};
-use crate::report::kde::ScoredPoint;
+use crate::report::kde::scored_points;
 use crate::report::plots;
 use crate::zenoh_args::ZenohArgs;
 
@@ -96,14 +96,7 @@ pub fn run(a: DeployArgs) -> anyhow::Result<()> {
         goal_timeout: seconds("goal-timeout", a.goal_timeout)?,
         dirty_threshold: a.dirty_threshold,
         max_steps: a.max_steps,
-        mode: EvalMode {
-            act: if a.sample {
-                ActMode::Sample
-            } else {
-                ActMode::Greedy
-            },
-            loop_guard: !a.sample && !a.no_guard,
-        },
+        mode: EvalMode::new(a.sample, !a.sample && !a.no_guard),
         seed: a.seed,
         ros2: a.ros2.then(|| Ros2Keys::new(a.namespace.as_deref())),
         ..DeployConfig::new(&a.robot)
@@ -219,17 +212,7 @@ fn write_report(
         map,
         &[("robot", t)],
     )?;
-    let points: Vec<ScoredPoint> = t
-        .waypoints
-        .iter()
-        .filter_map(|w| {
-            w.score.map(|s| ScoredPoint {
-                x: w.location.0 as f64,
-                y: w.location.1 as f64,
-                score: s as f64,
-            })
-        })
-        .collect();
+    let points = scored_points([t]);
     plots::hotspots(
         &a.out.join("hotspots.png"),
         &format!("Dirt hot spots, robot {} on {}", r.robot, r.map),

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use anyhow::Context as _;
 use auditrl_agents::baselines::Baseline;
 use auditrl_agents::evaluation::{run_baseline, run_trial, EvalMode, TrialSummary};
-use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_agents::policy::Policy;
 use auditrl_env::{load_map, EnvConfig, Trial};
 use clap::Args;
 
@@ -99,14 +99,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         .as_ref()
         .expect("clap requires --checkpoint without --baseline");
     let policy = Policy::load(checkpoint)?;
-    let mode = EvalMode {
-        act: if a.greedy {
-            ActMode::Greedy
-        } else {
-            ActMode::Sample
-        },
-        loop_guard: !a.no_loop_guard,
-    };
+    let mode = EvalMode::new(!a.greedy, !a.no_loop_guard);
     let maps = match &a.maps {
         Some(m) => expand(m)?,
         None => {

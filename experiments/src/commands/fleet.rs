@@ -11,14 +11,14 @@ use std::time::Duration;
 
 use anyhow::Context;
 use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::{ActMode, Policy};
+use auditrl_agents::policy::Policy;
 use auditrl_comms::RobotId;
 use auditrl_env::{expand_spec, load_map, GridMap, Trial};
 use clap::Args;
 
 use crate::fleet_processes::{run_processes, ProcessOptions};
 use crate::mission::{run_mission, MissionConfig, MissionReport};
-use crate::report::kde::ScoredPoint;
+use crate::report::kde::scored_points;
 use crate::report::plots;
 
 #[derive(Debug, Args)]
@@ -244,14 +244,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         wall_limit: Duration::from_secs(1800),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mode = EvalMode {
-        act: if a.sample {
-            ActMode::Sample
-        } else {
-            ActMode::Greedy
-        },
-        loop_guard: !a.sample,
-    };
+    let mode = EvalMode::new(a.sample, !a.sample);
     tracing::info!(
         seed = a.seed,
         robots = ?a.robots,
@@ -365,18 +358,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
                 panel_refs.iter().map(|(v, t)| (*t, v.as_slice())).collect();
             plots::trial_maps(&dir.join("fleet.png"), map, &panel_args)?;
             // Dirt hot spots from every sample of the (first) run.
-            let points: Vec<ScoredPoint> = runs[0]
-                .per_robot
-                .iter()
-                .flat_map(|p| p.trial.waypoints.iter())
-                .filter_map(|w| {
-                    w.score.map(|s| ScoredPoint {
-                        x: w.location.0 as f64,
-                        y: w.location.1 as f64,
-                        score: s as f64,
-                    })
-                })
-                .collect();
+            let points = scored_points(runs[0].per_robot.iter().map(|p| &p.trial));
             plots::hotspots(
                 &dir.join("hotspots.png"),
                 &format!("Dirt hot spots, {n} robots on {}", map.name),

@@ -19,6 +19,23 @@ pub struct ScoredPoint {
     pub score: f64,
 }
 
+/// Every scored waypoint of `trials`, at its location.
+pub fn scored_points<'a>(
+    trials: impl IntoIterator<Item = &'a auditrl_env::Trial>,
+) -> Vec<ScoredPoint> {
+    trials
+        .into_iter()
+        .flat_map(|t| t.waypoints.iter())
+        .filter_map(|w| {
+            w.score.map(|s| ScoredPoint {
+                x: w.location.0 as f64,
+                y: w.location.1 as f64,
+                score: s as f64,
+            })
+        })
+        .collect()
+}
+
 /// The estimate at (x, y) with bandwidth `h` metres.
 pub fn dirt_density(points: &[ScoredPoint], h: f64, x: f64, y: f64) -> f64 {
     let total: f64 = points.iter().map(|p| p.score.max(0.0)).sum();
