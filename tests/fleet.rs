@@ -77,6 +77,21 @@ fn fleet(args: &[&str]) -> Vec<Value> {
     serde_json::from_str::<Vec<Value>>(&json).unwrap()
 }
 
+/// The mission lost robot 1 (at 10 s or later) and the others saw members
+/// [0, 2]; returns the `lost` entries.
+fn assert_robot_1_lost_after_10_s(mission: &Value) -> &Vec<Value> {
+    let lost = mission["lost"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{mission}");
+    assert_eq!(lost[0][0], 1);
+    assert!(lost[0][1].as_f64().unwrap() >= 10.0);
+    assert_eq!(
+        lost[0][2],
+        serde_json::json!([0, 2]),
+        "the others see it gone"
+    );
+    lost
+}
+
 #[test]
 fn sharing_over_zenoh_leaves_no_duplicates_and_not_sharing_does() {
     let d = scratch("share");
@@ -113,15 +128,7 @@ fn a_lost_robot_is_reported_and_the_others_carry_on() {
     let out = d.join("missions").display().to_string();
     let runs = fleet(&mission_args(&run, &map, &out, &["--lose", "1@10"]));
     let shared = &runs[0];
-    let lost = shared["lost"].as_array().unwrap();
-    assert_eq!(lost.len(), 1, "{shared}");
-    assert_eq!(lost[0][0], 1);
-    assert!(lost[0][1].as_f64().unwrap() >= 10.0);
-    assert_eq!(
-        lost[0][2],
-        serde_json::json!([0, 2]),
-        "the others see it gone"
-    );
+    assert_robot_1_lost_after_10_s(shared);
     let robots = shared["per_robot"].as_array().unwrap();
     let steps = |r: usize| robots[r]["steps"].as_u64().unwrap();
     assert!(steps(1) < steps(0) && steps(1) < steps(2));
@@ -156,15 +163,7 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
     args.retain(|a| *a != "--no-share"); // both runs
     let runs = fleet(&mission_args(&run, &map, &out, &args));
     let shared = &runs[0];
-    let lost = shared["lost"].as_array().unwrap();
-    assert_eq!(lost.len(), 1, "{shared}");
-    assert_eq!(lost[0][0], 1);
-    assert!(lost[0][1].as_f64().unwrap() >= 10.0);
-    assert_eq!(
-        lost[0][2],
-        serde_json::json!([0, 2]),
-        "the others see it gone"
-    );
+    let lost = assert_robot_1_lost_after_10_s(shared);
     let ended = shared["end_reason"].as_str().unwrap();
     assert!(ended.contains("robot 1's process was killed"), "{ended}");
     // It came back under the same id holding the fleet's set.

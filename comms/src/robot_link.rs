@@ -19,7 +19,8 @@ pub struct Received {
 }
 
 pub struct RobotLink {
-    session: Session,
+    /// Held so the session lives as long as the link.
+    _session: Session,
     publishers: Vec<(String, Publisher<'static>)>,
     _subscribers: Vec<Subscriber<()>>,
     inbox: Receiver<Received>,
@@ -64,7 +65,7 @@ impl RobotLink {
             publishers.push((key.clone(), p));
         }
         Ok(Self {
-            session,
+            _session: session,
             publishers,
             _subscribers: subscribers,
             inbox,
@@ -108,14 +109,5 @@ impl RobotLink {
             Err(RecvTimeoutError::Timeout) => Ok(None),
             Err(RecvTimeoutError::Disconnected) => Err(LinkError::Closed),
         }
-    }
-
-    /// A payload already heard, without waiting.
-    pub fn try_recv(&self) -> Option<Received> {
-        self.inbox.try_recv().ok()
-    }
-
-    pub fn session(&self) -> &Session {
-        &self.session
     }
 }

@@ -28,8 +28,8 @@ use anyhow::{bail, Context};
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_agents::policy::{LoopGuard, Policy};
 use auditrl_comms::robot::{
-    angle_diff, to_json, GoalMsg, GoalState, GoalStatusMsg, PoseMsg, RobotKeys, Ros2Keys,
-    SampleCmd, ScoreMsg,
+    angle_diff, to_json, GoalMsg, GoalState, GoalStatusMsg, PoseMsg, RobotKeys, RobotMsgError,
+    Ros2Keys, SampleCmd, ScoreMsg,
 };
 use auditrl_comms::robot_link::{Received, RobotLink};
 use auditrl_comms::ZenohOptions;
@@ -133,6 +133,9 @@ enum Event {
 struct Robot<'a> {
     link: RobotLink,
     keys: RobotKeys,
+    /// Where the pose comes from and the goal goes (JSON or ROS 2 keys).
+    pose_key: String,
+    goal_key: String,
     cfg: &'a DeployConfig,
     frame: MapFrame,
     pose: Option<PoseMsg>,
@@ -144,13 +147,6 @@ struct Robot<'a> {
 }
 
 impl Robot<'_> {
-    fn goal_key(&self) -> String {
-        match &self.cfg.ros2 {
-            Some(r) => r.goal_pose.clone(),
-            None => self.keys.goal(),
-        }
-    }
-
     fn refuse(&mut self, kind: &str, message: String) {
         let n = self.refused.entry(kind.to_string()).or_insert(0);
         *n += 1;
@@ -159,56 +155,51 @@ impl Robot<'_> {
         }
     }
 
-    fn parse(&mut self, r: Received) -> Option<Event> {
-        let pose_key = match &self.cfg.ros2 {
-            Some(k) => k.amcl_pose.clone(),
-            None => self.keys.pose(),
-        };
-        let event = if r.key == pose_key {
-            let p = match &self.cfg.ros2 {
-                Some(_) => PoseMsg::decode_ros2(&r.key, &r.payload),
-                None => PoseMsg::decode(&r.key, &r.payload),
+    /// What a payload on one of our keys says, or why it is refused
+    /// (kind, message); None for a key we do not read.
+    fn decode(&self, r: &Received) -> Option<Result<Event, (&'static str, String)>> {
+        let (key, bytes) = (r.key.as_str(), r.payload.as_slice());
+        let refused = |kind: &'static str| move |e: RobotMsgError| (kind, e.to_string());
+        Some(if key == self.pose_key {
+            let pose = match &self.cfg.ros2 {
+                Some(_) => PoseMsg::decode_ros2(key, bytes),
+                None => PoseMsg::decode(key, bytes),
             };
-            match p {
-                Ok(p) => match self.frame.cell_of(&iso(p.x, p.y)) {
-                    Some(_) => Event::Pose(p),
-                    None => {
-                        self.refuse(
-                            "pose off the map",
-                            format!("{}: pose ({:.2}, {:.2}) is off the map", r.key, p.x, p.y),
-                        );
-                        return None;
-                    }
-                },
-                Err(e) => {
-                    self.refuse("malformed pose", e.to_string());
-                    return None;
+            pose.map_err(refused("malformed pose")).and_then(|p| {
+                match self.frame.cell_of(&iso(p.x, p.y)) {
+                    Some(_) => Ok(Event::Pose(p)),
+                    None => Err((
+                        "pose off the map",
+                        format!("{key}: pose ({:.2}, {:.2}) is off the map", p.x, p.y),
+                    )),
                 }
-            }
-        } else if r.key == self.keys.goal_status() {
-            match GoalStatusMsg::decode(&r.key, &r.payload) {
-                Ok(s) => Event::Status(s),
-                Err(e) => {
-                    self.refuse("malformed goal status", e.to_string());
-                    return None;
-                }
-            }
-        } else if r.key == self.keys.score() {
-            match ScoreMsg::decode(&r.key, &r.payload) {
-                Ok(s) => Event::Score(s),
-                Err(e) => {
-                    let kind = match e {
-                        auditrl_comms::robot::RobotMsgError::BadScore { .. } => {
-                            "score outside [0, 1]"
-                        }
-                        _ => "malformed score",
-                    };
-                    self.refuse(kind, e.to_string());
-                    return None;
-                }
-            }
+            })
+        } else if key == self.keys.goal_status() {
+            GoalStatusMsg::decode(key, bytes)
+                .map(Event::Status)
+                .map_err(refused("malformed goal status"))
+        } else if key == self.keys.score() {
+            ScoreMsg::decode(key, bytes).map(Event::Score).map_err(|e| {
+                let kind = match e {
+                    RobotMsgError::BadScore { .. } => "score outside [0, 1]",
+                    _ => "malformed score",
+                };
+                (kind, e.to_string())
+            })
         } else {
             return None;
+        })
+    }
+
+    /// Takes in a payload: a valid one updates what we know of the robot
+    /// (and counts as it answering); a refused one is counted.
+    fn parse(&mut self, r: Received) -> Option<Event> {
+        let event = match self.decode(&r)? {
+            Ok(e) => e,
+            Err((kind, message)) => {
+                self.refuse(kind, message);
+                return None;
+            }
         };
         self.last_heard = Instant::now();
         let time = match &event {
@@ -280,7 +271,7 @@ impl Robot<'_> {
             Some(_) => auditrl_comms::ros2::encode(&goal.to_ros2(self.last_time)),
             None => to_json(goal),
         };
-        self.link.put(&self.goal_key(), payload)?;
+        self.link.put(&self.goal_key, payload)?;
         let deadline = Instant::now() + self.cfg.goal_timeout;
         let what = format!("goal {} to be reached", goal.id);
         let ended = match &self.cfg.ros2 {
@@ -359,25 +350,27 @@ pub fn run_deploy(
     let episode = policy.env_config().episode;
     let max_steps = cfg.max_steps.unwrap_or(episode.max_steps);
     let keys = RobotKeys::new(&cfg.robot);
-    let (reads, writes) = match &cfg.ros2 {
-        Some(r) => (
-            vec![r.amcl_pose.clone(), keys.score()],
-            vec![r.goal_pose.clone(), keys.sample()],
-        ),
-        None => (
-            vec![keys.pose(), keys.goal_status(), keys.score()],
-            vec![keys.goal(), keys.sample()],
-        ),
-    };
     let mut allowed = vec![keys.all()];
-    if let Some(r) = &cfg.ros2 {
-        allowed.extend([r.goal_pose.clone(), r.amcl_pose.clone()]);
-    }
+    let mut reads = vec![keys.score()];
+    let (pose_key, goal_key) = match &cfg.ros2 {
+        Some(r) => {
+            allowed.extend([r.goal_pose.clone(), r.amcl_pose.clone()]);
+            (r.amcl_pose.clone(), r.goal_pose.clone())
+        }
+        None => {
+            reads.push(keys.goal_status());
+            (keys.pose(), keys.goal())
+        }
+    };
+    reads.push(pose_key.clone());
+    let writes = [goal_key.clone(), keys.sample()];
     let link = RobotLink::open(options, &reads, &writes, &allowed)
         .context("opening deploy's Zenoh session")?;
     let mut robot = Robot {
         link,
         keys,
+        pose_key,
+        goal_key,
         cfg,
         frame,
         pose: None,
@@ -401,9 +394,11 @@ pub fn run_deploy(
         )
         .and_then(|p| p.context("no pose"))
         .with_context(|| format!("robot {} is not there", cfg.robot))?;
-    let goal_key = robot.goal_key();
-    if !robot.link.wait_for_reader(&goal_key, cfg.timeout) {
-        bail!("nobody subscribes to {goal_key}: is the robot's bridge up?");
+    if !robot.link.wait_for_reader(&robot.goal_key, cfg.timeout) {
+        bail!(
+            "nobody subscribes to {}: is the robot's bridge up?",
+            robot.goal_key
+        );
     }
     let start = map_cell(&map, &frame, &start_pose).with_context(|| {
         format!(

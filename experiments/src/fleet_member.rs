@@ -142,7 +142,9 @@ pub fn run(
         "--start {start} is not a free cell of {}",
         map.name
     );
-    let budget = a.budget.unwrap_or(2 * map.free_cells().count() as u32);
+    let budget = a
+        .budget
+        .unwrap_or_else(|| crate::mission::default_budget(&map));
     let threshold = env_cfg.sensor.dirty_threshold;
     let dirty: Vec<Cell> = map.dirty_cells(threshold).collect();
     let mode = EvalMode::new(a.sample_actions, !a.sample_actions);

@@ -26,7 +26,7 @@ use auditrl_env::{fleet_starts, Cell, GridMap, Trial};
 use serde_json::Value;
 
 use crate::fleet_member::{DoneLine, StepLine, SyncedLine};
-use crate::mission::{assemble, MissionReport, Outcomes, RobotReport};
+use crate::mission::{assemble, default_budget, MissionReport, Outcomes, RobotReport};
 
 #[derive(Debug, Clone)]
 pub struct ProcessOptions {
@@ -277,7 +277,7 @@ pub fn run_processes(
                 let ki = k as usize;
                 let last_cell = seen[ki].steps.last().map_or(starts[ki], |s| s.record.cell);
                 let used = seen[ki].steps.len() as u32;
-                let budget = o.budget.unwrap_or(2 * map.free_cells().count() as u32);
+                let budget = o.budget.unwrap_or_else(|| default_budget(&map));
                 // Join the robots still up, and wait to see them all.
                 let connect: Vec<u16> = if share {
                     procs
@@ -396,7 +396,7 @@ pub fn run_processes(
         Outcomes {
             map: map.name.clone(),
             share,
-            budget: o.budget.unwrap_or(2 * map.free_cells().count() as u32),
+            budget: o.budget.unwrap_or_else(|| default_budget(&map)),
             dirty: &dirty,
             samples,
             duplicates,

@@ -162,6 +162,11 @@ pub fn step_seconds(
     t
 }
 
+/// Steps per robot when a mission names none: twice the map's free cells.
+pub fn default_budget(map: &GridMap) -> u32 {
+    2 * map.free_cells().count() as u32
+}
+
 /// The env settings a mission runs a policy with: the policy's own, with
 /// the episode limits lifted (the mission decides when to stop).
 pub fn mission_env(policy: &Policy) -> EnvConfig {
@@ -188,8 +193,7 @@ pub fn run_mission(
         p.check_env(&env_cfg, obs_dim)
             .with_context(|| format!("the policy cannot run on map {}", map.name))?;
     }
-    let free = map.free_cells().count() as u32;
-    let budget = cfg.budget.unwrap_or(2 * free);
+    let budget = cfg.budget.unwrap_or_else(|| default_budget(&map));
     let starts = fleet_starts(&map, n)?;
     let threshold = env_cfg.sensor.dirty_threshold;
     let dirty: BTreeSet<Cell> = map.dirty_cells(threshold).collect();

@@ -171,10 +171,6 @@ impl SimRobot {
         })
     }
 
-    pub fn link(&self) -> &RobotLink {
-        &self.link
-    }
-
     fn put(&self, key: &str, payload: Vec<u8>) -> anyhow::Result<()> {
         if self.silent {
             return Ok(());
