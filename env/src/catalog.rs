@@ -52,26 +52,58 @@ pub fn load_map_framed(
     if spec.starts_with("gen:") {
         return GenSpec::parse(spec)?.generate().map(with_grid_frame);
     }
+    if let Some(name) = spec.strip_prefix("suite:") {
+        let n = expand_spec(&format!("suite:{name}"))?.len();
+        return Err(MapError::spec(
+            spec,
+            format!("a suite is {n} maps; give it where a list of maps is taken (--maps)"),
+        ));
+    }
     // A ROS map_server map: `map.yaml`, or `map.yaml@CELL` for cells of
-    // CELL metres (default 0.5); dirt from the near-obstacles model.
-    let (file, cell) = match spec.rsplit_once('@') {
-        Some((f, c)) if f.ends_with(".yaml") || f.ends_with(".yml") => {
-            let cell = c
+    // CELL metres (default 0.5), then optionally `:DIRT`, `:dirt=D`,
+    // `:seed=N` for its dirt model (default near-obstacles, seed 0).
+    if let Some(end) = [".yaml", ".yml"]
+        .iter()
+        .filter_map(|ext| spec.find(ext).map(|i| i + ext.len()))
+        .min()
+    {
+        let (file, rest) = spec.split_at(end);
+        let (cell, opts) = match rest.split_once(':') {
+            Some((c, o)) => (c, Some(o)),
+            None => (rest, None),
+        };
+        let cell = match cell.strip_prefix('@') {
+            Some(c) => c
                 .parse::<f64>()
-                .map_err(|_| MapError::spec(spec, format!("cell size {c:?} is not a number")))?;
-            (f, cell)
-        }
-        _ => (spec, 0.5),
-    };
-    if file.ends_with(".yaml") || file.ends_with(".yml") {
+                .map_err(|_| MapError::spec(spec, format!("cell size {c:?} is not a number")))?,
+            None if cell.is_empty() => 0.5,
+            None => {
+                return Err(MapError::spec(
+                    spec,
+                    format!("{cell:?} after the file: expected @CELL or :DIRT"),
+                ))
+            }
+        };
         let path = Path::new(file);
-        let name = path
+        let mut name = path
             .file_stem()
-            .map_or(file.into(), |s| s.to_string_lossy());
+            .map_or(file.into(), |s| s.to_string_lossy())
+            .into_owned();
         let grid = crate::ros_map::load_occupancy(path)?;
-        let dirt = match dirt_layer {
-            Some(layer) => crate::ros_map::DirtSource::Layer(layer.to_path_buf()),
-            None => crate::ros_map::DirtSource::Model(crate::dirt::DirtModel::NearObstacles, 0),
+        let dirt = match (dirt_layer, opts) {
+            (Some(layer), None) => crate::ros_map::DirtSource::Layer(layer.to_path_buf()),
+            (Some(_), Some(o)) => {
+                return Err(MapError::spec(
+                    spec,
+                    format!("dirt options {o:?} and a dirt layer: give one"),
+                ))
+            }
+            (None, o) => {
+                if let Some(o) = o {
+                    name = format!("{name}:{o}");
+                }
+                ros_dirt_model(spec, o.unwrap_or_default())?
+            }
         };
         return grid.to_grid_map(&name, cell, None, &dirt);
     }
@@ -90,9 +122,49 @@ pub fn load_map_framed(
     ))
 }
 
+/// The dirt model of a ROS map from its spec's options
+/// (`floor:dirt=0.15:seed=3`; empty: near-obstacles, seed 0).
+fn ros_dirt_model(spec: &str, opts: &str) -> Result<crate::ros_map::DirtSource, MapError> {
+    let (mut model, mut seed, mut density) = (crate::dirt::DirtModel::NearObstacles, 0, None);
+    for part in opts.split(':').filter(|p| !p.is_empty()) {
+        if let Some(v) = part.strip_prefix("seed=") {
+            seed = v
+                .parse()
+                .map_err(|_| MapError::spec(spec, format!("seed {v:?} is not a whole number")))?;
+        } else if part.starts_with("dirt=") {
+            // The generator's own parse and check of a density.
+            density = GenSpec::parse(&format!("gen:3x3:{part}"))
+                .map_err(|e| match e {
+                    MapError::Spec { message, .. } => MapError::spec(spec, message),
+                    other => other,
+                })?
+                .density;
+        } else if let Some(m) = crate::dirt::DirtModel::parse(part) {
+            model = m;
+        } else {
+            return Err(MapError::spec(
+                spec,
+                format!(
+                    "unknown part {part:?}; expected a dirt model ({}), dirt=D or seed=N",
+                    crate::dirt::DIRT_MODELS.join(", ")
+                ),
+            ));
+        }
+    }
+    Ok(crate::ros_map::DirtSource::Model(model, seed, density))
+}
+
 /// Expands a seed range in a generator spec, `gen:10x10:seed=100..120`,
-/// into one spec per seed (the end excluded); any other spec is itself.
+/// into one spec per seed (the end excluded), and a held-out suite,
+/// `suite:NAME`, into its maps; any other spec is itself.
 pub fn expand_spec(spec: &str) -> Result<Vec<String>, MapError> {
+    if let Some(name) = spec.strip_prefix("suite:") {
+        let mut all = Vec::new();
+        for s in crate::suite::suite(name)? {
+            all.extend(expand_spec(s)?);
+        }
+        return Ok(all);
+    }
     if !spec.starts_with("gen:") {
         return Ok(vec![spec.to_string()]);
     }

@@ -3,12 +3,14 @@
 //! always connected and reachable from the start (north-west corner, facing
 //! east) by the four compass moves. Same spec, same map.
 //!
-//! Spec: `gen:WxH[:DIRT][:LAYOUT][:seed=N][:obstacles=P]`, e.g.
-//! `gen:20x20:clusters:seed=7` or `gen:10x10:rooms:uniform:seed=3`.
+//! Spec: `gen:WxH[:DIRT][:LAYOUT][:seed=N][:obstacles=P][:dirt=D]`, e.g.
+//! `gen:20x20:clusters:seed=7` or `gen:10x10:rooms:floor:dirt=0.1:seed=3`.
 //! W is the number of columns, H of rows; DIRT is `near-obstacles`
-//! (default), `clusters` or `uniform`; LAYOUT is `open` (default), `rooms`
-//! or `corridors`; P is the share of interior cells given to random
-//! obstacles (default 0.1 for open and rooms, 0 for corridors).
+//! (default), `clusters`, `uniform` or `floor`; LAYOUT is `open` (default),
+//! `rooms` or `corridors`; P is the share of interior cells given to random
+//! obstacles (default 0.1 for open and rooms, 0 for corridors); D in (0, 1]
+//! the share of free cells that are dirty (default: the model's own, see
+//! `dirt.rs`).
 
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -50,6 +52,9 @@ pub struct GenSpec {
     pub layout: Layout,
     pub seed: u64,
     pub obstacles: f32,
+    /// Share of dirty free cells; `None`: the dirt model's own.
+    #[serde(default)]
+    pub density: Option<f32>,
 }
 
 impl GenSpec {
@@ -61,6 +66,7 @@ impl GenSpec {
             layout,
             seed,
             obstacles: default_obstacles(layout),
+            density: None,
         }
     }
 
@@ -76,6 +82,9 @@ impl GenSpec {
         );
         if self.obstacles != default_obstacles(self.layout) {
             s.push_str(&format!(":obstacles={}", self.obstacles));
+        }
+        if let Some(d) = self.density {
+            s.push_str(&format!(":dirt={d}"));
         }
         s
     }
@@ -99,7 +108,20 @@ impl GenSpec {
             )));
         }
         let (mut dirt, mut layout, mut seed, mut obstacles) = (None, None, 0u64, None);
+        let mut density = None;
         for part in parts {
+            if let Some(v) = part.strip_prefix("dirt=") {
+                let d: f32 = v
+                    .parse()
+                    .map_err(|_| err(format!("dirt density {v:?} is not a number")))?;
+                if !(d > 0.0 && d <= 1.0) {
+                    return Err(err(format!(
+                        "dirt density {v} must be in (0, 1]: the share of free cells that are dirty"
+                    )));
+                }
+                density = Some(d);
+                continue;
+            }
             if let Some(v) = part.strip_prefix("seed=") {
                 seed = v
                     .parse()
@@ -122,8 +144,8 @@ impl GenSpec {
                     other => {
                         return Err(err(format!(
                             "unknown part {other:?}; expected a dirt model (near-obstacles, \
-                             clusters, uniform), a layout (open, rooms, corridors), seed=N or \
-                             obstacles=P"
+                             clusters, uniform, floor), a layout (open, rooms, corridors), \
+                             seed=N, obstacles=P or dirt=D"
                         )))
                     }
                 });
@@ -137,6 +159,7 @@ impl GenSpec {
             layout,
             seed,
             obstacles: obstacles.unwrap_or_else(|| default_obstacles(layout)),
+            density,
         })
     }
 
@@ -203,7 +226,7 @@ impl GenSpec {
             }
         }
         let mut map = GridMap::new(self.spec(), rows, cols, wall, vec![0.0; rows * cols], start)?;
-        self.dirt.apply(&mut map, &mut rng);
+        self.dirt.apply_at(&mut map, self.density, &mut rng);
         map.validate()?;
         Ok(map)
     }

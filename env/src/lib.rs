@@ -2,7 +2,8 @@
 //!
 //! - [`map`]: the grid, its dirt and the map-file format; [`catalog`]:
 //!   built-in maps, generator specs and files by name.
-//! - [`dirt`], [`generate`]: dirt models and the seeded map generator.
+//! - [`dirt`], [`generate`]: dirt models and the seeded map generator;
+//!   [`suite`]: held-out map suites.
 //! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
 //!   the MDP's pieces; [`audit_env`]: one robot; [`fleet`]: several robots
 //!   on one map; [`vec_env`]: a batch (of robots or of fleets).
@@ -24,6 +25,7 @@ pub mod path;
 pub mod reward;
 pub mod ros_map;
 pub mod sensor;
+pub mod suite;
 pub mod trial;
 pub mod vec_env;
 

@@ -400,8 +400,8 @@ pub fn load_occupancy(yaml: &Path) -> Result<OccupancyGrid, MapError> {
 /// Where dirt comes from for a SLAM map.
 #[derive(Debug, Clone)]
 pub enum DirtSource {
-    /// A dirt model, seeded.
-    Model(DirtModel, u64),
+    /// A dirt model, seeded, at a density (`None`: the model's own).
+    Model(DirtModel, u64, Option<f32>),
     /// A PGM of the map image's size: 0 clean, maxval dirtiest.
     Layer(PathBuf),
 }
@@ -539,8 +539,8 @@ impl OccupancyGrid {
         }
         let mut map = GridMap::new(name, rows, cols, obstacle, levels, start_cell)?;
         map.cell_size = cell_size as f32;
-        if let DirtSource::Model(model, seed) = dirt {
-            model.apply(&mut map, &mut ChaCha8Rng::seed_from_u64(*seed));
+        if let DirtSource::Model(model, seed, density) = dirt {
+            model.apply_at(&mut map, *density, &mut ChaCha8Rng::seed_from_u64(*seed));
         }
         Ok((map, frame))
     }

@@ -229,6 +229,11 @@ fn generator_spec_errors_name_the_part() {
         ("gen:20x20:sparkly", "sparkly"),
         ("gen:20x20:seed=x", "seed"),
         ("gen:20x20:obstacles=0.9", "obstacles"),
+        ("gen:20x20:clusters:dirt=0", "(0, 1]"),
+        ("gen:20x20:clusters:dirt=1.5", "(0, 1]"),
+        ("gen:20x20:clusters:dirt=-0.1", "(0, 1]"),
+        ("gen:20x20:clusters:dirt=lots", "dirt density"),
+        ("suite:heldout-v0", "heldout-v1"),
     ] {
         let e = load_map(spec).unwrap_err();
         assert!(matches!(e, MapError::Spec { .. }), "{spec}");
@@ -257,4 +262,109 @@ fn seed_ranges_expand_to_one_map_per_seed() {
         auditrl_env::expand_spec("paper-2").unwrap(),
         vec!["paper-2"]
     );
+}
+
+/// Share of a map's free cells that are dirty.
+fn dirty_share(map: &GridMap) -> f64 {
+    map.dirty_cells(0.0).count() as f64 / map.free_cells().count() as f64
+}
+
+#[test]
+fn a_dirt_density_gives_that_share_of_dirty_cells_for_every_model() {
+    for model in auditrl_env::dirt::DIRT_MODELS {
+        for layout in ["open", "rooms", "corridors"] {
+            for d in [0.05, 0.12, 0.3, 0.6] {
+                for seed in 0..20 {
+                    let spec = format!("gen:16x12:{model}:{layout}:dirt={d}:seed={seed}");
+                    let map = load_map(&spec).unwrap();
+                    let share = dirty_share(&map);
+                    assert!((share - d).abs() <= 0.05, "{spec}: dirty share {share:.3}");
+                    assert_eq!(map.dirt(map.start()), 0.0, "{spec}: start is clean");
+                    let s = GenSpec::parse(&spec).unwrap();
+                    assert_eq!(GenSpec::parse(&s.spec()).unwrap(), s, "{spec}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_floor_model_is_mostly_clean_with_dirt_along_walls() {
+    let (mut edge, mut edge_dirty, mut inner, mut inner_dirty) = (0, 0, 0, 0);
+    for seed in 0..20 {
+        let map = load_map(&format!("gen:20x20:floor:seed={seed}")).unwrap();
+        let share = dirty_share(&map);
+        let d = auditrl_env::dirt::FLOOR_DEFAULT_DENSITY as f64;
+        assert!((share - d).abs() <= 0.05, "seed {seed}: {share}");
+        for c in map.free_cells() {
+            let dirty = map.dirt(c) > 0.0;
+            if map.obstacle_neighbours(c) > 0 {
+                edge += 1;
+                edge_dirty += dirty as usize;
+            } else {
+                inner += 1;
+                inner_dirty += dirty as usize;
+            }
+        }
+    }
+    let (e, i) = (
+        edge_dirty as f64 / edge as f64,
+        inner_dirty as f64 / inner as f64,
+    );
+    assert!(e > 2.0 * i, "dirt by walls {e:.3}, in the open {i:.3}");
+}
+
+#[test]
+fn a_map_without_a_density_is_drawn_as_before() {
+    // Specs written before densities existed name the same maps: these
+    // texts were printed by the generator before `dirt=` was added.
+    let before = [
+        "; gen:8x8:clusters:open:seed=3\n########\n#S..464#\n#..2696#\n###.464#\n##...2.#\n#......#\n#...#..#\n########\n",
+        "; gen:8x8:near-obstacles:rooms:seed=1\n########\n#S758#8#\n#...5#.#\n#7...55#\n#7....6#\n#5.4#9##\n#957948#\n########\n",
+        "; gen:8x8:uniform:open:seed=2\n########\n#S3..9.#\n#426...#\n###4...#\n#58....#\n#...1..#\n#.#.#.5#\n########\n",
+    ];
+    for text in before {
+        let spec = text.lines().next().unwrap().trim_start_matches("; ");
+        assert_eq!(load_map(spec).unwrap().to_text(), text, "{spec}");
+    }
+    let map = load_map("gen:20x20:clusters:seed=100").unwrap();
+    let with = load_map("gen:20x20:clusters:seed=100:dirt=0.1").unwrap();
+    assert_eq!(
+        map.obstacles(),
+        with.obstacles(),
+        "density changes dirt only"
+    );
+}
+
+#[test]
+fn the_held_out_suite_expands_loads_and_is_recognised() {
+    let specs = auditrl_env::expand_spec("suite:heldout-v1").unwrap();
+    assert_eq!(specs.len(), 23);
+    let maps = auditrl_env::load_maps("suite:heldout-v1").unwrap();
+    assert_eq!(maps.len(), 23);
+    for s in &specs {
+        assert_eq!(
+            auditrl_env::suite::held_out_in(s),
+            Some("heldout-v1"),
+            "{s}"
+        );
+    }
+    // Written another way, still held out; a training seed is not.
+    assert!(auditrl_env::suite::held_out_in("gen:20x20:open:floor:seed=9001:dirt=0.15").is_some());
+    assert!(auditrl_env::suite::held_out_in("gen:20x20:floor:open:dirt=0.15:seed=3").is_none());
+    assert!(auditrl_env::suite::held_out_in("paper-1").is_none());
+    // The SLAM map's floor plan is held out whatever its dirt or cell size.
+    let office = concat!(env!("CARGO_MANIFEST_DIR"), "/maps/ros/office.yaml");
+    assert!(auditrl_env::suite::held_out_in(office).is_some());
+    assert!(auditrl_env::suite::held_out_in(&format!("{office}@0.25:uniform")).is_some());
+    let m = load_map(&format!("{office}:floor:dirt=0.15:seed=9000")).unwrap();
+    assert!((dirty_share(&m) - 0.15).abs() <= 0.05);
+    let e = load_map(&format!("{office}:sparkly"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("sparkly") && e.contains("floor"), "{e}");
+    let e = load_map(&format!("{office}:dirt=2"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("(0, 1]"), "{e}");
 }

@@ -82,7 +82,12 @@ fn image_row_zero_is_the_top_and_the_origin_is_the_lower_left_pixel() {
 
     // Reduced at the resolution: the free row is the grid's last (south) row.
     let (map, frame) = g
-        .to_grid_map("rows", 0.5, None, &DirtSource::Model(DirtModel::Uniform, 1))
+        .to_grid_map(
+            "rows",
+            0.5,
+            None,
+            &DirtSource::Model(DirtModel::Uniform, 1, None),
+        )
         .unwrap();
     assert_eq!((map.rows(), map.cols()), (2, 3));
     assert!(map.is_obstacle(Cell::new(0, 0)) && !map.is_obstacle(Cell::new(1, 2)));
@@ -159,7 +164,7 @@ fn a_cell_is_an_obstacle_if_any_pixel_is_not_free_and_pockets_are_walled() {
             "reduce",
             1.0,
             Some(&Isometry2::new(Vector2::new(3.5, 4.5), 0.0)),
-            &DirtSource::Model(DirtModel::Uniform, 0),
+            &DirtSource::Model(DirtModel::Uniform, 0, None),
         )
         .unwrap_err();
     assert!(e.to_string().contains("not in a free cell"), "{e}");
