@@ -1,11 +1,25 @@
-//! Baseline policies that learn nothing, for context in evaluations and
-//! sweeps:
+//! Heuristics: controllers that learn nothing, the rules every learned
+//! figure stands beside.
 //!
 //! - `random`: uniform over the actions;
 //! - `coverage`: the exhaustive audit, a boustrophedon sweep (column by
 //!   column, alternately south and north) that samples every free cell;
 //! - `wall-follow`: the same sweep over only the cells next to an obstacle
-//!   or the map's edge (where the paper's dirt gathers), sampling each.
+//!   or the map's edge (where the paper's dirt gathers), sampling each;
+//! - `adaptive[:S]`: probe, then expand. It samples one probe cell per
+//!   S x S block of the map (the free cell nearest the block's centre), in
+//!   sweep order, and after every dirty find it first samples the unsampled
+//!   cells around it (8-neighbours, nearest first), so it follows a patch of
+//!   dirt to its edge; once every probe is taken it sweeps what is left.
+//!   S = [`ADAPTIVE_SPACING`] by default, chosen on training maps only (see
+//!   the README).
+//!
+//! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
+//! the robot's own territory: the r-th of n equal runs of the free cells in
+//! sweep order (bands of columns); once its territory is done it helps with
+//! what is left anywhere, nearest first. A robot skips every cell it knows
+//! to be sampled, so with a shared sampled set no robot samples a cell
+//! another has. Robots route around the cells other robots stand on.
 //!
 //! The sweeps walk to their next target by a shortest path (BFS with the
 //! env's own moves), so they respect the paper action set's missing west;
@@ -14,53 +28,249 @@
 use std::collections::VecDeque;
 
 use auditrl_env::action::COMPASS_MOVES;
-use auditrl_env::{AuditEnv, Cell, GridMap};
+use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
 
 use crate::error::{AgentError, Result};
 
-/// The baselines by name.
-pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow"];
+/// The heuristics by name (`adaptive` also as `adaptive:S`).
+pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow", "adaptive"];
+
+/// The adaptive heuristic's probe spacing (cells) unless one is named.
+pub const ADAPTIVE_SPACING: u8 = 3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Baseline {
     Random,
     Coverage,
     WallFollow,
+    /// Probe one cell per `spacing` x `spacing` block, expand around dirt.
+    Adaptive {
+        spacing: u8,
+    },
 }
 
 impl Baseline {
     pub fn by_name(name: &str) -> Result<Self> {
+        let unknown = || {
+            AgentError::config(
+                "baseline",
+                format!(
+                    "unknown heuristic {name:?}; known: {} (adaptive:S for a probe spacing of S cells, 2 to 16)",
+                    BASELINES.join(", ")
+                ),
+            )
+        };
         match name {
             "random" => Ok(Self::Random),
             "coverage" => Ok(Self::Coverage),
             "wall-follow" => Ok(Self::WallFollow),
-            other => Err(AgentError::config(
-                "baseline",
-                format!(
-                    "unknown baseline {other:?}; known: {}",
-                    BASELINES.join(", ")
-                ),
-            )),
+            "adaptive" => Ok(Self::Adaptive {
+                spacing: ADAPTIVE_SPACING,
+            }),
+            other => match other.strip_prefix("adaptive:").map(str::parse::<u8>) {
+                Some(Ok(spacing)) if (2..=16).contains(&spacing) => Ok(Self::Adaptive { spacing }),
+                _ => Err(unknown()),
+            },
         }
     }
 
-    pub fn name(self) -> &'static str {
+    pub fn name(self) -> String {
         match self {
-            Self::Random => "random",
-            Self::Coverage => "coverage",
-            Self::WallFollow => "wall-follow",
+            Self::Random => "random".into(),
+            Self::Coverage => "coverage".into(),
+            Self::WallFollow => "wall-follow".into(),
+            Self::Adaptive { spacing } if spacing == ADAPTIVE_SPACING => "adaptive".into(),
+            Self::Adaptive { spacing } => format!("adaptive:{spacing}"),
         }
     }
 
-    /// The next action in `env`.
+    /// The next action of a lone robot in `env`.
     pub fn act<R: Rng + ?Sized>(self, env: &AuditEnv, rng: &mut R) -> usize {
-        match self {
-            Self::Random => rng.random_range(0..env.num_actions()),
-            Self::Coverage => sweep_action(env, |_, _| true),
-            Self::WallFollow => sweep_action(env, next_to_obstacle),
+        Heuristic::new(self, env.map(), 0, 1).act(env.core(), &[], rng)
+    }
+}
+
+/// A heuristic for one robot of a fleet: its rule, territory and probes.
+#[derive(Debug, Clone)]
+pub struct Heuristic {
+    kind: Baseline,
+    /// Cells of this robot's territory (all free cells for a lone robot).
+    territory: Vec<bool>,
+    /// The adaptive heuristic's probe cells.
+    probes: Vec<bool>,
+}
+
+impl Heuristic {
+    /// The heuristic of robot `robot` of `robots` on `map`.
+    pub fn new(kind: Baseline, map: &GridMap, robot: usize, robots: usize) -> Self {
+        let mut free: Vec<Cell> = map.free_cells().collect();
+        free.sort_by_key(|&c| sweep_key(c));
+        let n = robots.max(1);
+        let (lo, hi) = (robot * free.len() / n, (robot + 1) * free.len() / n);
+        let mut territory = vec![false; map.len()];
+        for &c in &free[lo..hi] {
+            territory[map.index(c)] = true;
+        }
+        let probes = match kind {
+            Baseline::Adaptive { spacing } => probe_cells(map, spacing as usize),
+            _ => Vec::new(),
+        };
+        Self {
+            kind,
+            territory,
+            probes,
         }
     }
+
+    pub fn kind(&self) -> Baseline {
+        self.kind
+    }
+
+    /// The next action in `core`, with other robots standing on `others`.
+    pub fn act<R: Rng + ?Sized>(&self, core: &EnvCore, others: &[Cell], rng: &mut R) -> usize {
+        let map = core.map();
+        let open = |c: Cell| !core.is_sampled(c);
+        let mine = |c: Cell| self.territory[map.index(c)];
+        let plan = Bfs::from(core, others);
+        let go = |t: Option<Cell>| t.map(|t| plan.action_to(t));
+        match self.kind {
+            Baseline::Random => rng.random_range(0..core.num_actions()),
+            Baseline::Coverage => go(plan.first_in_sweep(|c| open(c) && mine(c)))
+                .or_else(|| go(plan.nearest(open)))
+                .unwrap_or(0),
+            Baseline::WallFollow => {
+                let wall = |c: Cell| open(c) && next_to_obstacle(map, c);
+                go(plan.first_in_sweep(|c| wall(c) && mine(c)))
+                    .or_else(|| go(plan.nearest(wall)))
+                    .unwrap_or(0)
+            }
+            Baseline::Adaptive { .. } => {
+                let dirty = |c: Cell| {
+                    let v = core.sampled_channel()[map.index(c)];
+                    v > 0.0 && core.config().sensor.is_dirty(2.0 * v - 1.0)
+                };
+                let by_dirt = |c: Cell| open(c) && map_neighbours(map, c).any(dirty);
+                let probe = |c: Cell| open(c) && self.probes[map.index(c)];
+                go(plan.nearest(by_dirt))
+                    .or_else(|| go(plan.first_in_sweep(|c| probe(c) && mine(c))))
+                    .or_else(|| go(plan.nearest(probe)))
+                    .or_else(|| go(plan.first_in_sweep(|c| open(c) && mine(c))))
+                    .or_else(|| go(plan.nearest(open)))
+                    .unwrap_or(0)
+            }
+        }
+    }
+}
+
+/// A breadth-first search from the robot with the env's own moves, around
+/// obstacles and other robots: each reached cell's first move and order.
+struct Bfs<'a> {
+    map: &'a GridMap,
+    pos: Cell,
+    /// Cells in the order reached (nearest first), the robot's own first.
+    order: Vec<Cell>,
+    /// The movement index of the first step towards each cell.
+    first: Vec<usize>,
+    deltas: &'static [(i32, i32)],
+}
+
+impl<'a> Bfs<'a> {
+    fn from(core: &'a EnvCore, others: &[Cell]) -> Self {
+        let map = core.map().as_ref();
+        let pos = core.position();
+        let deltas = core.config().action_set.deltas();
+        let mut first = vec![usize::MAX; map.len()];
+        let mut order = vec![pos];
+        let mut queue = VecDeque::from([pos]);
+        first[map.index(pos)] = 0;
+        while let Some(c) = queue.pop_front() {
+            for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
+                let Some(n) = map.offset(c, dr, dc) else {
+                    continue;
+                };
+                let i = map.index(n);
+                if map.is_obstacle(n) || others.contains(&n) || first[i] != usize::MAX {
+                    continue;
+                }
+                first[i] = if c == pos { p } else { first[map.index(c)] };
+                order.push(n);
+                queue.push_back(n);
+            }
+        }
+        Self {
+            map,
+            pos,
+            order,
+            first,
+            deltas,
+        }
+    }
+
+    /// The nearest reachable cell that `wanted` (the robot's own first).
+    fn nearest(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
+        self.order.iter().copied().find(|&c| wanted(c))
+    }
+
+    /// The first reachable cell in sweep order that `wanted`.
+    fn first_in_sweep(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
+        self.order
+            .iter()
+            .copied()
+            .filter(|&c| wanted(c))
+            .min_by_key(|&c| sweep_key(c))
+    }
+
+    /// Sample where the robot stands if `target` is here; else the first
+    /// move towards it, sampling on arrival when that move reaches it.
+    fn action_to(&self, target: Cell) -> usize {
+        if target == self.pos {
+            return 1; // stay + sample
+        }
+        let p = self.first[self.map.index(target)];
+        let (dr, dc) = self.deltas[p];
+        let arrives = self.map.offset(self.pos, dr, dc) == Some(target);
+        2 * p + arrives as usize
+    }
+}
+
+/// The 8 neighbours of `c` on the map.
+fn map_neighbours(map: &GridMap, c: Cell) -> impl Iterator<Item = Cell> + '_ {
+    (-1..=1)
+        .flat_map(|dr| (-1..=1).map(move |dc| (dr, dc)))
+        .filter(|&d| d != (0, 0))
+        .filter_map(move |(dr, dc)| map.offset(c, dr, dc))
+}
+
+/// One probe per `s` x `s` block: the block's free cell nearest its centre
+/// (ties: the first in row-major order); blocks with no free cell have none.
+fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
+    let mut probes = vec![false; map.len()];
+    // Blocks start inside the outer wall (row and column 0 are a wall on
+    // every generated map).
+    for br in (1..map.rows()).step_by(s) {
+        for bc in (1..map.cols()).step_by(s) {
+            let centre = (
+                br as f32 + (s as f32 - 1.0) / 2.0,
+                bc as f32 + (s as f32 - 1.0) / 2.0,
+            );
+            let best = (br..(br + s).min(map.rows()))
+                .flat_map(|r| {
+                    (bc..(bc + s).min(map.cols())).map(move |c| Cell::new(r as u16, c as u16))
+                })
+                .filter(|&c| !map.is_obstacle(c))
+                .min_by(|a, b| {
+                    let d = |c: &Cell| {
+                        (c.row as f32 - centre.0).powi(2) + (c.col as f32 - centre.1).powi(2)
+                    };
+                    d(a).total_cmp(&d(b))
+                });
+            if let Some(c) = best {
+                probes[map.index(c)] = true;
+            }
+        }
+    }
+    probes
 }
 
 fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
@@ -77,44 +287,6 @@ fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
 fn sweep_key(c: Cell) -> (u16, i32) {
     let row = c.row as i32;
     (c.col, if c.col.is_multiple_of(2) { row } else { -row })
-}
-
-/// Sample here if this is an unsampled target; else step towards the first
-/// unsampled, reachable target in sweep order; else stay.
-fn sweep_action(env: &AuditEnv, is_target: impl Fn(&GridMap, Cell) -> bool) -> usize {
-    let map = env.map();
-    let core = env.core();
-    let pos = env.position();
-    let set = env.config().action_set;
-    let wanted = |c: Cell| is_target(map, c) && !core.is_sampled(c);
-    if wanted(pos) {
-        return 1; // stay + sample
-    }
-    // BFS from the robot with the env's moves, remembering each cell's first move.
-    let deltas = set.deltas();
-    let mut first = vec![usize::MAX; map.len()];
-    let mut queue = VecDeque::new();
-    first[map.index(pos)] = 0;
-    queue.push_back(pos);
-    let mut reached = Vec::new();
-    while let Some(c) = queue.pop_front() {
-        for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
-            if let Some(n) = map.offset(c, dr, dc) {
-                let i = map.index(n);
-                if !map.is_obstacle(n) && first[i] == usize::MAX && n != pos {
-                    first[i] = if c == pos { p } else { first[map.index(c)] };
-                    queue.push_back(n);
-                    if wanted(n) {
-                        reached.push(n);
-                    }
-                }
-            }
-        }
-    }
-    match reached.into_iter().min_by_key(|&c| sweep_key(c)) {
-        Some(target) => 2 * first[map.index(target)],
-        None => 0, // nothing left: stay idle
-    }
 }
 
 #[cfg(test)]
@@ -168,6 +340,68 @@ mod tests {
         let map = env.map().clone();
         for c in map.free_cells() {
             assert_eq!(env.core().is_sampled(c), next_to_obstacle(&map, c), "{c}");
+        }
+    }
+
+    #[test]
+    fn adaptive_follows_a_patch_of_dirt_and_then_covers_the_rest() {
+        // A patch in the east of an open room: after the probe that finds
+        // it, the robot samples the whole patch before the next probe.
+        let text = "#########\n#S......#\n#.....99#\n#.....99#\n#.......#\n#########\n";
+        let map = Arc::new(GridMap::parse("t", text).unwrap());
+        let mut c = EnvConfig {
+            action_set: auditrl_env::ActionSet::Compass,
+            ..EnvConfig::default()
+        };
+        c.episode.max_steps = 200;
+        c.episode.max_reward = 1e9;
+        let mut env = AuditEnv::new(map.clone(), c).unwrap();
+        let b = Baseline::by_name("adaptive:3").unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut sampled = Vec::new();
+        for _ in 0..200 {
+            let a = b.act(&env, &mut rng);
+            let t = env.step(a).unwrap();
+            assert!(!t.info.collided);
+            if t.info.score.is_some() {
+                sampled.push((t.info.waypoint, t.info.truly_dirty));
+            }
+        }
+        let first_dirty = sampled.iter().position(|s| s.1).expect("found the patch");
+        assert!(first_dirty < 6, "found by a probe: {sampled:?}");
+        // The rest of the patch is in the ring around the first find, taken
+        // before any other probe.
+        let ring = &sampled[first_dirty..first_dirty + 9];
+        assert_eq!(ring.iter().filter(|s| s.1).count(), 4, "{sampled:?}");
+        assert_eq!(sampled.len(), map.free_cells().count(), "then everything");
+    }
+
+    #[test]
+    fn fleet_territories_split_the_free_cells() {
+        let map = GridMap::parse("t", "#######\n#S....#\n#.#...#\n#.....#\n#######\n").unwrap();
+        let parts: Vec<Heuristic> = (0..3)
+            .map(|r| Heuristic::new(Baseline::Coverage, &map, r, 3))
+            .collect();
+        for c in map.free_cells() {
+            let owners = parts.iter().filter(|h| h.territory[map.index(c)]).count();
+            assert_eq!(owners, 1, "{c}");
+        }
+    }
+
+    #[test]
+    fn heuristic_names_round_trip_and_unknown_ones_list_the_known() {
+        for name in [
+            "random",
+            "coverage",
+            "wall-follow",
+            "adaptive",
+            "adaptive:5",
+        ] {
+            assert_eq!(Baseline::by_name(name).unwrap().name(), name);
+        }
+        for bad in ["greedy", "adaptive:1", "adaptive:x"] {
+            let e = Baseline::by_name(bad).unwrap_err().to_string();
+            assert!(e.contains("coverage") && e.contains("adaptive"), "{e}");
         }
     }
 }

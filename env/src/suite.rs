@@ -67,14 +67,19 @@ fn canonical(spec: &str) -> String {
 
 /// The suite that holds map `spec` (one map, seed ranges expanded), if any.
 pub fn held_out_in(spec: &str) -> Option<&'static str> {
-    let want = canonical(spec);
     SUITES.iter().find_map(|(name, specs)| {
         specs
             .iter()
             .flat_map(|s| crate::catalog::expand_spec(s).unwrap_or_default())
-            .any(|s| canonical(&s) == want || (!spec.starts_with("gen:") && same_file(&s, spec)))
+            .any(|s| same_map(&s, spec))
             .then_some(*name)
     })
+}
+
+/// Two specs of one map: the same generator spec however written, or the
+/// same ROS map file (its floor plan, whatever dirt or cell size).
+pub fn same_map(a: &str, b: &str) -> bool {
+    canonical(a) == canonical(b) || (!a.starts_with("gen:") && same_file(a, b))
 }
 
 /// Two specs of the same ROS map file (with or without `@CELL` or dirt

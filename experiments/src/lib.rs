@@ -1,13 +1,12 @@
 //! auditrl-experiments: the `auditrl` command line (one file per command
-//! under `commands/`) and its reports.
+//! under `commands/`, each parsing flags and calling a runtime), the fleet
+//! runtime (`fleet/`: controllers, missions, robot processes), the robot
+//! runtime (`robot/`: deploy, the emulated robot) and reports (`report/`).
 
 pub mod cli;
 pub mod commands;
 pub mod config;
-pub mod deploy;
-pub mod fleet_member;
-pub mod fleet_processes;
-pub mod mission;
+pub mod fleet;
 pub mod report;
-pub mod sim_robot;
+pub mod robot;
 pub mod zenoh_args;

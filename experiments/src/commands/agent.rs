@@ -1,7 +1,7 @@
 //! `auditrl agent`: one fleet member as its own process, on its own Zenoh
-//! session. With `--checkpoint` a trained policy drives it through an audit
-//! mission in scaled real time (`fleet --processes` starts N of them; see
-//! `fleet_member.rs`); with `--script` it replays a list of samples, so that
+//! session. With `--checkpoint` a trained policy (with `--baseline` a
+//! heuristic) drives it through an audit mission in scaled real time
+//! (`fleet --processes` starts N of them; see `fleet/member.rs`); with `--script` it replays a list of samples, so that
 //! the protocol can be exercised across processes and machines.
 //!
 //! It prints JSON lines to stdout (scripted: whenever what it knows
@@ -21,6 +21,7 @@ use auditrl_env::{Cell, GridMap};
 use clap::Args;
 use serde::Serialize;
 
+use crate::fleet::controller::ControllerSpec;
 use crate::zenoh_args::ZenohArgs;
 
 #[derive(Debug, Args)]
@@ -57,8 +58,13 @@ pub struct AgentArgs {
     /// Drive the robot with this trained policy (instead of a script).
     #[arg(long, conflicts_with = "script")]
     pub checkpoint: Option<PathBuf>,
+    /// Drive the robot with this heuristic (random, coverage, wall-follow,
+    /// adaptive[:S]) instead of a script; its territory is robot id of
+    /// `--wait-members` robots.
+    #[arg(long, conflicts_with_all = ["script", "checkpoint"])]
+    pub baseline: Option<String>,
     #[command(flatten)]
-    pub mission: crate::fleet_member::MemberArgs,
+    pub mission: crate::fleet::member::MemberArgs,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -176,13 +182,19 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
         "listen": options.listen,
         "connect": options.connect,
     }))?;
-    if let Some(ckpt) = &a.checkpoint {
-        let policy = auditrl_agents::policy::Policy::load_robot(ckpt, a.id as usize)?;
-        return crate::fleet_member::run(
+    if a.checkpoint.is_some() || a.baseline.is_some() {
+        let mode = auditrl_agents::evaluation::EvalMode::new(
+            a.mission.sample_actions,
+            !a.mission.sample_actions,
+        );
+        let spec =
+            ControllerSpec::from_flags(a.checkpoint.as_deref(), a.baseline.as_deref(), mode)?;
+        let controller = spec.build(&map, a.id as usize, a.wait_members, a.wait_members > 1)?;
+        return crate::fleet::member::run(
             &a.mission,
             &mut link,
             map,
-            policy,
+            controller,
             a.wait_members,
             a.linger,
         );

@@ -126,12 +126,14 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     let out = a.out.join("fleet");
     let reports = fleet::missions(&FleetArgs {
         robots: vec![n],
-        checkpoint: fleet_run,
+        checkpoint: Some(fleet_run),
+        baseline: None,
         size_checkpoints: Vec::new(),
         maps: MAPS.into(),
         no_share: false,
         recall: 0.9,
         budget: None,
+        time_budget: None,
         sample: false,
         seed: a.seed,
         lose: None,

@@ -22,9 +22,9 @@ use auditrl_env::trial::percent;
 use clap::Args;
 use serde::Serialize;
 
-use crate::deploy::{run_deploy, DeployConfig, DeployReport};
 use crate::report::kde::scored_points;
 use crate::report::plots;
+use crate::robot::deploy::{run_deploy, DeployConfig, DeployReport};
 use crate::zenoh_args::ZenohArgs;
 
 #[derive(Debug, Args, Serialize)]

@@ -11,13 +11,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::Policy;
 use auditrl_comms::RobotId;
 use auditrl_env::{expand_spec, load_map, GridMap, Trial};
 use clap::Args;
 
-use crate::fleet_processes::{run_processes, ProcessOptions};
-use crate::mission::{run_mission, MissionConfig, MissionReport};
+use crate::fleet::controller::ControllerSpec;
+use crate::fleet::mission::{run_with, MissionConfig, MissionReport};
+use crate::fleet::processes::{run_processes, ProcessOptions};
 use crate::report::kde::scored_points;
 use crate::report::plots;
 
@@ -28,8 +28,13 @@ pub struct FleetArgs {
     pub robots: Vec<usize>,
     /// The trained policy (a run or checkpoint directory); every robot
     /// loads its own instance.
-    #[arg(long)]
-    pub checkpoint: PathBuf,
+    #[arg(long, required_unless_present = "baseline")]
+    pub checkpoint: Option<PathBuf>,
+    /// A heuristic drives every robot instead of a policy: random,
+    /// coverage, wall-follow or adaptive[:S] (with sharing, each robot
+    /// sweeps its own territory first).
+    #[arg(long, conflicts_with_all = ["checkpoint", "size_checkpoints"])]
+    pub baseline: Option<String>,
     /// `N=DIR`: fleets of N robots use this checkpoint instead (e.g. a
     /// policy trained alone for 1 robot in a scaling study); repeatable.
     #[arg(long = "size-checkpoint", value_name = "N=DIR")]
@@ -43,9 +48,13 @@ pub struct FleetArgs {
     /// End a mission once the fleet has sampled this share of the dirt.
     #[arg(long, default_value_t = 0.9)]
     pub recall: f64,
-    /// Steps per robot (default: twice the map's free cells).
+    /// Steps per robot (default: twice the map's free cells, or no step
+    /// limit with a time budget).
     #[arg(long)]
     pub budget: Option<u32>,
+    /// Mission seconds per robot (0.25 m/s, 5 s per sample, 1 s per stay).
+    #[arg(long)]
+    pub time_budget: Option<f64>,
     /// Sample actions from the policy instead of greedy + loop guard.
     #[arg(long)]
     pub sample: bool,
@@ -89,6 +98,30 @@ fn parse_robot_at(flag: &str, s: &str) -> anyhow::Result<(RobotId, f64)> {
     ))
 }
 
+/// Refuses flags that make no sense, by name.
+fn check_flags(a: &FleetArgs, lose: Option<(RobotId, f64)>) -> anyhow::Result<()> {
+    if let Some(&n) = a.robots.iter().find(|&&n| n == 0) {
+        anyhow::bail!("--robots {n}: a fleet has at least one robot");
+    }
+    if !(a.recall > 0.0 && a.recall <= 1.0) {
+        anyhow::bail!("--recall {}: a share of the dirt, in (0, 1]", a.recall);
+    }
+    if let Some(t) = a.time_budget {
+        if !(t.is_finite() && t > 0.0) {
+            anyhow::bail!("--time-budget {t}: a positive number of mission seconds");
+        }
+    }
+    if a.budget == Some(0) {
+        anyhow::bail!("--budget 0: a robot needs at least one step");
+    }
+    if let Some((r, _)) = lose {
+        if let Some(&n) = a.robots.iter().find(|&&n| r as usize >= n) {
+            anyhow::bail!("--lose {r}@...: a fleet of {n} has robots 0 to {}", n - 1);
+        }
+    }
+    Ok(())
+}
+
 fn opt_s(v: Option<f64>) -> String {
     v.map_or("not reached".into(), |t| format!("{t:.0} s"))
 }
@@ -104,6 +137,10 @@ fn totals(r: &MissionReport) -> Vec<(String, String)> {
         ("time to 50 % recall".into(), opt_s(r.time_to_50)),
         ("time to 90 % recall".into(), opt_s(r.time_to_90)),
         ("samples".into(), r.samples.to_string()),
+        (
+            "samples per dirty cell found".into(),
+            r.samples_per_find.map_or("-".into(), |x| format!("{x:.2}")),
+        ),
         ("duplicate samples".into(), r.duplicates.to_string()),
         ("Type-I errors".into(), r.type_i.to_string()),
         ("Type-II errors".into(), r.type_ii.to_string()),
@@ -228,11 +265,16 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         .as_deref()
         .map(|s| parse_robot_at("lose", s))
         .transpose()?;
+    check_flags(a, lose)?;
+    let mode = EvalMode::new(a.sample, !a.sample);
+    let controller =
+        ControllerSpec::from_flags(a.checkpoint.as_deref(), a.baseline.as_deref(), mode)?;
     let processes = ProcessOptions {
-        checkpoint: a.checkpoint.clone(),
+        controller: controller.clone(),
         speedup: a.speedup,
         recall: a.recall,
         budget: a.budget,
+        time_budget: a.time_budget,
         seed: a.seed,
         sample_actions: a.sample,
         kill: a
@@ -244,15 +286,14 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         wall_limit: Duration::from_secs(1800),
     };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let mode = EvalMode::new(a.sample, !a.sample);
     tracing::info!(
         seed = a.seed,
         robots = ?a.robots,
         maps = a.maps,
-        checkpoint = %a.checkpoint.display(),
+        controller = controller.label(),
         recall = a.recall,
         budget = ?a.budget,
-        mode = mode.label(),
+        time_budget = ?a.time_budget,
         "fleet missions"
     );
     let mut size_checkpoints: BTreeMap<usize, PathBuf> = BTreeMap::new();
@@ -266,14 +307,23 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             .with_context(|| format!("--size-checkpoint {s:?}: N"))?;
         size_checkpoints.insert(n, PathBuf::from(dir));
     }
-    let checkpoint_for = |n: usize| size_checkpoints.get(&n).unwrap_or(&a.checkpoint);
+    let controller_for = |n: usize| match (&controller, size_checkpoints.get(&n)) {
+        (ControllerSpec::Learned { mode, .. }, Some(dir)) => ControllerSpec::Learned {
+            checkpoint: dir.clone(),
+            mode: *mode,
+        },
+        _ => controller.clone(),
+    };
     let shares: &[bool] = if a.no_share { &[false] } else { &[true, false] };
+    let what = match (&a.checkpoint, &a.baseline) {
+        (Some(c), _) => format!("checkpoint `{}`, {} actions", c.display(), mode.label()),
+        (None, _) => format!("heuristic `{}`", controller.label()),
+    };
     let mut report = format!(
-        "# Fleet missions\n\ncheckpoint `{}`, seed {}, {} actions, recall target {:.0} %\n\n",
-        a.checkpoint.display(),
+        "# Fleet missions\n\n{what}, seed {}, recall target {:.0} %, time budget {}\n\n",
         a.seed,
-        mode.label(),
-        a.recall * 100.0
+        a.recall * 100.0,
+        a.time_budget.map_or("none".into(), |t| format!("{t:.0} s")),
     );
     for (n, dir) in &size_checkpoints {
         let _ = writeln!(report, "{n} robots: checkpoint `{}`\n", dir.display());
@@ -285,7 +335,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             for &share in shares {
                 if a.processes {
                     let processes = ProcessOptions {
-                        checkpoint: checkpoint_for(n).clone(),
+                        controller: controller_for(n),
                         ..processes.clone()
                     };
                     let r = run_processes(map.clone(), spec, n, share, &processes)
@@ -293,20 +343,17 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
                     runs.push(r);
                     continue;
                 }
-                let policies = (0..n)
-                    .map(|i| Policy::load_robot(checkpoint_for(n), i))
-                    .collect::<Result<Vec<_>, _>>()?;
                 let cfg = MissionConfig {
                     robots: n,
                     share,
                     recall_target: a.recall,
                     budget: a.budget,
-                    mode,
+                    time_budget: a.time_budget,
                     seed: a.seed,
                     lose,
                     ..MissionConfig::default()
                 };
-                let r = run_mission(map.clone(), policies, &cfg)
+                let r = run_with(map.clone(), &controller_for(n), &cfg)
                     .with_context(|| format!("{n} robots on {}", map.name))?;
                 runs.push(r);
             }
@@ -500,9 +547,13 @@ mod tests {
     fn report(map: &str, robots: usize, t90: Option<f64>) -> MissionReport {
         MissionReport {
             map: map.into(),
+            controller: "coverage".into(),
             robots,
             share: true,
             budget: 10,
+            time_budget: None,
+            samples_per_find: None,
+            sample_times: Vec::new(),
             dirty_cells: 1,
             recall_curve: Vec::new(),
             recall: 1.0,

@@ -8,7 +8,7 @@ use auditrl_comms::robot::Ros2Keys;
 use auditrl_env::load_map_framed;
 use clap::Args;
 
-use crate::sim_robot::{SimRobot, SimRobotConfig};
+use crate::robot::sim_robot::{SimRobot, SimRobotConfig};
 use crate::zenoh_args::ZenohArgs;
 
 #[derive(Debug, Args)]

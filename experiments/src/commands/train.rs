@@ -145,6 +145,17 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
             (Trainer::new(config)?, run_dir)
         }
     };
+    for spec in &trainer.config.maps {
+        for one in auditrl_env::expand_spec(spec)? {
+            if let Some(suite) = auditrl_env::suite::held_out_in(&one) {
+                tracing::warn!(
+                    map = one,
+                    suite,
+                    "training on a map of a held-out suite: this policy's figures on that suite are no result (`study` refuses it)"
+                );
+            }
+        }
+    }
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
     let resolved = toml::to_string(&trainer.config)?;

@@ -1,7 +1,8 @@
 //! One robot of a fleet mission in its own process (`auditrl agent
-//! --checkpoint`, started by `auditrl fleet --processes`): the same robot
-//! as in `mission.rs`, but on the wall clock and over the network as it
-//! comes, instead of a discrete-event interleaving.
+//! --checkpoint` or `--baseline`, started by `auditrl fleet --processes`):
+//! the same robot and step as in `mission.rs` (`audit_robot.rs`), but on
+//! the wall clock and over the network as it comes, instead of a
+//! discrete-event interleaving.
 //!
 //! Each step the robot takes in what it heard (samples: the cell is
 //! sampled in its observation; poses: where the others stand), stops if
@@ -20,17 +21,15 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::{LoopGuard, Policy};
 use auditrl_comms::{FleetLink, Heard, RobotId, ZenohLink};
-use auditrl_env::{fleet_starts, Cell, EnvCore, GridMap, Trial, WaypointRecord};
+use auditrl_env::{fleet_starts, Cell, GridMap, WaypointRecord};
 use clap::Args;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 use crate::commands::agent::print_json;
+use crate::fleet::audit_robot::AuditRobot;
+use crate::fleet::controller::Controller;
 
 #[derive(Debug, Clone, Args)]
 pub struct MemberArgs {
@@ -40,9 +39,13 @@ pub struct MemberArgs {
     /// Mission seconds per wall second.
     #[arg(long, default_value_t = 20.0)]
     pub speedup: f64,
-    /// Steps this robot may take (default: twice the map's free cells).
+    /// Steps this robot may take (default: twice the map's free cells, or
+    /// no limit with a time budget).
     #[arg(long)]
     pub budget: Option<u32>,
+    /// Mission seconds this robot may spend.
+    #[arg(long)]
+    pub time_budget: Option<f64>,
     /// Stop once the fleet has sampled this share of the dirty cells.
     #[arg(long, default_value_t = 0.9)]
     pub recall: f64,
@@ -113,42 +116,10 @@ fn parse_cell(s: &str) -> anyhow::Result<Cell> {
     ))
 }
 
-pub fn run(
-    a: &MemberArgs,
-    link: &mut ZenohLink,
-    map: GridMap,
-    policy: Policy,
-    fleet_size: usize,
-    linger: f64,
-) -> anyhow::Result<()> {
-    anyhow::ensure!(
-        a.speedup.is_finite() && a.speedup > 0.0,
-        "--speedup must be a positive number, got {}",
-        a.speedup
-    );
-    let map = Arc::new(map);
+/// Waits for the fleet's members and the join sync (a restarted robot
+/// recovers the fleet's set here) and prints what it holds.
+fn join(link: &ZenohLink, fleet_size: usize) -> anyhow::Result<()> {
     let id = link.robot();
-    let env_cfg = crate::mission::mission_env(&policy);
-    let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
-    policy
-        .check_env(&env_cfg, obs_dim)
-        .with_context(|| format!("the policy cannot run on map {}", map.name))?;
-    let start = match &a.start {
-        Some(s) => parse_cell(s)?,
-        None => fleet_starts(&map, fleet_size.max(id as usize + 1))?[id as usize],
-    };
-    anyhow::ensure!(
-        map.contains(start) && !map.is_obstacle(start),
-        "--start {start} is not a free cell of {}",
-        map.name
-    );
-    let budget = a
-        .budget
-        .unwrap_or_else(|| crate::mission::default_budget(&map));
-    let threshold = env_cfg.sensor.dirty_threshold;
-    let dirty: Vec<Cell> = map.dirty_cells(threshold).collect();
-    let mode = EvalMode::new(a.sample_actions, !a.sample_actions);
-
     if fleet_size > 1
         && !link.wait_until(Duration::from_secs(30), |v| v.members.len() >= fleet_size)
     {
@@ -157,7 +128,6 @@ pub fn run(
             link.members()
         );
     }
-    // What the fleet already holds (a restarted robot recovers it here).
     if !link.wait_until(Duration::from_secs(10), |v| v.syncing == 0) {
         tracing::warn!("robot {id}: the join sync did not finish in 10 s");
     }
@@ -168,31 +138,55 @@ pub fn run(
         members: link.members(),
         samples: set.sample_count(),
         digest: format!("{:016x}", set.digest()),
-    })?;
+    })
+}
 
-    let mut env = EnvCore::new(map.clone(), env_cfg)?;
-    let mut obs = vec![0.0; obs_dim];
-    let seed = auditrl_env::vec_env::env_seed(a.seed, id as usize);
-    env.reset_at(Some(seed), start, &mut obs);
-    let mut trial = Trial::starting_at(&map, &env_cfg, start);
-    let mut guard = LoopGuard::new();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-    let deltas = env_cfg.action_set.deltas();
+pub fn run(
+    a: &MemberArgs,
+    link: &mut ZenohLink,
+    map: GridMap,
+    controller: Controller,
+    fleet_size: usize,
+    linger: f64,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        a.speedup.is_finite() && a.speedup > 0.0,
+        "--speedup must be a positive number, got {}",
+        a.speedup
+    );
+    if let Some(t) = a.time_budget {
+        anyhow::ensure!(
+            t.is_finite() && t > 0.0,
+            "--time-budget must be a positive number of mission seconds, got {t}"
+        );
+    }
+    let map = Arc::new(map);
+    let id = link.robot();
+    let env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
+    let start = match &a.start {
+        Some(s) => parse_cell(s)?,
+        None => fleet_starts(&map, fleet_size.max(id as usize + 1))?[id as usize],
+    };
+    anyhow::ensure!(
+        map.contains(start) && !map.is_obstacle(start),
+        "--start {start} is not a free cell of {}",
+        map.name
+    );
+    let budget = match (a.budget, a.time_budget) {
+        (Some(b), _) => b,
+        (None, Some(_)) => u32::MAX,
+        (None, None) => crate::fleet::mission::default_budget(&map),
+    };
+    let dirty: Vec<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
+    join(link, fleet_size)?;
+    let mut robot = AuditRobot::new(id, map.clone(), env_cfg, controller, start, a.seed)?;
     let mut others: BTreeMap<RobotId, Cell> = BTreeMap::new();
-    let mut heard = 0usize;
     let t0 = Instant::now();
     let clock = |t: Instant| a.clock_offset + t.duration_since(t0).as_secs_f64() * a.speedup;
-    let mut steps = 0u32;
-    let cell_size = map.cell_size as f64;
     let reason = loop {
         for h in link.receive() {
             match h {
-                Heard::Sample { sample, .. } => {
-                    if env.mark_sampled(sample.cell, sample.score, &mut obs) {
-                        heard += 1;
-                    }
-                    trial.mark_known(sample.cell);
-                }
+                Heard::Sample { sample, .. } => robot.hear(&sample),
                 Heard::Pose { robot, pose } => {
                     others.insert(robot, pose.cell);
                 }
@@ -200,42 +194,24 @@ pub fn run(
         }
         let members = link.members();
         others.retain(|r, _| members.contains(r) && *r != id);
-        let found = dirty.iter().filter(|&&c| env.is_sampled(c)).count();
+        let found = dirty.iter().filter(|&&c| robot.env.is_sampled(c)).count();
         if !dirty.is_empty() && found as f64 / dirty.len() as f64 >= a.recall {
             break format!("recall target {:.0} % reached", a.recall * 100.0);
         }
-        if steps >= budget {
+        if robot.steps >= budget {
             break "budget spent".to_string();
         }
-        let occupied: Vec<Cell> = others.values().copied().collect();
-        env.write_robots(&occupied, &mut obs);
-        let mut action = mode.choose(&policy, &mut guard, &obs, &mut rng)?;
-        let pos = env.position();
-        let (dr, dc) = deltas[action >> 1];
-        let target = map
-            .offset(pos, dr, dc)
-            .filter(|c| !map.is_obstacle(*c) && !occupied.contains(c))
-            .unwrap_or(pos);
-        let mut vetoed = false;
-        if action & 1 == 1 && env.is_sampled(target) {
-            action &= !1;
-            vetoed = true;
-        }
         let started = clock(Instant::now());
-        let info = env.step_among(action, &mut obs, &occupied)?;
-        trial.record(&info);
-        steps += 1;
-        let to = info.waypoint;
-        let done_at = started
-            + crate::mission::step_seconds(
-                &info,
-                &env_cfg,
-                cell_size,
-                crate::mission::MissionConfig::default().seconds_per_stay,
-            );
+        if let Some(t) = a.time_budget.filter(|&t| started >= t) {
+            break format!("time budget of {t:.0} s spent");
+        }
+        let occupied: Vec<Cell> = others.values().copied().collect();
+        let step = robot.step(&occupied)?;
+        let to = step.info.waypoint;
+        let done_at = started + step.seconds;
         let (x, y) = map.cell_centre(to);
         link.publish_pose(to, [x, y, 0.0], started)?;
-        if let Some(score) = info.score {
+        if let Some(score) = step.info.score {
             link.publish_sample(to, score, done_at)?;
         }
         let traffic = link.traffic();
@@ -243,10 +219,10 @@ pub fn run(
             event: "step".into(),
             robot: id,
             time: done_at,
-            record: *trial.waypoints.last().context("a waypoint")?,
-            truly_dirty: info.truly_dirty,
-            vetoed,
-            heard,
+            record: *robot.trial.waypoints.last().context("a waypoint")?,
+            truly_dirty: step.info.truly_dirty,
+            vetoed: step.vetoed,
+            heard: robot.heard,
             members: members.clone(),
             messages: traffic.messages,
             bytes: traffic.payload_bytes,
@@ -259,6 +235,7 @@ pub fn run(
             std::thread::sleep(wake - now);
         }
     };
+    let steps = robot.steps;
     let traffic = link.traffic();
     print_json(&DoneLine {
         event: "done".into(),

@@ -341,7 +341,7 @@ pub fn run_deploy(
     cfg: &DeployConfig,
 ) -> anyhow::Result<DeployReport> {
     let started = Instant::now();
-    let mut env_cfg = crate::mission::mission_env(policy);
+    let mut env_cfg = crate::fleet::controller::lift_episode(*policy.env_config());
     env_cfg.sensor.dirty_threshold = cfg.dirty_threshold;
     let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
     policy

@@ -1,6 +1,6 @@
 //! `auditrl fleet --processes`: a mission whose robots are N `auditrl agent
-//! --checkpoint` processes (see `fleet_member.rs`), each with its own Zenoh
-//! session, policy and clock, in scaled real time. The parent only starts
+//! --checkpoint` (or `--baseline`) processes (see `member.rs`), each with
+//! its own Zenoh session, controller and clock, in scaled real time. The parent only starts
 //! them, reads their step lines, injects the fault (kill one robot's
 //! process, and restart it under the same id) and writes the mission up
 //! with the same totals as an in-process mission.
@@ -12,29 +12,31 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
-use auditrl_agents::policy::Policy;
 use auditrl_comms::zenoh_link::{free_port, loopback_endpoint};
 use auditrl_comms::RobotId;
 use auditrl_env::{fleet_starts, Cell, GridMap, Trial};
 use serde_json::Value;
 
-use crate::fleet_member::{DoneLine, StepLine, SyncedLine};
-use crate::mission::{assemble, default_budget, MissionReport, Outcomes, RobotReport};
+use crate::fleet::controller::ControllerSpec;
+use crate::fleet::member::{DoneLine, StepLine, SyncedLine};
+use crate::fleet::mission::{assemble, default_budget, MissionReport, Outcomes, RobotReport};
 
 #[derive(Debug, Clone)]
 pub struct ProcessOptions {
-    pub checkpoint: PathBuf,
+    /// What drives every robot (how a policy acts is `sample_actions`).
+    pub controller: ControllerSpec,
     /// Mission seconds per wall second.
     pub speedup: f64,
     pub recall: f64,
     pub budget: Option<u32>,
+    /// Mission seconds per robot.
+    pub time_budget: Option<f64>,
     pub seed: u64,
     pub sample_actions: bool,
     /// Kill this robot's process (SIGKILL) in the first step it starts at T
@@ -84,8 +86,6 @@ fn spawn(
     let mut cmd = Command::new(exe);
     cmd.args(["agent", "--fleet", fleet, "--map", spec])
         .args(["--id", &id.to_string()])
-        .arg("--checkpoint")
-        .arg(&o.checkpoint)
         .args(["--wait-members", &wait_members.to_string()])
         .args(["--linger", "3"])
         .args(["--speedup", &o.speedup.to_string()])
@@ -95,8 +95,15 @@ fn spawn(
         .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
+    match &o.controller {
+        ControllerSpec::Learned { checkpoint, .. } => cmd.arg("--checkpoint").arg(checkpoint),
+        ControllerSpec::Heuristic(b) => cmd.args(["--baseline", &b.name()]),
+    };
     if let Some(b) = o.budget {
         cmd.args(["--budget", &b.to_string()]);
+    }
+    if let Some(t) = o.time_budget {
+        cmd.args(["--time-budget", &t.to_string()]);
     }
     if o.sample_actions {
         cmd.arg("--sample-actions");
@@ -142,8 +149,10 @@ pub fn run_processes(
     o: &ProcessOptions,
 ) -> anyhow::Result<MissionReport> {
     let exe = std::env::current_exe().context("finding the auditrl binary")?;
-    let policy = Policy::load(&o.checkpoint)?;
-    let env_cfg = crate::mission::mission_env(&policy);
+    let env_cfg = o
+        .controller
+        .build(&map, 0, n, share)?
+        .mission_env(&auditrl_env::EnvConfig::default());
     let starts = fleet_starts(&map, n)?;
     let dirty: BTreeSet<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
     let base = free_port()?;
@@ -395,8 +404,10 @@ pub fn run_processes(
     Ok(assemble(
         Outcomes {
             map: map.name.clone(),
+            controller: o.controller.label(),
             share,
             budget: o.budget.unwrap_or_else(|| default_budget(&map)),
+            time_budget: o.time_budget,
             dirty: &dirty,
             samples,
             duplicates,

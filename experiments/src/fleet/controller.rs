@@ -1,0 +1,147 @@
+//! What drives a robot: a learned policy or a heuristic, behind one
+//! interface, so that evaluation, fleet missions (in-process and robot
+//! processes) and deployment take either and every learned figure can
+//! stand beside a heuristic's on the same maps.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use auditrl_agents::baselines::{Baseline, Heuristic};
+use auditrl_agents::evaluation::EvalMode;
+use auditrl_agents::policy::{LoopGuard, Policy};
+use auditrl_env::{ActionSet, Cell, EnvConfig, EnvCore, EpisodeConfig, GridMap};
+use rand::Rng;
+
+/// What a command was asked to run: a checkpoint (with how it acts) or a
+/// heuristic by name.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerSpec {
+    Learned { checkpoint: PathBuf, mode: EvalMode },
+    Heuristic(Baseline),
+}
+
+impl ControllerSpec {
+    /// From a command's `--checkpoint` / `--baseline` flags (exactly one).
+    pub fn from_flags(
+        checkpoint: Option<&Path>,
+        baseline: Option<&str>,
+        mode: EvalMode,
+    ) -> anyhow::Result<Self> {
+        match (checkpoint, baseline) {
+            (Some(_), Some(_)) => anyhow::bail!(
+                "--checkpoint and --baseline both given: a robot is driven by a policy or by a heuristic, not both"
+            ),
+            (Some(c), None) => Ok(Self::Learned {
+                checkpoint: c.to_path_buf(),
+                mode,
+            }),
+            (None, Some(b)) => Ok(Self::Heuristic(Baseline::by_name(b)?)),
+            (None, None) => anyhow::bail!("give --checkpoint DIR or --baseline NAME"),
+        }
+    }
+
+    /// A short name for tables: the heuristic's, or `learned (MODE)`.
+    pub fn label(&self) -> String {
+        match self {
+            Self::Learned { mode, .. } => format!("learned ({})", mode.label()),
+            Self::Heuristic(b) => b.name(),
+        }
+    }
+
+    /// The controller of robot `robot` of a fleet of `robots` (a
+    /// heuristic's territory is the fleet's split only with `share`: alone,
+    /// a robot knows nothing of the others).
+    pub fn build(
+        &self,
+        map: &GridMap,
+        robot: usize,
+        robots: usize,
+        share: bool,
+    ) -> anyhow::Result<Controller> {
+        Ok(match self {
+            Self::Learned { checkpoint, mode } => Controller::Learned {
+                policy: Policy::load_robot(checkpoint, robot)
+                    .with_context(|| format!("loading {}", checkpoint.display()))?,
+                mode: *mode,
+                guard: LoopGuard::new(),
+            },
+            Self::Heuristic(b) => {
+                let (r, n) = if share { (robot, robots) } else { (0, 1) };
+                Controller::Heuristic(Heuristic::new(*b, map, r, n))
+            }
+        })
+    }
+}
+
+/// One robot's decision maker.
+pub enum Controller {
+    Learned {
+        policy: Policy,
+        mode: EvalMode,
+        guard: LoopGuard,
+    },
+    Heuristic(Heuristic),
+}
+
+impl Controller {
+    /// A short name for tables, as [`ControllerSpec::label`] gives it.
+    pub fn label(&self) -> String {
+        match self {
+            Self::Learned { mode, .. } => format!("learned ({})", mode.label()),
+            Self::Heuristic(h) => h.kind().name(),
+        }
+    }
+
+    /// The action in `env` (observation `obs`) with other robots on `others`.
+    pub fn choose<R: Rng + ?Sized>(
+        &mut self,
+        env: &EnvCore,
+        obs: &[f32],
+        others: &[Cell],
+        rng: &mut R,
+    ) -> anyhow::Result<usize> {
+        Ok(match self {
+            Self::Learned {
+                policy,
+                mode,
+                guard,
+            } => mode.choose(policy, guard, obs, rng)?,
+            Self::Heuristic(h) => h.act(env, others, rng),
+        })
+    }
+
+    /// The env a mission runs this controller in: a policy's own settings,
+    /// a heuristic's `heuristic_env` (its sensor and motion model; compass
+    /// moves), with the episode limits lifted (the mission decides when to
+    /// stop).
+    pub fn mission_env(&self, heuristic_env: &EnvConfig) -> EnvConfig {
+        lift_episode(match self {
+            Self::Learned { policy, .. } => *policy.env_config(),
+            Self::Heuristic(_) => EnvConfig {
+                action_set: ActionSet::Compass,
+                ..*heuristic_env
+            },
+        })
+    }
+
+    /// Refuses an env this controller cannot run in (a policy's observation
+    /// layout and action set must match).
+    pub fn check_env(&self, env: &EnvConfig, map: &GridMap) -> anyhow::Result<()> {
+        if let Self::Learned { policy, .. } = self {
+            policy
+                .check_env(env, env.obs_dim(map.rows(), map.cols()))
+                .with_context(|| format!("the policy cannot run on map {}", map.name))?;
+        }
+        Ok(())
+    }
+}
+
+/// `env` with the episode limits lifted: a mission or a deployment decides
+/// when to stop, not the training episode's reward cap or step limit.
+pub fn lift_episode(mut env: EnvConfig) -> EnvConfig {
+    env.episode = EpisodeConfig {
+        max_reward: f32::MAX,
+        max_steps: u32::MAX,
+    };
+    env
+}
