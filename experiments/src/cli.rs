@@ -34,7 +34,8 @@ pub fn threads() -> usize {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// The main job: a random-policy trial on paper-1 and its trial table.
+    /// The main job: the paper's setting reproduced, then learned policies
+    /// beside the heuristics in audit missions on unseen maps.
     Demo(commands::demo::DemoArgs),
     /// Train a policy (writes a run directory).
     Train(commands::train::TrainArgs),
@@ -58,6 +59,10 @@ pub enum Command {
     /// An emulated audit robot behind the robot protocol (A*, 0.25 m/s,
     /// time per sample, sensor noise).
     SimRobot(commands::sim_robot::SimRobotArgs),
+    /// The audit benchmark: every learned configuration and heuristic in
+    /// 1-, 2-, 4- and 8-robot missions on a held-out suite, with rliable
+    /// statistics (summary.md).
+    Study(commands::study::StudyArgs),
     /// Benchmarks (run them in release mode).
     #[command(subcommand)]
     Bench(commands::bench::BenchCommand),
@@ -78,6 +83,7 @@ pub fn main() -> ExitCode {
         Command::Agent(a) => commands::agent::run(a),
         Command::Fleet(a) => commands::fleet::run(a),
         Command::Bench(c) => commands::bench::run(c),
+        Command::Study(a) => commands::study::run(a),
         Command::Deploy(a) => commands::deploy::run(a),
         Command::SimRobot(a) => commands::sim_robot::run(a),
     };

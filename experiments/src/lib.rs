@@ -9,4 +9,5 @@ pub mod config;
 pub mod fleet;
 pub mod report;
 pub mod robot;
+pub mod study;
 pub mod zenoh_args;

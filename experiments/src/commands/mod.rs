@@ -9,5 +9,6 @@ pub mod env;
 pub mod eval;
 pub mod fleet;
 pub mod sim_robot;
+pub mod study;
 pub mod sweep;
 pub mod train;

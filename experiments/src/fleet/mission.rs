@@ -506,7 +506,10 @@ pub fn assemble(o: Outcomes<'_>, per_robot: Vec<RobotReport>) -> MissionReport {
             recall_curve.last().map_or(0.0, |&(_, r)| r)
         },
         recall_curve,
-        sample_times: samples.iter().map(|&(t, c)| (t, dirty.contains(&c))).collect(),
+        sample_times: samples
+            .iter()
+            .map(|&(t, c)| (t, dirty.contains(&c)))
+            .collect(),
         samples: samples.len(),
         duplicates,
         type_i: per_robot.iter().map(|r| r.trial.type_i_errors()).sum(),

@@ -81,6 +81,14 @@ fn resample<R: Rng + ?Sized>(scores: &[Vec<f64>], rng: &mut R, out: &mut Vec<f64
     }
 }
 
+/// One stratified bootstrap resample of a `runs x tasks` matrix, flattened
+/// (the runs of each task drawn with replacement).
+pub fn resample_rows<R: Rng + ?Sized>(scores: &[Vec<f64>], rng: &mut R) -> Vec<f64> {
+    let mut out = Vec::new();
+    resample(scores, rng, &mut out);
+    out
+}
+
 /// A point estimate and its 95 % stratified bootstrap interval.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Estimate {
@@ -111,7 +119,8 @@ pub fn bootstrap<R: Rng + ?Sized>(
     Estimate { value, lo, hi }
 }
 
-fn percentile_interval(v: &mut [f64]) -> (f64, f64) {
+/// The 2.5th and 97.5th percentiles of `v` (sorted in place).
+pub fn percentile_interval(v: &mut [f64]) -> (f64, f64) {
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
     }

@@ -1,0 +1,377 @@
+//! The study's write-up: `summary.md` (rliable statistics over seeds x
+//! maps: IQM with 95 % stratified bootstrap intervals, probability of
+//! improvement of every controller against every other, IQM ratios of each
+//! learned configuration to each heuristic, per-map scaling ratios) and
+//! recall-over-time plots with bands.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{MissionRecord, StudyPlan};
+use crate::report::plots::{self, Series};
+use crate::report::stats::{self, Estimate};
+
+/// Bootstrap resamples per interval.
+const REPS: usize = 2000;
+
+/// The missions of one (controller, fleet size, sharing) cell.
+struct Cell<'a> {
+    records: Vec<&'a MissionRecord>,
+}
+
+impl<'a> Cell<'a> {
+    fn of(all: &'a [MissionRecord], controller: &str, robots: usize, share: bool) -> Self {
+        Self {
+            records: all
+                .iter()
+                .filter(|r| {
+                    r.key.controller == controller && r.key.robots == robots && r.key.share == share
+                })
+                .collect(),
+        }
+    }
+
+    /// A seeds x maps matrix of `f` (NaN where a mission is missing).
+    fn matrix(&self, plan: &StudyPlan, f: impl Fn(&MissionRecord) -> f64) -> Vec<Vec<f64>> {
+        let mut m = vec![vec![f64::NAN; plan.maps.len()]; plan.seeds];
+        for r in &self.records {
+            m[r.key.seed][r.key.map] = f(r);
+        }
+        m
+    }
+
+    /// Recall at the budget, seeds x maps.
+    fn recall(&self, plan: &StudyPlan) -> Vec<Vec<f64>> {
+        self.matrix(plan, |r| r.recall_at(plan.budget * r.t_cov))
+    }
+
+    /// Per map, the median over seeds of the time to 90 % recall (None on a
+    /// map where fewer than half the seeds reached it).
+    fn t90_by_map(&self, plan: &StudyPlan) -> Vec<Option<f64>> {
+        (0..plan.maps.len())
+            .map(|m| {
+                let v: Vec<Option<f64>> = self
+                    .records
+                    .iter()
+                    .filter(|r| r.key.map == m)
+                    .map(|r| r.time_to_90)
+                    .collect();
+                let reached: Vec<f64> = v.iter().flatten().copied().collect();
+                (!v.is_empty() && 2 * reached.len() >= v.len()).then(|| stats::median(&reached))
+            })
+            .collect()
+    }
+}
+
+fn est(e: Estimate, scale: f64, digits: usize) -> String {
+    if e.value.is_nan() {
+        return "-".into();
+    }
+    format!(
+        "{:.d$} [{:.d$}, {:.d$}]",
+        e.value * scale,
+        e.lo * scale,
+        e.hi * scale,
+        d = digits
+    )
+}
+
+/// (median, min, max, maps) of a ratio taken map by map where both exist.
+fn per_map_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<(f64, f64, f64, usize)> {
+    let mut r: Vec<f64> = a
+        .iter()
+        .zip(b)
+        .filter_map(|(x, y)| match (x, y) {
+            (Some(x), Some(y)) if *y > 0.0 => Some(x / y),
+            _ => None,
+        })
+        .collect();
+    if r.is_empty() {
+        return None;
+    }
+    r.sort_by(f64::total_cmp);
+    Some((stats::median(&r), r[0], r[r.len() - 1], r.len()))
+}
+
+fn ratio_text(r: Option<(f64, f64, f64, usize)>) -> String {
+    r.map_or("-".into(), |(m, lo, hi, k)| {
+        format!("{m:.2}x ({lo:.2}-{hi:.2}, {k} maps)")
+    })
+}
+
+/// IQM(x) / IQM(y) with a 95 % interval, both sides resampled per map.
+fn iqm_ratio(x: &[Vec<f64>], y: &[Vec<f64>], rng: &mut ChaCha8Rng) -> Estimate {
+    let flat = |m: &[Vec<f64>]| m.iter().flatten().copied().collect::<Vec<_>>();
+    let value = stats::iqm(&flat(x)) / stats::iqm(&flat(y));
+    let both: Vec<Vec<f64>> = x.iter().chain(y).cloned().collect();
+    let n = x.len();
+    // Resample the rows of x and of y apart (each is its own runs).
+    let mut ratios: Vec<f64> = (0..REPS)
+        .map(|_| {
+            let a = stats::resample_rows(&both[..n], rng);
+            let b = stats::resample_rows(&both[n..], rng);
+            stats::iqm(&a) / stats::iqm(&b)
+        })
+        .filter(|v| v.is_finite())
+        .collect();
+    let (lo, hi) = stats::percentile_interval(&mut ratios);
+    Estimate { value, lo, hi }
+}
+
+/// Writes `summary.md` and the plots into `out`; returns the summary.
+pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Result<String> {
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0x57ad);
+    let mut s = header(plan, all);
+    one_robot(&mut s, plan, all, &mut rng);
+    fleets(&mut s, plan, all, &mut rng);
+    for &n in &plan.robots {
+        let file = format!("recall-{n}-robots.png");
+        recall_plot(&out.join(&file), plan, all, n)?;
+        let _ = writeln!(s, "![recall over time, {n} robots]({file})\n");
+    }
+    auditrl_agents::checkpoint::write_atomic(&out.join("summary.md"), s.as_bytes())?;
+    Ok(s)
+}
+
+fn header(plan: &StudyPlan, all: &[MissionRecord]) -> String {
+    let mut s = String::from("# Audit study\n\n");
+    let _ = writeln!(
+        s,
+        "Maps `{}` ({} maps), {} seeds per controller, robots {:?}, budget {:.3} x T_cov, \
+         missions to {:.2} x T_cov; learned controllers {}; plan hash `{}`; {} missions.\n",
+        plan.maps_spec,
+        plan.maps.len(),
+        plan.seeds,
+        plan.robots,
+        plan.budget,
+        plan.horizon,
+        if plan.sample {
+            "sample pi(a|s)"
+        } else {
+            "act greedily with the loop guard"
+        },
+        plan.hash(),
+        all.len()
+    );
+    s.push_str(
+        "T_cov is the mission time one coverage robot needs to sample every free cell of \
+         the map (0.25 m/s, 5 s per sample). Intervals are 95 % stratified bootstrap \
+         intervals over seeds x maps (rliable).\n\n",
+    );
+    for (name, dirs) in &plan.learned {
+        let _ = writeln!(
+            s,
+            "- learned `{name}`: {}",
+            dirs.iter()
+                .map(|d| format!("`{}`", d.display()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    s.push('\n');
+    s
+}
+
+fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut ChaCha8Rng) {
+    let _ = writeln!(
+        s,
+        "## One robot: recall at the budget ({:.3} x T_cov)\n\n\
+         | controller | recall, IQM [95 % CI] | mean | samples per dirty cell found | Type-I errors per mission | time to 90 % recall, median (missions reaching it) |\n|---|---|---|---|---|---|",
+        plan.budget
+    );
+    let names = plan.controllers();
+    for c in &names {
+        let cell = Cell::of(all, c, 1, true);
+        let m = cell.recall(plan);
+        let flat: Vec<f64> = m.iter().flatten().copied().collect();
+        let (mut samples, mut clean, mut finds) = (0usize, 0usize, 0f64);
+        for r in &cell.records {
+            let (n, cl) = r.samples_at(plan.budget * r.t_cov);
+            samples += n;
+            clean += cl;
+            finds += r.recall_at(plan.budget * r.t_cov) * r.dirty_cells as f64;
+        }
+        let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
+        let _ = writeln!(
+            s,
+            "| {c} | {} | {:.1} % | {} | {:.1} | {} |",
+            est(stats::bootstrap(&m, stats::iqm, REPS, rng), 100.0, 1),
+            100.0 * stats::mean(&flat),
+            if finds > 0.0 {
+                format!("{:.2}", samples as f64 / finds)
+            } else {
+                "-".into()
+            },
+            clean as f64 / cell.records.len().max(1) as f64,
+            if t90.is_empty() {
+                format!("not reached (0/{})", cell.records.len())
+            } else {
+                format!(
+                    "{:.0} s ({}/{})",
+                    stats::median(&t90),
+                    t90.len(),
+                    cell.records.len()
+                )
+            },
+        );
+    }
+    s.push('\n');
+    if !plan.learned.is_empty() && !plan.heuristics.is_empty() {
+        s.push_str(
+            "### Learned against each heuristic (one robot, recall at the budget)\n\n\
+             | learned | heuristic | IQM ratio [95 % CI] | P(learned > heuristic) [95 % CI] |\n|---|---|---|---|\n",
+        );
+        for (l, _) in &plan.learned {
+            let x = Cell::of(all, l, 1, true).recall(plan);
+            for h in &plan.heuristics {
+                let y = Cell::of(all, h, 1, true).recall(plan);
+                let _ = writeln!(
+                    s,
+                    "| {l} | {h} | {} | {} |",
+                    est(iqm_ratio(&x, &y, rng), 1.0, 2),
+                    est(
+                        stats::probability_of_improvement_ci(&x, &y, REPS, rng),
+                        1.0,
+                        2
+                    )
+                );
+            }
+        }
+        s.push('\n');
+    }
+    s.push_str(
+        "### Probability of improvement, P(row > column), one robot, recall at the budget\n\n| |",
+    );
+    for c in &names {
+        let _ = write!(s, " {c} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(names.len()));
+    s.push('\n');
+    let mats: Vec<Vec<Vec<f64>>> = names
+        .iter()
+        .map(|c| Cell::of(all, c, 1, true).recall(plan))
+        .collect();
+    for (i, c) in names.iter().enumerate() {
+        let _ = write!(s, "| {c} |");
+        for (j, _) in names.iter().enumerate() {
+            if i == j {
+                s.push_str(" - |");
+            } else {
+                let p = stats::probability_of_improvement(&mats[i], &mats[j]);
+                let _ = write!(s, " {p:.2} |");
+            }
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+}
+
+fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut ChaCha8Rng) {
+    let sizes: Vec<usize> = plan.robots.iter().copied().filter(|&n| n > 1).collect();
+    if sizes.is_empty() {
+        return;
+    }
+    s.push_str(
+        "## Fleets\n\nTime to 90 % recall is compared map by map (the median over seeds on each map, \
+         maps where both reached it), not as a ratio of means over different map sets.\n\n\
+         | robots | controller | sharing | recall at the budget, IQM [95 % CI] | time to 90 %, median over maps (maps reaching it) | against the same controller alone | against the coverage fleet of the same size | duplicate samples per mission |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for &n in &sizes {
+        for c in plan.controllers() {
+            let alone = Cell::of(all, &c, 1, true).t90_by_map(plan);
+            for share in [true, false] {
+                let cell = Cell::of(all, &c, n, share);
+                if cell.records.is_empty() {
+                    continue;
+                }
+                let t90 = cell.t90_by_map(plan);
+                let reached: Vec<f64> = t90.iter().flatten().copied().collect();
+                let coverage = Cell::of(all, "coverage", n, share).t90_by_map(plan);
+                let vs_coverage = if plan.heuristics.iter().any(|h| h == "coverage") {
+                    ratio_text(per_map_ratio(&t90, &coverage))
+                } else {
+                    "-".into()
+                };
+                let dups = cell.records.iter().map(|r| r.duplicates).sum::<usize>() as f64
+                    / cell.records.len() as f64;
+                let _ = writeln!(
+                    s,
+                    "| {n} | {c} | {} | {} | {} | {} | {vs_coverage} | {dups:.1} |",
+                    if share { "over Zenoh" } else { "none" },
+                    est(
+                        stats::bootstrap(&cell.recall(plan), stats::iqm, REPS, rng),
+                        100.0,
+                        1
+                    ),
+                    if reached.is_empty() {
+                        "not reached".to_string()
+                    } else {
+                        format!(
+                            "{:.0} s ({}/{})",
+                            stats::median(&reached),
+                            reached.len(),
+                            plan.maps.len()
+                        )
+                    },
+                    ratio_text(per_map_ratio(&t90, &alone)),
+                );
+            }
+        }
+    }
+    s.push('\n');
+}
+
+/// Fleet recall against mission time (in units of T_cov): per controller
+/// (shared, for fleets), the median over seeds x maps with the 25-75 %
+/// band.
+fn recall_plot(
+    path: &Path,
+    plan: &StudyPlan,
+    all: &[MissionRecord],
+    robots: usize,
+) -> anyhow::Result<()> {
+    let steps = 60;
+    let series: Vec<Series> = plan
+        .controllers()
+        .iter()
+        .filter_map(|c| {
+            let cell = Cell::of(all, c, robots, true);
+            if cell.records.is_empty() {
+                return None;
+            }
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            for i in 0..=steps {
+                let x = plan.horizon * i as f64 / steps as f64;
+                let mut v: Vec<f64> = cell
+                    .records
+                    .iter()
+                    .map(|r| r.recall_at(x * r.t_cov))
+                    .collect();
+                v.sort_by(f64::total_cmp);
+                let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+                points.push((x, q(0.5)));
+                band.push((x, q(0.25), q(0.75)));
+            }
+            Some(Series {
+                name: c.clone(),
+                points,
+                band: Some(band),
+            })
+        })
+        .collect();
+    plots::line_chart(
+        path,
+        &format!(
+            "Dirt recall, {robots} robot{} (median, 25-75 %)",
+            if robots == 1 { "" } else { "s, sharing" }
+        ),
+        "mission time / T_cov",
+        "recall",
+        &series,
+    )
+}
