@@ -17,9 +17,14 @@
 //! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
 //! the robot's own territory: the r-th of n equal runs of the free cells in
 //! sweep order (bands of columns); once its territory is done it helps with
-//! what is left anywhere, nearest first. A robot skips every cell it knows
+//! what is left anywhere, nearest first. (Measured on training maps, 4
+//! coverage robots, time to 90 % recall against one robot, per map: bands
+//! 0.27x median, 0.40x worst; strips of 2-4 columns dealt in turn 0.29-0.31x,
+//! 0.36-0.47x; two or three bands per robot 0.29-0.31x, 0.45-0.62x.) A robot skips every cell it knows
 //! to be sampled, so with a shared sampled set no robot samples a cell
-//! another has. Robots route around the cells other robots stand on.
+//! another has. Paths ignore the other robots; a robot in the way is waited
+//! for or, at random, stepped around (paths planned around moving robots
+//! made two robots dodge each other forever in corridors).
 //!
 //! The sweeps walk to their next target by a shortest path (BFS with the
 //! env's own moves), so they respect the paper action set's missing west;
@@ -104,9 +109,9 @@ pub struct Heuristic {
 impl Heuristic {
     /// The heuristic of robot `robot` of `robots` on `map`.
     pub fn new(kind: Baseline, map: &GridMap, robot: usize, robots: usize) -> Self {
+        let n = robots.max(1);
         let mut free: Vec<Cell> = map.free_cells().collect();
         free.sort_by_key(|&c| sweep_key(c));
-        let n = robots.max(1);
         let (lo, hi) = (robot * free.len() / n, (robot + 1) * free.len() / n);
         let mut territory = vec![false; map.len()];
         for &c in &free[lo..hi] {
@@ -132,18 +137,21 @@ impl Heuristic {
         let map = core.map();
         let open = |c: Cell| !core.is_sampled(c);
         let mine = |c: Cell| self.territory[map.index(c)];
-        let plan = Bfs::from(core, others);
+        // Paths ignore the other robots (a path around them changes as they
+        // move, and two robots can then dodge each other forever); a robot
+        // in the way is handled when the move is made (`give_way`).
+        let plan = Bfs::from(core, &[]);
         let go = |t: Option<Cell>| t.map(|t| plan.action_to(t));
-        match self.kind {
+        let action = match self.kind {
             Baseline::Random => rng.random_range(0..core.num_actions()),
             Baseline::Coverage => go(plan.first_in_sweep(|c| open(c) && mine(c)))
                 .or_else(|| go(plan.nearest(open)))
-                .unwrap_or(0),
+                .unwrap_or_else(|| sidestep(core, others, open, rng)),
             Baseline::WallFollow => {
                 let wall = |c: Cell| open(c) && next_to_obstacle(map, c);
                 go(plan.first_in_sweep(|c| wall(c) && mine(c)))
                     .or_else(|| go(plan.nearest(wall)))
-                    .unwrap_or(0)
+                    .unwrap_or_else(|| sidestep(core, others, wall, rng))
             }
             Baseline::Adaptive { .. } => {
                 let dirty = |c: Cell| {
@@ -157,9 +165,64 @@ impl Heuristic {
                     .or_else(|| go(plan.nearest(probe)))
                     .or_else(|| go(plan.first_in_sweep(|c| open(c) && mine(c))))
                     .or_else(|| go(plan.nearest(open)))
-                    .unwrap_or(0)
+                    .unwrap_or_else(|| sidestep(core, others, open, rng))
             }
-        }
+        };
+        give_way(action, core, others, rng)
+    }
+}
+
+/// A move into a cell another robot stands on is not made: the robot waits
+/// (stays, without sampling) or, half the time, steps aside at random, so
+/// two robots face to face in a corridor cannot block each other for long.
+fn give_way<R: Rng + ?Sized>(action: usize, core: &EnvCore, others: &[Cell], rng: &mut R) -> usize {
+    let map = core.map();
+    let (dr, dc) = core.config().action_set.deltas()[action >> 1];
+    let blocked = (dr, dc) != (0, 0)
+        && map
+            .offset(core.position(), dr, dc)
+            .is_some_and(|n| others.contains(&n));
+    if !blocked {
+        return action;
+    }
+    if rng.random_bool(0.5) {
+        0
+    } else {
+        sidestep(core, others, |_| true, rng)
+    }
+}
+
+/// No target is reachable around the other robots. If one is left at all
+/// (other robots block the way, e.g. two robots face to face in a
+/// corridor), a random free move, so that a deadlock cannot last; else
+/// stay idle: the work is done.
+fn sidestep<R: Rng + ?Sized>(
+    core: &EnvCore,
+    others: &[Cell],
+    wanted: impl Fn(Cell) -> bool,
+    rng: &mut R,
+) -> usize {
+    let map = core.map();
+    if !map.free_cells().any(&wanted) {
+        return 0;
+    }
+    let pos = core.position();
+    let moves: Vec<usize> = core
+        .config()
+        .action_set
+        .deltas()
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, &(dr, dc))| {
+            map.offset(pos, dr, dc)
+                .is_some_and(|n| !map.is_obstacle(n) && !others.contains(&n))
+        })
+        .map(|(p, _)| p)
+        .collect();
+    match moves.len() {
+        0 => 0,
+        k => 2 * moves[rng.random_range(0..k)],
     }
 }
 
@@ -263,7 +326,9 @@ fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
                     let d = |c: &Cell| {
                         (c.row as f32 - centre.0).powi(2) + (c.col as f32 - centre.1).powi(2)
                     };
-                    d(a).total_cmp(&d(b))
+                    walls(map, *b)
+                        .cmp(&walls(map, *a))
+                        .then(d(a).total_cmp(&d(b)))
                 });
             if let Some(c) = best {
                 probes[map.index(c)] = true;
@@ -271,6 +336,14 @@ fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
         }
     }
     probes
+}
+
+/// How many of a cell's 4 neighbours are obstacles or off the map.
+fn walls(map: &GridMap, c: Cell) -> usize {
+    COMPASS_MOVES
+        .iter()
+        .filter(|&&(dr, dc)| map.offset(c, dr, dc).is_none_or(|n| map.is_obstacle(n)))
+        .count()
 }
 
 fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
@@ -345,9 +418,10 @@ mod tests {
 
     #[test]
     fn adaptive_follows_a_patch_of_dirt_and_then_covers_the_rest() {
-        // A patch in the east of an open room: after the probe that finds
-        // it, the robot samples the whole patch before the next probe.
-        let text = "#########\n#S......#\n#.....99#\n#.....99#\n#.......#\n#########\n";
+        // A patch in the north-east corner of an open room (probes prefer
+        // cells by walls): after the probe that finds it, the robot samples
+        // the whole patch before the next probe.
+        let text = "#########\n#S....99#\n#.....99#\n#.......#\n#.......#\n#########\n";
         let map = Arc::new(GridMap::parse("t", text).unwrap());
         let mut c = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,

@@ -19,16 +19,17 @@ const OFFICE_FLOOR: &str = concat!(
     "/maps/ros/office.yaml:floor:dirt=0.15:seed=9000"
 );
 
-/// `heldout-v1`: 23 maps of four sizes, three layouts, four dirt models at
+/// `heldout-v1`: 49 maps of three sizes (12x12, 16x16, 20x20), three
+/// layouts, four dirt models at
 /// densities 0.1-0.2 (mostly clean floors, where choosing matters), and the
 /// example SLAM map with a floor's dirt (density 0.15).
 const HELDOUT_V1: &[&str] = &[
-    "gen:12x12:floor:open:dirt=0.1:seed=9000..9004",
-    "gen:16x16:floor:rooms:dirt=0.1:seed=9000..9004",
-    "gen:20x20:floor:open:dirt=0.15:seed=9000..9004",
-    "gen:20x20:clusters:open:dirt=0.15:seed=9000..9004",
-    "gen:16x16:near-obstacles:corridors:dirt=0.2:seed=9000..9004",
-    "gen:20x20:uniform:rooms:dirt=0.1:seed=9000..9002",
+    "gen:12x12:floor:open:dirt=0.1:seed=9000..9008",
+    "gen:16x16:floor:rooms:dirt=0.1:seed=9000..9008",
+    "gen:20x20:floor:open:dirt=0.15:seed=9000..9008",
+    "gen:20x20:clusters:open:dirt=0.15:seed=9000..9008",
+    "gen:16x16:near-obstacles:corridors:dirt=0.2:seed=9000..9008",
+    "gen:20x20:uniform:rooms:dirt=0.1:seed=9000..9008",
     OFFICE_FLOOR,
 ];
 

@@ -339,9 +339,9 @@ fn a_map_without_a_density_is_drawn_as_before() {
 #[test]
 fn the_held_out_suite_expands_loads_and_is_recognised() {
     let specs = auditrl_env::expand_spec("suite:heldout-v1").unwrap();
-    assert_eq!(specs.len(), 23);
+    assert_eq!(specs.len(), 49);
     let maps = auditrl_env::load_maps("suite:heldout-v1").unwrap();
-    assert_eq!(maps.len(), 23);
+    assert_eq!(maps.len(), 49);
     for s in &specs {
         assert_eq!(
             auditrl_env::suite::held_out_in(s),

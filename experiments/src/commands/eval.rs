@@ -90,7 +90,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
             per_map.push((spec, trials));
         }
         return Ok(EvalResult {
-            label: baseline.name().into(),
+            label: baseline.name(),
             per_map,
         });
     }

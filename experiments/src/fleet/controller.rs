@@ -60,8 +60,10 @@ impl ControllerSpec {
     ) -> anyhow::Result<Controller> {
         Ok(match self {
             Self::Learned { checkpoint, mode } => Controller::Learned {
-                policy: Policy::load_robot(checkpoint, robot)
-                    .with_context(|| format!("loading {}", checkpoint.display()))?,
+                policy: Box::new(
+                    Policy::load_robot(checkpoint, robot)
+                        .with_context(|| format!("loading {}", checkpoint.display()))?,
+                ),
                 mode: *mode,
                 guard: LoopGuard::new(),
             },
@@ -76,7 +78,7 @@ impl ControllerSpec {
 /// One robot's decision maker.
 pub enum Controller {
     Learned {
-        policy: Policy,
+        policy: Box<Policy>,
         mode: EvalMode,
         guard: LoopGuard,
     },
