@@ -214,3 +214,124 @@ fn a_separate_policy_per_robot_trains_and_drives_its_robot() {
     assert_eq!(runs[0]["per_robot"].as_array().unwrap().len(), 3);
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// `auditrl fleet --baseline NAME` on the corridor, 3 robots, until all the
+/// dirt is found or `time` mission seconds, then `extra`.
+fn heuristic_args<'a>(
+    name: &'a str,
+    map: &'a str,
+    out: &'a str,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "fleet",
+        "--robots",
+        "3",
+        "--baseline",
+        name,
+        "--maps",
+        map,
+        "--recall",
+        "1.0",
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
+#[test]
+fn heuristic_fleets_share_over_zenoh_and_stop_at_the_time_budget() {
+    let d = scratch("heuristic");
+    let map = corridor(&d);
+    let out = d.join("missions").display().to_string();
+    for name in ["coverage", "wall-follow", "adaptive", "random"] {
+        let runs = fleet(&heuristic_args(name, &map, &out, &["--time-budget", "150"]));
+        let (shared, alone) = (&runs[0], &runs[1]);
+        assert_eq!(shared["controller"], name);
+        assert_eq!(shared["duplicates"], 0, "{name}: {shared}");
+        assert!(shared["messages_sent"].as_u64().unwrap() > 0);
+        assert_eq!(alone["messages_sent"], 0);
+        for r in [shared, alone] {
+            assert_eq!(r["time_budget"], 150.0);
+            for s in r["sample_times"].as_array().unwrap() {
+                assert!(
+                    s[0].as_f64().unwrap() <= 150.0,
+                    "{name}: a sample after the budget"
+                );
+            }
+            assert!(r["end_time"].as_f64().unwrap() <= 150.0, "{r}");
+        }
+        if name == "coverage" {
+            // Alone, every robot sweeps the whole corridor.
+            assert!(alone["duplicates"].as_u64().unwrap() > 0, "{alone}");
+        }
+    }
+    // With sharing, the coverage fleet samples every cell once and finds
+    // all the dirt sooner than one robot.
+    let runs = fleet(&heuristic_args(
+        "coverage",
+        &map,
+        &out,
+        &["--robots", "1,3", "--no-share"],
+    ));
+    let (one, three) = (&runs[0], &runs[1]);
+    assert_eq!(one["recall"], 1.0);
+    let shared = fleet(&heuristic_args("coverage", &map, &out, &[]));
+    assert_eq!(shared[0]["recall"], 1.0);
+    assert!(
+        shared[0]["end_time"].as_f64().unwrap() < one["end_time"].as_f64().unwrap(),
+        "3 sharing {} vs 1 {}",
+        shared[0]["end_time"],
+        one["end_time"]
+    );
+    assert_eq!(three["recall"], 1.0);
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn heuristic_robot_processes_share_their_samples() {
+    let d = scratch("heuristic-processes");
+    let map = corridor(&d);
+    let out = d.join("missions").display().to_string();
+    let fast = ["--processes", "--speedup", "200", "--no-share"];
+    let alone = fleet(&heuristic_args("coverage", &map, &out, &fast));
+    assert_eq!(alone[0]["controller"], "coverage");
+    assert!(alone[0]["duplicates"].as_u64().unwrap() > 0, "{}", alone[0]);
+    let shared = fleet(&heuristic_args("coverage", &map, &out, &fast[..3]));
+    // Wall-clock robots can step onto one cell before hearing each other:
+    // few duplicates, not necessarily none.
+    let (s, a) = (&shared[0], &alone[0]);
+    assert!(s["samples"].as_u64().unwrap() > 0);
+    assert!(
+        s["duplicates"].as_u64().unwrap() < a["duplicates"].as_u64().unwrap(),
+        "shared {s} alone {a}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn fleet_flags_that_make_no_sense_are_refused_by_name() {
+    let d = scratch("fleet-flags");
+    let map = corridor(&d);
+    let out = d.join("missions").display().to_string();
+    for (extra, needle) in [
+        (vec!["--baseline", "sweeper"], "coverage"),
+        (vec!["--robots", "0"], "--robots 0"),
+        (vec!["--recall", "1.5"], "--recall 1.5"),
+        (vec!["--time-budget", "0"], "--time-budget 0"),
+        (vec!["--time-budget=-3"], "--time-budget -3"),
+        (vec!["--robots", "2", "--lose", "7@10"], "robots 0 to 1"),
+        (vec!["--checkpoint", "x"], "cannot be used with"),
+    ] {
+        let mut args = vec!["fleet", "--maps", &map, "--out", &out];
+        if extra[0] != "--baseline" {
+            args.extend(["--baseline", "coverage"]);
+        }
+        args.extend_from_slice(&extra);
+        let (ok, _, err) = auditrl(&args);
+        assert!(!ok, "{extra:?} was taken");
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -89,10 +89,11 @@ fn name_value<'a>(flag: &str, s: &'a str) -> anyhow::Result<(&'a str, &'a str)> 
         .with_context(|| format!("--{flag} {s:?}: expected NAME=..."))
 }
 
-/// Trains seed 0..seeds of each `--train` config not trained yet; returns
-/// (name, one run directory per seed).
+/// Trains seed 0..seeds of each `--train` config not trained yet, `--jobs`
+/// at a time; returns (name, one run directory per seed).
 fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
     let mut out = Vec::new();
+    let mut todo: Vec<(String, PathBuf, u64, PathBuf)> = Vec::new();
     for t in &a.train {
         let (name, file) = name_value("train", t)?;
         let file = PathBuf::from(file);
@@ -105,30 +106,49 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
             .map(|k| a.out.join("train").join(name).join(format!("seed-{k}")))
             .collect();
         for (k, dir) in dirs.iter().enumerate() {
-            if dir.join("trained").exists() {
-                continue;
+            if !dir.join("trained").exists() {
+                todo.push((name.to_string(), file.clone(), k as u64, dir.clone()));
             }
-            tracing::info!(config = name, seed = k, out = %dir.display(), "study: training");
-            train::run(TrainArgs {
-                config: Some(file.clone()),
-                profile: "default".into(),
-                algo: "ppo".into(),
-                maps: None,
-                steps: None,
-                seed: Some(k as u64),
-                robots: None,
-                separate_policies: false,
-                out: Some(dir.clone()),
-                set: Vec::new(),
-                resume: None,
-                quiet: true,
-            })
-            .with_context(|| format!("--train {name}, seed {k}"))?;
-            std::fs::write(dir.join("trained"), b"")?;
         }
         out.push((name.to_string(), dirs));
     }
-    Ok(out)
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::Mutex::new(None);
+    std::thread::scope(|s| {
+        for _ in 0..a.jobs.max(1) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                let Some((name, file, seed, dir)) = todo.get(i) else {
+                    return;
+                };
+                tracing::info!(config = name, seed, out = %dir.display(), "study: training");
+                let r = train::run(TrainArgs {
+                    config: Some(file.clone()),
+                    profile: "default".into(),
+                    algo: "ppo".into(),
+                    maps: None,
+                    steps: None,
+                    seed: Some(*seed),
+                    robots: None,
+                    separate_policies: false,
+                    out: Some(dir.clone()),
+                    set: Vec::new(),
+                    resume: None,
+                    quiet: true,
+                })
+                .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
+                .with_context(|| format!("--train {name}, seed {seed}"));
+                if let Err(e) = r {
+                    *failed.lock().expect("lock") = Some(e);
+                    return;
+                }
+            });
+        }
+    });
+    match failed.into_inner().expect("lock") {
+        Some(e) => Err(e),
+        None => Ok(out),
+    }
 }
 
 /// The plan the flags describe (training first, so its checkpoints are in).

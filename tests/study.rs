@@ -1,0 +1,160 @@
+//! End-to-end: `auditrl study` on tiny maps with the heuristics (the
+//! figures come from running the command, not from these tests): it runs,
+//! shards, resumes, writes its summary, and refuses what would make its
+//! numbers meaningless.
+
+mod common;
+use common::{auditrl, scratch};
+
+const MAPS: &str = "gen:8x8:floor:dirt=0.2:seed=1..3";
+
+fn study(out: &str, extra: &[&str]) -> (bool, String, String) {
+    let mut args = vec![
+        "study",
+        "--maps",
+        MAPS,
+        "--baselines",
+        "coverage,random,adaptive",
+        "--robots",
+        "1,2",
+        "--seeds",
+        "2",
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    auditrl(&args)
+}
+
+#[test]
+fn a_study_shards_resumes_and_writes_its_summary() {
+    let d = scratch("study");
+    let out = d.join("s").display().to_string();
+    let (ok, stdout, err) = study(&out, &["--shard", "0/2"]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("not in"), "{stdout}");
+    assert!(!d.join("s/summary.md").exists());
+    let (ok, _, err) = study(&out, &["--shard", "1/2", "--jobs", "2"]);
+    assert!(ok, "{err}");
+    let (ok, stdout, err) = study(&out, &[]);
+    assert!(ok, "{err}");
+    // 3 controllers x (1 robot + 2 robots shared and not) x 2 maps x 2 seeds.
+    assert!(stdout.contains("0 missions run"), "{stdout}");
+    let summary = std::fs::read_to_string(d.join("s/summary.md")).unwrap();
+    for needle in [
+        "One robot: recall at the budget",
+        "| coverage |",
+        "Probability of improvement",
+        "| 2 | coverage | over Zenoh |",
+        "against the coverage fleet",
+    ] {
+        assert!(summary.contains(needle), "{needle} not in {summary}");
+    }
+    assert!(d.join("s/recall-2-robots.png").is_file());
+    let missions = walk(&d.join("s/missions"));
+    assert_eq!(missions, 3 * 3 * 2 * 2);
+
+    // Other flags on the same directory are refused by name.
+    let (ok, _, err) = study(&out, &["--budget", "0.5"]);
+    assert!(!ok);
+    assert!(
+        err.contains("budget") && err.contains("other settings"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+fn walk(dir: &std::path::Path) -> usize {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(&p)
+            } else {
+                1
+            }
+        })
+        .sum()
+}
+
+#[test]
+fn a_policy_trained_on_a_map_of_the_study_is_refused() {
+    let d = scratch("study-held-out");
+    let run = d.join("run").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "train",
+        "--maps",
+        "gen:8x8:floor:dirt=0.2:seed=2",
+        "--steps",
+        "256",
+        "--set",
+        "network.hidden=[16]",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=64",
+        "--set",
+        "env.action_set=\"compass\"",
+        "--out",
+        &run,
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let learned = format!("tiny={run}");
+    let out = d.join("s").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "study",
+        "--maps",
+        MAPS,
+        "--learned",
+        &learned,
+        "--seeds",
+        "1",
+        "--out",
+        &out,
+    ]);
+    assert!(!ok);
+    assert!(err.contains("trained on gen:8x8:floor"), "{err}");
+    // On maps it never saw, the same policy is studied.
+    let (ok, stdout, err) = auditrl(&[
+        "study",
+        "--maps",
+        "gen:8x8:floor:dirt=0.2:seed=5",
+        "--learned",
+        &learned,
+        "--seeds",
+        "1",
+        "--baselines",
+        "coverage",
+        "--robots",
+        "1",
+        "--out",
+        &out,
+    ]);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("| tiny | coverage |"), "{stdout}");
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
+fn study_input_that_makes_no_sense_is_refused_by_name() {
+    let d = scratch("study-bad");
+    let out = d.join("s").display().to_string();
+    for (args, needle) in [
+        (vec!["study", "--suite", "heldout-v0"], "heldout-v1"),
+        (vec!["study", "--baselines", "sweeper"], "coverage"),
+        (vec!["study", "--seeds", "0"], "--seeds 0"),
+        (vec!["study", "--budget", "0"], "--budget 0"),
+        (vec!["study", "--learned", "x"], "NAME="),
+        (vec!["study", "--shard", "2/2"], "--shard"),
+        (vec!["study", "--maps", "gen:8x8:dirt=2"], "(0, 1]"),
+    ] {
+        let mut a = args.clone();
+        a.extend(["--out", &out]);
+        let (ok, _, err) = auditrl(&a);
+        assert!(!ok, "{args:?} was taken");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+    std::fs::remove_dir_all(&d).unwrap();
+}
