@@ -144,8 +144,10 @@ fn demo_trains_evaluates_and_prints_the_summary() {
         "1280",
         "--episodes",
         "1",
-        "--fleet-steps",
-        "1536",
+        "--mission-steps",
+        "1280",
+        "--maps",
+        "gen:8x8:floor:dirt=0.2:seed=9000",
         "--out",
         &out_dir,
     ]);
@@ -160,13 +162,17 @@ fn demo_trains_evaluates_and_prints_the_summary() {
         "{out}"
     );
     assert!(dir.join("checkpoints/latest").is_file());
-    // The fleet part: 3 robots over Zenoh, with and without sharing.
-    assert!(
-        out.contains("| 3 | over Zenoh |") && out.contains("| 3 | none |"),
-        "{out}"
-    );
-    assert!(dir.join("fleet/fleet.json").is_file());
-    assert!(dir.join("fleet/paper-1-robots3/fleet.png").is_file());
+    // The audit part: the learned policy beside every heuristic, alone and
+    // as a fleet of 4 over Zenoh, with and without sharing.
+    for needle in [
+        "| learned | coverage |",
+        "| adaptive |",
+        "| 4 | learned | over Zenoh |",
+        "| 4 | coverage | none |",
+    ] {
+        assert!(out.contains(needle), "{needle} not in {out}");
+    }
+    assert!(dir.join("study/summary.md").is_file());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -1,8 +1,10 @@
-//! `auditrl demo`: the README's main job. Trains a policy on the four paper
-//! maps, evaluates it (sampled and greedy) against a random policy, and
-//! prints the summaries and one trial table; then trains one policy shared
-//! by a fleet of 3 robots and runs 3-robot audit missions over Zenoh, with
-//! and without sharing, and prints the comparison.
+//! `auditrl demo`: the README's main job, the true story in a few minutes.
+//! First the paper's setting: PPO trained on the four paper maps, evaluated
+//! (sampled and greedy) against a random policy, with one trial table and
+//! why the paper's reward drives decision accuracy down. Then the audit
+//! question: a learned audit policy beside every heuristic, alone and in a
+//! fleet sharing over Zenoh or not, at the same time budget on maps of the
+//! held-out suite (a small `auditrl study`).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -13,14 +15,14 @@ use clap::Args;
 use rand::{Rng, SeedableRng};
 
 use super::eval::{self, EvalArgs};
-use super::fleet::{self, FleetArgs};
 use super::train::{self, TrainArgs};
+use crate::study::{self, StudyPlan};
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Env steps of training.
+    /// Env steps of the paper-setting training.
     #[arg(long, default_value_t = 300_000)]
     pub steps: u64,
     /// The run directory.
@@ -29,19 +31,40 @@ pub struct DemoArgs {
     /// Evaluation episodes per map (sampled policy).
     #[arg(long, default_value_t = 10)]
     pub episodes: usize,
-    /// Env steps (summed over robots) of the fleet policy's training.
+    /// Env steps of the audit policy's training (the study trains 2 M).
     #[arg(long, default_value_t = 300_000)]
-    pub fleet_steps: u64,
+    pub mission_steps: u64,
     /// Robots of the demo's fleet.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 4)]
     pub robots: usize,
+    /// The unseen maps of the missions (default: the first two seeds of
+    /// each family of heldout-v1, and its SLAM map).
+    #[arg(long)]
+    pub maps: Option<String>,
 }
 
 const MAPS: &str = "paper-1,paper-2,paper-3,paper-4";
 
+/// The audit configuration the study trains (`experiments/configs/`).
+const AUDIT_CONFIG: &str = include_str!("../../configs/audit-egocentric.toml");
+
+/// The first two maps of every family of `heldout-v1`.
+fn demo_maps() -> anyhow::Result<Vec<String>> {
+    Ok(auditrl_env::suite::suite("heldout-v1")?
+        .iter()
+        .map(|s| s.replace("seed=9000..9008", "seed=9000..9002"))
+        .collect())
+}
+
 pub fn run(a: DemoArgs) -> anyhow::Result<()> {
+    paper_setting(&a)?;
+    audit_missions(&a)
+}
+
+fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
     println!(
-        "auditrl demo: train PPO on {MAPS} for {} env steps (seed {}), then evaluate.\n",
+        "auditrl demo, part 1: the paper's setting. PPO on {MAPS} for {} env steps (seed {}), \
+         then evaluated.\n",
         a.steps, a.seed
     );
     let run_dir = train::run(TrainArgs {
@@ -68,8 +91,7 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
         }
     }
     let refs: Vec<&Trial> = random.iter().collect();
-    let rnd = TrialSummary::of(&refs);
-    let mut rows = vec![("random policy".to_string(), rnd)];
+    let mut rows = vec![("random policy".to_string(), TrialSummary::of(&refs))];
     for greedy in [false, true] {
         let args = EvalArgs {
             checkpoint: Some(run_dir.clone()),
@@ -97,61 +119,97 @@ pub fn run(a: DemoArgs) -> anyhow::Result<()> {
     for (name, t) in rows {
         print!("{}", eval::summary_row(&name, &t));
     }
-    println!("\nRun directory: {} (config.toml, metrics.csv, learning_curve.png, checkpoints/, eval reports)", run_dir.display());
-
-    let n = a.robots;
     println!(
-        "\nFleet: train one policy shared by {n} robots on {MAPS} ({} env steps over all robots; \
-         robots share the sampled set, block each other and see each other), then {n}-robot audit missions \
-         (greedy + loop guard, until 90 % of the dirt is found or each robot has spent twice \
-         the map's free cells in steps), each robot with its own policy instance and Zenoh session.\n",
-        a.fleet_steps
+        "\nWhy PPO's accuracy can fall below the random policy's: eq. 5 pays +1 for every \
+         unique sample, clean or dirty, so the learned policy samples every cell it passes, and \
+         eq. 9 counts each clean sample as a Type-I error; its recall is what went up. The \
+         audit's real measure is how much dirt is found in how much time: part 2.\n"
     );
-    let fleet_run = train::run(TrainArgs {
-        config: None,
+    println!("Run directory: {}", run_dir.display());
+    Ok(())
+}
+
+fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(a.robots >= 1, "--robots 0: a fleet has at least one robot");
+    let maps: Vec<String> = match &a.maps {
+        Some(m) => {
+            let mut v = Vec::new();
+            for spec in m.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+                v.extend(auditrl_env::expand_spec(spec)?);
+            }
+            v
+        }
+        None => {
+            let mut v = Vec::new();
+            for spec in demo_maps()? {
+                v.extend(auditrl_env::expand_spec(&spec)?);
+            }
+            v
+        }
+    };
+    println!(
+        "auditrl demo, part 2: audit missions on {} maps no policy was trained on. A learned \
+         audit policy (experiments/configs/audit-egocentric.toml, {} env steps; the study \
+         trains 2 M) beside the heuristics, alone and as a fleet of {} sharing over Zenoh or \
+         not, at a time budget of a third of what one coverage robot needs to sample every \
+         free cell.\n",
+        maps.len(),
+        a.mission_steps,
+        a.robots
+    );
+    std::fs::create_dir_all(&a.out)?;
+    let config = a.out.join("audit-config.toml");
+    std::fs::write(&config, AUDIT_CONFIG)?;
+    let learned = train::run(TrainArgs {
+        config: Some(config),
         profile: "default".into(),
         algo: "ppo".into(),
-        maps: Some(MAPS.into()),
-        steps: Some(a.fleet_steps),
+        maps: None,
+        steps: Some(a.mission_steps),
         seed: Some(a.seed),
-        robots: Some(n),
+        robots: None,
         separate_policies: false,
-        out: Some(a.out.join("fleet-train")),
-        // Each robot sees where the others stand (recall 68 % against 48 %
-        // without, 3 robots on the paper maps, seed 0).
-        set: vec!["env.robots_channel=true".into()],
+        out: Some(a.out.join("audit-train")),
+        set: Vec::new(),
         resume: None,
         quiet: false,
     })?;
-    let out = a.out.join("fleet");
-    let reports = fleet::missions(&FleetArgs {
-        robots: vec![n],
-        checkpoint: Some(fleet_run),
-        baseline: None,
-        size_checkpoints: Vec::new(),
-        maps: MAPS.into(),
-        no_share: false,
-        recall: 0.9,
-        budget: None,
-        time_budget: None,
-        sample: false,
+    let mut robots = vec![1];
+    if a.robots > 1 {
+        robots.push(a.robots);
+    }
+    let plan = StudyPlan {
+        maps_spec: a
+            .maps
+            .clone()
+            .unwrap_or_else(|| "heldout-v1, 2 maps per family".into()),
+        maps,
+        learned: vec![("learned".into(), vec![learned])],
+        heuristics: auditrl_agents::baselines::BASELINES
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
+        robots,
+        seeds: 1,
+        budget: 1.0 / 3.0,
+        horizon: 1.5,
+        sample: true,
         seed: a.seed,
-        lose: None,
-        processes: false,
-        speedup: 20.0,
-        kill: None,
-        restart_after: None,
-        out: out.clone(),
-        brief: true,
-    })?;
+        env: EnvConfig::default(),
+    };
+    plan.check()?;
+    let out = a.out.join("study");
+    // A demo run is not resumed: its missions are made anew.
+    let _ = std::fs::remove_dir_all(&out);
+    study::open_or_check(&out, &plan)?;
+    study::run_missions(&out, &plan, &plan.missions(), 2)?;
+    let (records, _) = study::read_records(&out, &plan)?;
+    let summary = study::summary::write(&out, &plan, &records)?;
+    println!("{summary}");
     println!(
-        "\n{n}-robot missions, mean over {MAPS} (sharing: every sample published over Zenoh and \
-         merged by the others before they act):\n"
-    );
-    print!("{}", fleet::mean_comparison(&reports));
-    println!(
-        "\nFleet reports: {} (fleet.md with every robot's trial table, fleet.json, fleet.png per map)",
-        out.display()
+        "Study report: {} (the README's tables come from `auditrl study` with 5 training seeds \
+         on all 49 maps of heldout-v1)",
+        out.join("summary.md").display()
     );
     Ok(())
 }

@@ -81,9 +81,6 @@ pub struct FleetArgs {
     pub restart_after: Option<f64>,
     #[arg(long, default_value = "runs/fleet")]
     pub out: PathBuf,
-    /// Print only the mean comparison (the demo's view), not every map's.
-    #[arg(skip)]
-    pub brief: bool,
 }
 
 fn parse_robot_at(flag: &str, s: &str) -> anyhow::Result<(RobotId, f64)> {
@@ -204,7 +201,7 @@ pub fn run(a: FleetArgs) -> anyhow::Result<()> {
 
 /// Means over maps of the headline figures, shared against not shared, per
 /// fleet size.
-pub fn mean_comparison(all: &[MissionReport]) -> String {
+fn mean_comparison(all: &[MissionReport]) -> String {
     let mut s = String::from(
         "| robots | sharing | dirt recall | time to 50 % | duplicate samples | Type-I | Type-II | collisions | messages sent |\n|---|---|---|---|---|---|---|---|---|\n",
     );
@@ -359,9 +356,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             }
             let refs: Vec<&MissionReport> = runs.iter().collect();
             let table = comparison(&refs);
-            if !a.brief {
-                println!("{} robots on {}:\n\n{table}", n, map.name);
-            }
+            println!("{} robots on {}:\n\n{table}", n, map.name);
             let _ = writeln!(report, "## {} robots on {}\n\n{table}", n, map.name);
             let dir = a
                 .out
@@ -416,7 +411,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             all.extend(runs);
         }
     }
-    if a.robots.len() > 1 && !a.brief {
+    if a.robots.len() > 1 {
         let table = scaling_table(&all, &a.robots);
         println!("Scaling (mean over maps):\n\n{table}");
         let _ = writeln!(report, "## Scaling (mean over maps)\n\n{table}");
@@ -445,18 +440,14 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         )?;
     }
     let means = mean_comparison(&all);
-    if !a.brief {
-        println!("Mean over maps:\n\n{means}");
-    }
+    println!("Mean over maps:\n\n{means}");
     let _ = writeln!(report, "## Mean over maps\n\n{means}");
     std::fs::write(a.out.join("fleet.md"), &report)?;
     std::fs::write(
         a.out.join("fleet.json"),
         serde_json::to_string_pretty(&all)?,
     )?;
-    if !a.brief {
-        println!("report: {}", a.out.join("fleet.md").display());
-    }
+    println!("report: {}", a.out.join("fleet.md").display());
     Ok(all)
 }
 
