@@ -112,43 +112,27 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
         }
         out.push((name.to_string(), dirs));
     }
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let failed = std::sync::Mutex::new(None);
-    std::thread::scope(|s| {
-        for _ in 0..a.jobs.max(1) {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-                let Some((name, file, seed, dir)) = todo.get(i) else {
-                    return;
-                };
-                tracing::info!(config = name, seed, out = %dir.display(), "study: training");
-                let r = train::run(TrainArgs {
-                    config: Some(file.clone()),
-                    profile: "default".into(),
-                    algo: "ppo".into(),
-                    maps: None,
-                    steps: None,
-                    seed: Some(*seed),
-                    robots: None,
-                    separate_policies: false,
-                    out: Some(dir.clone()),
-                    set: Vec::new(),
-                    resume: None,
-                    quiet: true,
-                })
-                .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
-                .with_context(|| format!("--train {name}, seed {seed}"));
-                if let Err(e) = r {
-                    *failed.lock().expect("lock") = Some(e);
-                    return;
-                }
-            });
-        }
-    });
-    match failed.into_inner().expect("lock") {
-        Some(e) => Err(e),
-        None => Ok(out),
-    }
+    study::in_parallel(a.jobs, todo.len(), |i| {
+        let (name, file, seed, dir) = &todo[i];
+        tracing::info!(config = name, seed, out = %dir.display(), "study: training");
+        train::run(TrainArgs {
+            config: Some(file.clone()),
+            profile: "default".into(),
+            algo: "ppo".into(),
+            maps: None,
+            steps: None,
+            seed: Some(*seed),
+            robots: None,
+            separate_policies: false,
+            out: Some(dir.clone()),
+            set: Vec::new(),
+            resume: None,
+            quiet: true,
+        })
+        .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
+        .with_context(|| format!("--train {name}, seed {seed}"))
+    })?;
+    Ok(out)
 }
 
 /// The plan the flags describe (training first, so its checkpoints are in).

@@ -136,20 +136,6 @@ pub struct MissionReport {
     pub lost: Vec<(RobotId, f64, Vec<RobotId>)>,
 }
 
-impl MissionReport {
-    /// Fleet recall at mission time `t` (from the recall curve).
-    pub fn recall_at(&self, t: f64) -> f64 {
-        if self.dirty_cells == 0 {
-            return 1.0;
-        }
-        self.recall_curve
-            .iter()
-            .take_while(|&&(at, _)| at <= t)
-            .last()
-            .map_or(0.0, |&(_, r)| r)
-    }
-}
-
 /// A robot of an in-process mission: the shared robot and its mission state.
 struct MissionRobot {
     robot: AuditRobot,

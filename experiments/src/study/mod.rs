@@ -356,31 +356,44 @@ pub fn run_missions(
         .expect("template")
         .progress_chars("=> "),
     );
+    in_parallel(jobs, pending.len(), |i| {
+        let key = pending[i];
+        one_mission(out, plan, key, &maps[key.map], t_cov[key.map])?;
+        bar.inc(1);
+        bar.set_message(format!("{} x{}", key.controller, key.robots));
+        Ok(())
+    })?;
+    bar.finish_and_clear();
+    Ok(pending.len())
+}
+
+/// Runs `work(0..n)` on `jobs` threads, each taking the next index; stops
+/// at the first error and returns it.
+pub fn in_parallel(
+    jobs: usize,
+    n: usize,
+    work: impl Fn(usize) -> anyhow::Result<()> + Sync,
+) -> anyhow::Result<()> {
     let next = AtomicUsize::new(0);
     let failed: Mutex<Option<anyhow::Error>> = Mutex::new(None);
     std::thread::scope(|s| {
         for _ in 0..jobs.max(1) {
             s.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::SeqCst);
-                if i >= pending.len() || failed.lock().expect("lock").is_some() {
+                if i >= n || failed.lock().expect("lock").is_some() {
                     return;
                 }
-                let key = pending[i];
-                let r = one_mission(out, plan, key, &maps[key.map], t_cov[key.map]);
-                if let Err(e) = r {
+                if let Err(e) = work(i) {
                     *failed.lock().expect("lock") = Some(e);
                     return;
                 }
-                bar.inc(1);
-                bar.set_message(format!("{} x{}", key.controller, key.robots));
             });
         }
     });
-    bar.finish_and_clear();
-    if let Some(e) = failed.into_inner().expect("lock") {
-        return Err(e);
+    match failed.into_inner().expect("lock") {
+        Some(e) => Err(e),
+        None => Ok(()),
     }
-    Ok(pending.len())
 }
 
 fn load_all(specs: &[String]) -> anyhow::Result<Vec<Arc<GridMap>>> {
