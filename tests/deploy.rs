@@ -160,6 +160,58 @@ fn deploy_drives_the_sim_robot_through_a_trial_on_the_example_slam_map() {
 }
 
 #[test]
+fn a_heuristic_drives_the_sim_robot_as_a_policy_does() {
+    // The adaptive heuristic on a small room, 20 steps: every goal sent
+    // and reached, samples taken, the report written as for a policy.
+    let dir = scratch("deploy-heuristic");
+    let map = dir.join("room.map");
+    std::fs::write(&map, "#######\n#S..3.#\n#.....#\n#.7...#\n#######\n").unwrap();
+    let map = map.to_str().unwrap();
+    let (sim, port) = sim_robot(map, "h1", &[]);
+    let connect = format!("tcp/127.0.0.1:{port}");
+    let out = dir.join("out");
+    let (ok, stdout, err) = auditrl(&[
+        "deploy",
+        "--baseline",
+        "adaptive",
+        "--map",
+        map,
+        "--robot",
+        "h1",
+        "--max-steps",
+        "20",
+        "--connect",
+        &connect,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    stop(sim);
+    assert!(ok, "{err}");
+    assert!(stdout.contains("decision accuracy"), "{stdout}");
+    let r = report(&out);
+    assert_eq!(r["complete"], true, "{r}");
+    assert_eq!(r["waypoints"].as_array().unwrap().len(), 20);
+    assert!(r["trial"]["samples"].as_u64().unwrap() > 0);
+    assert_eq!(r["trial"]["collisions"].as_u64().unwrap_or(0), 0, "{r}");
+    let md = std::fs::read_to_string(out.join("deploy.md")).unwrap();
+    assert!(md.contains("heuristic adaptive"), "{md}");
+    // A policy and a heuristic at once are refused.
+    let (ok, _, err) = auditrl(&[
+        "deploy",
+        "--baseline",
+        "coverage",
+        "--checkpoint",
+        "x",
+        "--map",
+        map,
+        "--robot",
+        "h1",
+    ]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
 fn deploy_in_ros2_mode_speaks_goal_pose_and_amcl_pose() {
     let ckpt = policy(OFFICE);
     let dir = scratch("deploy-ros2");

@@ -15,13 +15,13 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::Policy;
 use auditrl_comms::robot::Ros2Keys;
 use auditrl_env::load_map_framed;
 use auditrl_env::trial::percent;
 use clap::Args;
 use serde::Serialize;
 
+use crate::fleet::controller::ControllerSpec;
 use crate::report::kde::scored_points;
 use crate::report::plots;
 use crate::robot::deploy::{run_deploy, DeployConfig, DeployReport};
@@ -30,8 +30,12 @@ use crate::zenoh_args::ZenohArgs;
 #[derive(Debug, Args, Serialize)]
 pub struct DeployArgs {
     /// The trained policy (a run or checkpoint directory).
-    #[arg(long)]
-    pub checkpoint: PathBuf,
+    #[arg(long, required_unless_present = "baseline")]
+    pub checkpoint: Option<PathBuf>,
+    /// A heuristic drives the robot instead (random, coverage, wall-follow,
+    /// adaptive[:S]).
+    #[arg(long, conflicts_with = "checkpoint")]
+    pub baseline: Option<String>,
     /// The robot's map (a ROS `map.yaml[@CELL]`, or any map spec).
     #[arg(long)]
     pub map: String,
@@ -88,7 +92,12 @@ fn seconds(what: &str, s: f64) -> anyhow::Result<Duration> {
 pub fn run(a: DeployArgs) -> anyhow::Result<()> {
     let (map, frame) = load_map_framed(&a.map, a.dirt.as_deref())
         .with_context(|| format!("loading map {}", a.map))?;
-    let policy = Policy::load(&a.checkpoint)?;
+    let spec = ControllerSpec::from_flags(
+        a.checkpoint.as_deref(),
+        a.baseline.as_deref(),
+        EvalMode::new(a.sample, !a.sample && !a.no_guard),
+    )?;
+    let mut controller = spec.build(&map, 0, 1, false)?;
     let cfg = DeployConfig {
         goal_tolerance_m: a.tolerance,
         yaw_tolerance: a.yaw_tolerance,
@@ -96,7 +105,6 @@ pub fn run(a: DeployArgs) -> anyhow::Result<()> {
         goal_timeout: seconds("goal-timeout", a.goal_timeout)?,
         dirty_threshold: a.dirty_threshold,
         max_steps: a.max_steps,
-        mode: EvalMode::new(a.sample, !a.sample && !a.no_guard),
         seed: a.seed,
         ros2: a.ros2.then(|| Ros2Keys::new(a.namespace.as_deref())),
         ..DeployConfig::new(&a.robot)
@@ -111,15 +119,20 @@ pub fn run(a: DeployArgs) -> anyhow::Result<()> {
     std::fs::write(a.out.join("config.json"), serde_json::to_string_pretty(&a)?)?;
     tracing::info!(
         seed = a.seed,
-        checkpoint = %a.checkpoint.display(),
+        controller = spec.label(),
         map = a.map,
         robot = a.robot,
-        mode = cfg.mode.label(),
         ros2 = a.ros2,
         "deploy"
     );
     let map = Arc::new(map);
-    let report = run_deploy(&policy, map.clone(), frame, &a.zenoh.options()?, &cfg)?;
+    let report = run_deploy(
+        &mut controller,
+        map.clone(),
+        frame,
+        &a.zenoh.options()?,
+        &cfg,
+    )?;
     write_report(&a, &map, &report)?;
     println!("{}", summary(&report));
     println!("report: {}", a.out.join("deploy.md").display());
@@ -159,7 +172,10 @@ fn write_report(
     let t = &r.trial;
     let mut md = format!(
         "# Deployment of `{}` on robot {} ({})\n\n{}\n\n",
-        a.checkpoint.display(),
+        match (&a.checkpoint, &a.baseline) {
+            (Some(c), _) => c.display().to_string(),
+            (None, b) => format!("heuristic {}", b.as_deref().unwrap_or_default()),
+        },
         r.robot,
         r.map,
         summary(r)

@@ -126,6 +126,18 @@ impl Controller {
         })
     }
 
+    /// The episode a deployment runs: a policy's own (its reward cap and
+    /// step limit); a heuristic's, twice the map's free cells in steps.
+    pub fn episode(&self, map: &GridMap) -> EpisodeConfig {
+        match self {
+            Self::Learned { policy, .. } => policy.env_config().episode,
+            Self::Heuristic(_) => EpisodeConfig {
+                max_reward: f32::MAX,
+                max_steps: crate::fleet::mission::default_budget(map),
+            },
+        }
+    }
+
     /// Refuses an env this controller cannot run in (a policy's observation
     /// layout and action set must match).
     pub fn check_env(&self, env: &EnvConfig, map: &GridMap) -> anyhow::Result<()> {

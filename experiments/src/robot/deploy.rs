@@ -24,9 +24,8 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+use crate::fleet::controller::Controller;
 use anyhow::{bail, Context};
-use auditrl_agents::evaluation::EvalMode;
-use auditrl_agents::policy::{LoopGuard, Policy};
 use auditrl_comms::robot::{
     angle_diff, to_json, GoalMsg, GoalState, GoalStatusMsg, PoseMsg, RobotKeys, RobotMsgError,
     Ros2Keys, SampleCmd, ScoreMsg,
@@ -55,9 +54,9 @@ pub struct DeployConfig {
     pub goal_timeout: Duration,
     /// A score above this is dirty (the paper's real sensor: 0.25).
     pub dirty_threshold: f32,
-    /// Steps of the episode (default: the policy's episode limit).
+    /// Steps of the episode (default: the policy's episode limit; a
+    /// heuristic's: twice the map's free cells).
     pub max_steps: Option<u32>,
-    pub mode: EvalMode,
     /// Seeds action sampling (with `--sample`).
     pub seed: u64,
     /// Speak ROS 2 for goal and pose.
@@ -74,10 +73,6 @@ impl DeployConfig {
             goal_timeout: Duration::from_secs(600),
             dirty_threshold: auditrl_env::sensor::REAL_SENSOR_DIRTY_THRESHOLD,
             max_steps: None,
-            mode: EvalMode {
-                act: auditrl_agents::policy::ActMode::Greedy,
-                loop_guard: true,
-            },
             seed: 0,
             ros2: None,
         }
@@ -329,25 +324,23 @@ fn iso(x: f64, y: f64) -> Isometry2<f64> {
     Isometry2::new(Vector2::new(x, y), 0.0)
 }
 
-/// Runs Algorithm 2 with `policy` on the robot. Errors before the first
+/// Runs Algorithm 2 with `controller` (a policy or a heuristic) on the robot. Errors before the first
 /// waypoint (no session, no pose) are returned; a robot that stops
 /// answering later ends the run with `complete = false` and the report of
 /// what was done.
 pub fn run_deploy(
-    policy: &Policy,
+    controller: &mut Controller,
     map: Arc<GridMap>,
     frame: MapFrame,
     options: &ZenohOptions,
     cfg: &DeployConfig,
 ) -> anyhow::Result<DeployReport> {
     let started = Instant::now();
-    let mut env_cfg = crate::fleet::controller::lift_episode(*policy.env_config());
+    let mut env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
     env_cfg.sensor.dirty_threshold = cfg.dirty_threshold;
     let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
-    policy
-        .check_env(&env_cfg, obs_dim)
-        .with_context(|| format!("the policy cannot run on map {}", map.name))?;
-    let episode = policy.env_config().episode;
+    controller.check_env(&env_cfg, &map)?;
+    let episode = controller.episode(&map);
     let max_steps = cfg.max_steps.unwrap_or(episode.max_steps);
     let keys = RobotKeys::new(&cfg.robot);
     let mut allowed = vec![keys.all()];
@@ -426,7 +419,6 @@ pub fn run_deploy(
         (x as f32, y as f32)
     };
     trial.start_location = grid_xy(&start_pose);
-    let mut guard = LoopGuard::new();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let deltas = env_cfg.action_set.deltas();
     let mut waypoints = Vec::new();
@@ -437,7 +429,7 @@ pub fn run_deploy(
     let mut cell = start;
 
     for step in 0..max_steps {
-        let action = cfg.mode.choose(policy, &mut guard, &obs, &mut rng)?;
+        let action = controller.choose(&env, &obs, &[], &mut rng)?;
         let sample = action & 1 == 1;
         let (dr, dc) = deltas[action >> 1];
         let target = map.offset(cell, dr, dc).filter(|c| !map.is_obstacle(*c));
