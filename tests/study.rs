@@ -141,6 +141,9 @@ fn a_policy_trained_on_a_map_of_the_study_is_refused() {
 fn study_input_that_makes_no_sense_is_refused_by_name() {
     let d = scratch("study-bad");
     let out = d.join("s").display().to_string();
+    let config = d.join("tiny.toml");
+    std::fs::write(&config, "total_steps = 64\n").unwrap();
+    let train = format!("tiny={}", config.display());
     for (args, needle) in [
         (vec!["study", "--suite", "heldout-v0"], "heldout-v1"),
         (vec!["study", "--baselines", "sweeper"], "coverage"),
@@ -149,6 +152,10 @@ fn study_input_that_makes_no_sense_is_refused_by_name() {
         (vec!["study", "--learned", "x"], "NAME="),
         (vec!["study", "--shard", "2/2"], "--shard"),
         (vec!["study", "--maps", "gen:8x8:dirt=2"], "(0, 1]"),
+        (
+            vec!["study", "--train", &train, "--shard", "0/2"],
+            "--train-only",
+        ),
     ] {
         let mut a = args.clone();
         a.extend(["--out", &out]);

@@ -71,6 +71,10 @@ pub struct StudyArgs {
     pub shard: Option<String>,
     #[arg(long, default_value = "runs/study")]
     pub out: PathBuf,
+    /// Train the `--train` seeds and stop (before a sharded run: shards
+    /// only use checkpoints, they never train).
+    #[arg(long, conflicts_with = "shard")]
+    pub train_only: bool,
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -107,6 +111,12 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
             .collect();
         for (k, dir) in dirs.iter().enumerate() {
             if !dir.join("trained").exists() {
+                anyhow::ensure!(
+                    a.shard.is_none(),
+                    "--train {name}: seed {k} is not trained in {}; shards do not train (they would \
+                     train the same seeds at once): run the same command with --train-only first",
+                    dir.display()
+                );
                 todo.push((name.to_string(), file.clone(), k as u64, dir.clone()));
             }
         }
@@ -194,6 +204,10 @@ pub fn run(a: StudyArgs) -> anyhow::Result<()> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     anyhow::ensure!(a.jobs >= 1, "--jobs 0: at least one mission at a time");
     let plan = plan(&a)?;
+    if a.train_only {
+        println!("trained: {:?}", plan.learned);
+        return Ok(());
+    }
     study::open_or_check(&a.out, &plan)?;
     tracing::info!(
         out = %a.out.display(),
