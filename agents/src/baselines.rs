@@ -134,6 +134,9 @@ impl Heuristic {
 
     /// The next action in `core`, with other robots standing on `others`.
     pub fn act<R: Rng + ?Sized>(&self, core: &EnvCore, others: &[Cell], rng: &mut R) -> usize {
+        if self.kind == Baseline::Random {
+            return rng.random_range(0..core.num_actions());
+        }
         let map = core.map();
         let open = |c: Cell| !core.is_sampled(c);
         let mine = |c: Cell| self.territory[map.index(c)];
@@ -143,7 +146,7 @@ impl Heuristic {
         let plan = Bfs::from(core, &[]);
         let go = |t: Option<Cell>| t.map(|t| plan.action_to(t));
         let action = match self.kind {
-            Baseline::Random => rng.random_range(0..core.num_actions()),
+            Baseline::Random => unreachable!("answered above"),
             Baseline::Coverage => go(plan.first_in_sweep(|c| open(c) && mine(c)))
                 .or_else(|| go(plan.nearest(open)))
                 .unwrap_or_else(|| sidestep(core, others, open, rng)),

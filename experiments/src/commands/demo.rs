@@ -9,10 +9,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use auditrl_agents::evaluation::TrialSummary;
-use auditrl_env::{load_map, AuditEnv, EnvConfig, GridMap, Trial};
+use auditrl_agents::baselines::Baseline;
+use auditrl_agents::evaluation::{run_baseline, TrialSummary};
+use auditrl_env::{load_map, EnvConfig, Trial};
 use clap::Args;
-use rand::{Rng, SeedableRng};
 
 use super::eval::{self, EvalArgs};
 use super::train::{self, TrainArgs};
@@ -87,7 +87,12 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
     for spec in MAPS.split(',') {
         let map = Arc::new(load_map(spec)?);
         for ep in 0..a.episodes {
-            random.push(random_trial(map.clone(), config, a.seed + ep as u64)?);
+            random.push(run_baseline(
+                Baseline::Random,
+                map.clone(),
+                config,
+                a.seed + ep as u64,
+            )?);
         }
     }
     let refs: Vec<&Trial> = random.iter().collect();
@@ -212,20 +217,4 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         out.join("summary.md").display()
     );
     Ok(())
-}
-
-/// One episode of a uniformly random policy, recorded as a trial.
-pub fn random_trial(map: Arc<GridMap>, config: EnvConfig, seed: u64) -> anyhow::Result<Trial> {
-    let mut env = AuditEnv::new(map.clone(), config)?;
-    env.reset(Some(seed));
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut trial = Trial::new(&map, &config);
-    loop {
-        let a = rng.random_range(0..env.num_actions());
-        let t = env.step(a)?;
-        trial.record(&t.info);
-        if t.terminated || t.truncated {
-            return Ok(trial);
-        }
-    }
 }
