@@ -135,7 +135,8 @@ impl Heuristic {
     /// The next action in `core`, with other robots standing on `others`.
     pub fn act<R: Rng + ?Sized>(&self, core: &EnvCore, others: &[Cell], rng: &mut R) -> usize {
         if self.kind == Baseline::Random {
-            return rng.random_range(0..core.num_actions());
+            let action = rng.random_range(0..core.num_actions());
+            return give_way(action, core, others, rng);
         }
         let map = core.map();
         let open = |c: Cell| !core.is_sampled(c);
