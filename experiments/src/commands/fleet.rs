@@ -65,7 +65,7 @@ pub struct FleetArgs {
     #[arg(long)]
     pub lose: Option<String>,
     /// Run every robot as its own `auditrl agent` process (scaled real
-    /// time; not reproducible to the bit, see `fleet_processes.rs`).
+    /// time; not reproducible to the bit, see `fleet/processes.rs`).
     #[arg(long, conflicts_with = "lose")]
     pub processes: bool,
     /// With --processes: mission seconds per wall second.
