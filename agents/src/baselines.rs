@@ -32,7 +32,6 @@
 
 use std::collections::VecDeque;
 
-use auditrl_env::action::COMPASS_MOVES;
 use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
 
@@ -330,8 +329,8 @@ fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
                     let d = |c: &Cell| {
                         (c.row as f32 - centre.0).powi(2) + (c.col as f32 - centre.1).powi(2)
                     };
-                    walls(map, *b)
-                        .cmp(&walls(map, *a))
+                    map.walls_around(*b)
+                        .cmp(&map.walls_around(*a))
                         .then(d(a).total_cmp(&d(b)))
                 });
             if let Some(c) = best {
@@ -342,21 +341,8 @@ fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
     probes
 }
 
-/// How many of a cell's 4 neighbours are obstacles or off the map.
-fn walls(map: &GridMap, c: Cell) -> usize {
-    COMPASS_MOVES
-        .iter()
-        .filter(|&&(dr, dc)| map.offset(c, dr, dc).is_none_or(|n| map.is_obstacle(n)))
-        .count()
-}
-
 fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
-    COMPASS_MOVES
-        .iter()
-        .any(|&(dr, dc)| match map.offset(c, dr, dc) {
-            Some(n) => map.is_obstacle(n),
-            None => true,
-        })
+    map.walls_around(c) > 0
 }
 
 /// Sweep order: by column west to east, even columns north to south, odd

@@ -100,7 +100,7 @@ impl DirtModel {
         match self {
             Self::NearObstacles => {
                 for &c in &free {
-                    let orth = walls_around(map, c);
+                    let orth = map.walls_around(c);
                     let p = if orth > 0 { 0.75 } else { 0.05 };
                     if rng.random::<f32>() < p {
                         levels[map.index(c)] = 0.15 + 0.2 * orth as f32 + 0.4 * rng.random::<f32>();
@@ -157,7 +157,7 @@ impl DirtModel {
             Self::NearObstacles => free
                 .iter()
                 .map(|&c| {
-                    let walls = walls_around(map, c) as f32;
+                    let walls = map.walls_around(c) as f32;
                     let u = rng.random::<f32>();
                     (walls + u, 0.15 + 0.2 * walls + 0.4 * u)
                 })
@@ -180,7 +180,7 @@ impl DirtModel {
                 free.iter()
                     .map(|&c| {
                         let u = rng.random::<f32>();
-                        let edge = match walls_around(map, c) {
+                        let edge = match map.walls_around(c) {
                             0 => 0.25 * u * u * u,
                             1 => 0.3 + 0.5 * u,
                             _ => 0.6 + 0.4 * u,
@@ -201,18 +201,6 @@ impl DirtModel {
         }
         levels
     }
-}
-
-/// How many of a cell's 4 neighbours are obstacles or off the map (2 or
-/// more: a corner or a dead end).
-fn walls_around(map: &GridMap, c: Cell) -> usize {
-    crate::action::COMPASS_MOVES
-        .iter()
-        .filter(|&&(dr, dc)| match map.offset(c, dr, dc) {
-            Some(nb) => map.is_obstacle(nb),
-            None => true,
-        })
-        .count()
 }
 
 /// `count` (at least one) Gaussian blobs at random free cells, with peaks

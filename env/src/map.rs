@@ -361,6 +361,18 @@ impl GridMap {
 
     /// Number of obstacle neighbours of a cell among its 8 neighbours, with
     /// off-map counted as obstacle (the "near walls and obstacles" measure).
+    /// How many of a cell's 4 neighbours are obstacles or off the map (2 or
+    /// more: a corner or a dead end; 0: open floor).
+    pub fn walls_around(&self, cell: Cell) -> usize {
+        crate::action::COMPASS_MOVES
+            .iter()
+            .filter(|&&(dr, dc)| {
+                self.offset(cell, dr, dc)
+                    .is_none_or(|n| self.is_obstacle(n))
+            })
+            .count()
+    }
+
     pub fn obstacle_neighbours(&self, cell: Cell) -> usize {
         let mut n = 0;
         for dr in -1..=1 {
