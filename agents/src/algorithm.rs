@@ -129,6 +129,8 @@ pub struct Minibatch {
     pub old_log_probs: Vec<f32>,
     /// log pi_old(.|s) of every action, `num_actions` per sample.
     pub old_policy: Vec<f32>,
+    /// The allowed actions, `num_actions` per sample.
+    pub masks: Vec<bool>,
     pub old_values: Vec<f32>,
     pub advantages: Vec<f32>,
     pub returns: Vec<f32>,
@@ -150,7 +152,10 @@ impl Minibatch {
             v.clear();
         }
         self.actions.clear();
+        self.masks.clear();
         for &i in indices {
+            self.masks
+                .extend_from_slice(&rollout.masks[i * na..(i + 1) * na]);
             self.obs.extend_from_slice(&rollout.obs[i * d..(i + 1) * d]);
             self.old_policy
                 .extend_from_slice(&rollout.policy_log_probs[i * na..(i + 1) * na]);

@@ -14,6 +14,22 @@ use serde::{Deserialize, Serialize};
 pub struct GaeConfig {
     pub gamma: f32,
     pub lambda: f32,
+    /// `None`: discount `gamma` per step (the paper). `Some(tau)`: a step
+    /// that took `dt` mission seconds is discounted by `gamma^(dt / tau)`
+    /// (a semi-MDP), so time spent sampling costs future reward as time
+    /// spent driving does.
+    pub discount_seconds: Option<f32>,
+}
+
+impl GaeConfig {
+    /// The discount of a step that took `seconds`.
+    #[inline]
+    pub fn discount(&self, seconds: f32) -> f32 {
+        match self.discount_seconds {
+            None => self.gamma,
+            Some(tau) => self.gamma.powf(seconds / tau),
+        }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -26,10 +42,16 @@ pub struct RolloutBuffer {
     /// log pi_old(.|s) of every action, `num_actions` per transition (for
     /// algorithms that need the whole old distribution, e.g. a KL penalty).
     pub policy_log_probs: Vec<f32>,
+    /// The actions allowed in each state, `num_actions` per transition (all
+    /// true unless the env masks actions: `EnvConfig::mask_actions`).
+    pub masks: Vec<bool>,
     pub actions: Vec<u32>,
     pub log_probs: Vec<f32>,
     pub values: Vec<f32>,
     pub rewards: Vec<f32>,
+    /// Mission seconds each step took (read only with
+    /// `GaeConfig::discount_seconds`).
+    pub seconds: Vec<f32>,
     /// The step ended its episode (terminated or truncated).
     pub dones: Vec<bool>,
     pub advantages: Vec<f32>,
@@ -47,10 +69,12 @@ impl RolloutBuffer {
             num_actions,
             obs: vec![0.0; n * obs_dim],
             policy_log_probs: vec![0.0; n * num_actions],
+            masks: vec![true; n * num_actions],
             actions: vec![0; n],
             log_probs: vec![0.0; n],
             values: vec![0.0; n],
             rewards: vec![0.0; n],
+            seconds: vec![0.0; n],
             dones: vec![false; n],
             advantages: vec![0.0; n],
             returns: vec![0.0; n],
@@ -84,6 +108,19 @@ impl RolloutBuffer {
         &mut self.policy_log_probs[t * d..(t + 1) * d]
     }
 
+    /// Row `t` of the action masks (`num_envs x num_actions`), for the
+    /// rollout to fill before acting.
+    pub fn mask_row_mut(&mut self, t: usize) -> &mut [bool] {
+        let d = self.num_envs * self.num_actions;
+        &mut self.masks[t * d..(t + 1) * d]
+    }
+
+    /// Row `t` of the step durations (`num_envs`), for the rollout to fill
+    /// after stepping.
+    pub fn seconds_row_mut(&mut self, t: usize) -> &mut [f32] {
+        &mut self.seconds[t * self.num_envs..(t + 1) * self.num_envs]
+    }
+
     /// Records step `t` of every env (observations already written by
     /// `obs_row_mut`). `rewards` already include any truncation bootstrap.
     pub fn push(
@@ -108,8 +145,10 @@ impl RolloutBuffer {
     /// GAE advantages and returns (`advantages + values`), given the value
     /// of the observation after the last step.
     ///
-    /// `delta_t = r_t + gamma V(s_{t+1}) (1 - done_t) - V(s_t)`,
-    /// `A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}`.
+    /// `delta_t = r_t + gamma_t V(s_{t+1}) (1 - done_t) - V(s_t)`,
+    /// `A_t = delta_t + gamma_t lambda (1 - done_t) A_{t+1}`, with
+    /// `gamma_t = GaeConfig::discount(seconds_t)` (`gamma` per step unless
+    /// discounting by time).
     pub fn compute_gae(&mut self, last_values: &[f32], cfg: GaeConfig) {
         let n = self.num_envs;
         let steps = self.len;
@@ -119,8 +158,9 @@ impl RolloutBuffer {
             for t in (0..steps).rev() {
                 let i = t * n + e;
                 let not_done = if self.dones[i] { 0.0 } else { 1.0 };
-                let delta = self.rewards[i] + cfg.gamma * next_value * not_done - self.values[i];
-                next_adv = delta + cfg.gamma * cfg.lambda * not_done * next_adv;
+                let gamma = cfg.discount(self.seconds[i]);
+                let delta = self.rewards[i] + gamma * next_value * not_done - self.values[i];
+                next_adv = delta + gamma * cfg.lambda * not_done * next_adv;
                 self.advantages[i] = next_adv;
                 self.returns[i] = next_adv + self.values[i];
                 next_value = self.values[i];
@@ -148,6 +188,7 @@ mod tests {
         let g = GaeConfig {
             gamma: 0.9,
             lambda: 0.5,
+            discount_seconds: None,
         };
         let v = [1.0, 2.0, 3.0, 4.0];
         let r = [1.0, 2.0, 0.5, 1.0];
@@ -180,6 +221,7 @@ mod tests {
         let g = GaeConfig {
             gamma: 0.99,
             lambda: 0.95,
+            discount_seconds: None,
         };
         let v_final = 5.0;
         let mut trunc = RolloutBuffer::new(1, 1, 1, 2);
@@ -198,6 +240,7 @@ mod tests {
         let g = GaeConfig {
             gamma: 1.0,
             lambda: 1.0,
+            discount_seconds: None,
         };
         b.push(
             &[0, 0],
@@ -215,5 +258,26 @@ mod tests {
         );
         b.compute_gae(&[0.0, 0.0], g);
         assert_eq!(b.advantages, vec![3.0, 10.0, 2.0, 20.0]);
+    }
+
+    #[test]
+    fn time_discounting_by_hand() {
+        // Two steps of 9 s (move + sample) and 4 s (move), tau 4 s:
+        // gamma_0 = 0.9^2.25, gamma_1 = 0.9.
+        let g = GaeConfig {
+            gamma: 0.9,
+            lambda: 1.0,
+            discount_seconds: Some(4.0),
+        };
+        let mut b = RolloutBuffer::new(2, 1, 1, 2);
+        b.push(&[0], &[0.0], &[0.0], &[1.0], &[false]);
+        b.seconds_row_mut(0)[0] = 9.0;
+        b.push(&[0], &[0.0], &[0.0], &[2.0], &[false]);
+        b.seconds_row_mut(1)[0] = 4.0;
+        b.compute_gae(&[10.0], g);
+        let a1 = 2.0 + 0.9 * 10.0;
+        let a0 = 1.0 + 0.9f32.powf(2.25) * a1;
+        assert!((b.advantages[1] - a1).abs() < 1e-5, "{}", b.advantages[1]);
+        assert!((b.advantages[0] - a0).abs() < 1e-5, "{}", b.advantages[0]);
     }
 }

@@ -2,6 +2,23 @@
 
 use rand::Rng;
 
+/// The logit a masked action gets: far enough below any real logit that
+/// its probability is exactly 0 in f32, finite so that `p * log p` is 0 and
+/// not NaN in entropies and KLs.
+pub const MASKED_LOGIT: f32 = -1.0e9;
+
+/// Sets the logits of the actions `mask` forbids (false) to
+/// [`MASKED_LOGIT`]. An empty mask forbids nothing. Because the value is
+/// replaced, not shifted, a loss's gradient never reaches a masked logit.
+#[inline]
+pub fn mask_logits(logits: &mut [f32], mask: &[bool]) {
+    for (l, &ok) in logits.iter_mut().zip(mask) {
+        if !ok {
+            *l = MASKED_LOGIT;
+        }
+    }
+}
+
 /// Log-probabilities of one row of logits, written into `out`.
 #[inline]
 pub fn log_softmax(logits: &[f32], out: &mut [f32]) {
@@ -34,9 +51,7 @@ pub fn sample<R: Rng + ?Sized>(logp: &[f32], rng: &mut R) -> usize {
         }
     }
     // Rounding left the sum just under 1: the last action with mass.
-    logp.iter()
-        .rposition(|&lp| lp > f32::NEG_INFINITY)
-        .unwrap_or(0)
+    logp.iter().rposition(|&lp| lp.exp() > 0.0).unwrap_or(0)
 }
 
 /// The most probable action (the paper's Algorithm 2: `a <- max(action_array)`);
@@ -81,5 +96,26 @@ mod tests {
         // Large logits do not overflow.
         log_softmax(&[1000.0, 0.0], &mut lp[..2]);
         assert!(lp[0].abs() < 1e-6 && lp[1] < -999.0);
+    }
+
+    #[test]
+    fn masked_actions_have_zero_probability_and_are_never_drawn() {
+        let mut logits = [0.5, 3.0, -1.0, 2.0];
+        mask_logits(&mut logits, &[true, false, true, false]);
+        let mut lp = [0.0; 4];
+        log_softmax(&logits, &mut lp);
+        assert_eq!(lp[1].exp(), 0.0);
+        assert_eq!(lp[3].exp(), 0.0);
+        let p: f32 = lp.iter().map(|v| v.exp()).sum();
+        assert!((p - 1.0).abs() < 1e-6);
+        // The entropy is the two allowed actions' and finite.
+        let h = entropy(&lp);
+        assert!(h.is_finite() && h < 2f32.ln() + 1e-6, "{h}");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for _ in 0..10_000 {
+            let a = sample(&lp, &mut rng);
+            assert!(a == 0 || a == 2, "drew masked action {a}");
+        }
+        assert_eq!(argmax(&lp), 0);
     }
 }

@@ -35,16 +35,18 @@ impl EvalMode {
         }
     }
 
-    /// The action `policy` takes on `obs` in this mode (`guard` keeps the
-    /// loop guard's memory from one decision to the next).
+    /// The action `policy` takes on `obs` in this mode, never one `mask`
+    /// forbids (empty: none; see `Policy::mask_in`). `guard` keeps the loop
+    /// guard's memory from one decision to the next.
     pub fn choose<R: rand::Rng + ?Sized>(
         &self,
         policy: &Policy,
         guard: &mut LoopGuard,
         obs: &[f32],
+        mask: &[bool],
         rng: &mut R,
     ) -> Result<usize> {
-        let (logp, _) = policy.evaluate(obs)?;
+        let (logp, _) = policy.evaluate_masked(obs, mask)?;
         Ok(match (self.act, self.loop_guard) {
             (ActMode::Sample, _) => sample(&logp, rng),
             (ActMode::Greedy, false) => argmax(&logp),
@@ -95,7 +97,8 @@ pub fn run_trial(
     let mut guard = LoopGuard::new();
     let mut overrides = 0;
     let trial = run_episode(map, env_config, seed, |env, rng| {
-        let a = mode.choose(policy, &mut guard, env.observation(), rng)?;
+        let mask = policy.mask_in(env.core());
+        let a = mode.choose(policy, &mut guard, env.observation(), &mask, rng)?;
         overrides += (mode.loop_guard && guard.overriding()) as usize;
         Ok(a)
     })?;

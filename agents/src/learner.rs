@@ -4,6 +4,7 @@
 
 use candle_core::{Tensor, Var};
 
+use crate::distribution::mask_logits;
 use crate::error::{AgentError, Result};
 use crate::kernels::with_slice;
 use crate::network::ActorCritic;
@@ -38,14 +39,21 @@ impl Learner {
     }
 
     /// One gradient step on `rows` observations. `loss` gets the network's
-    /// outputs (`rows x (1 + |A|)`, row-major: value, then logits) and
+    /// outputs (`rows x (1 + |A|)`, row-major: value, then logits, the
+    /// logits of actions `mask` forbids set to `MASKED_LOGIT`) and
     /// writes the gradient of the loss with respect to them into its second
     /// argument (zeroed); it returns the loss's report. Returns the report
     /// and the gradient norm before clipping. A non-finite loss or gradient
     /// is an error, and the weights are left as they were.
+    ///
+    /// `mask` is `rows x |A|` (empty: nothing masked). A masked action has
+    /// probability 0 in every algorithm's loss and its logit's gradient is
+    /// 0, whatever the loss writes there: masking lives here, once, not in
+    /// each algorithm.
     pub fn gradient_step<F>(
         &mut self,
         obs: &[f32],
+        mask: &[bool],
         rows: usize,
         lr: f64,
         loss: F,
@@ -57,7 +65,23 @@ impl Learner {
         let (out, acts) = self.net.forward_train(&x)?;
         let width = self.net.num_actions() + 1;
         let mut d_out = vec![0.0f32; rows * width];
-        let report = with_slice(&out, |o| loss(o, &mut d_out))?;
+        let na = width - 1;
+        let report = if mask.is_empty() {
+            with_slice(&out, |o| loss(o, &mut d_out))?
+        } else {
+            let mut o = with_slice(&out, |o| o.to_vec())?;
+            for r in 0..rows {
+                mask_logits(
+                    &mut o[r * width + 1..(r + 1) * width],
+                    &mask[r * na..(r + 1) * na],
+                );
+            }
+            let report = loss(&o, &mut d_out);
+            for (i, _) in mask.iter().enumerate().filter(|(_, &ok)| !ok) {
+                d_out[(i / na) * width + 1 + i % na] = 0.0;
+            }
+            report
+        };
         if let Some((name, v)) = report.iter().find(|(_, v)| !v.is_finite()) {
             return Err(AgentError::NonFinite(format!("{name} is {v}")));
         }

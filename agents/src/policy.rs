@@ -15,7 +15,7 @@ use auditrl_env::EnvConfig;
 use rand::Rng;
 
 use crate::checkpoint::{self, CheckpointConfig};
-use crate::distribution::{argmax, log_softmax, sample};
+use crate::distribution::{argmax, log_softmax, mask_logits, sample};
 use crate::error::{AgentError, Result};
 use crate::network::ActorCritic;
 
@@ -109,6 +109,29 @@ impl Policy {
 
     /// Log-probabilities and value of one observation.
     pub fn evaluate(&self, obs: &[f32]) -> Result<(Vec<f32>, f32)> {
+        self.evaluate_masked(obs, &[])
+    }
+
+    /// Whether this policy was trained with action masking, so that the
+    /// caller must give it the env's mask (`EnvCore::action_mask`).
+    pub fn masks_actions(&self) -> bool {
+        self.env_config().mask_actions
+    }
+
+    /// The mask this policy acts under in `core`: the env's if the policy
+    /// was trained with masking, else none (empty).
+    pub fn mask_in(&self, core: &auditrl_env::EnvCore) -> Vec<bool> {
+        let mut mask = Vec::new();
+        if self.masks_actions() {
+            mask.resize(core.num_actions(), true);
+            core.action_mask(&mut mask);
+        }
+        mask
+    }
+
+    /// `evaluate` with the actions `mask` forbids at probability 0 (an
+    /// empty mask forbids nothing).
+    pub fn evaluate_masked(&self, obs: &[f32], mask: &[bool]) -> Result<(Vec<f32>, f32)> {
         if obs.len() != self.config.obs_dim {
             return Err(AgentError::config(
                 "observation",
@@ -121,7 +144,18 @@ impl Policy {
         }
         let x = self.net.batch(obs, 1)?;
         let (out, _) = self.net.forward_train(&x)?;
-        let out = out.flatten_all()?.to_vec1::<f32>()?;
+        let mut out = out.flatten_all()?.to_vec1::<f32>()?;
+        if !mask.is_empty() && mask.len() != out.len() - 1 {
+            return Err(AgentError::config(
+                "action_mask",
+                format!(
+                    "{} entries, the policy has {} actions",
+                    mask.len(),
+                    out.len() - 1
+                ),
+            ));
+        }
+        mask_logits(&mut out[1..], mask);
         let mut logp = vec![0.0; out.len() - 1];
         log_softmax(&out[1..], &mut logp);
         Ok((logp, out[0]))
@@ -131,10 +165,11 @@ impl Policy {
     pub fn act<R: Rng + ?Sized>(
         &self,
         obs: &[f32],
+        mask: &[bool],
         mode: ActMode,
         rng: &mut R,
     ) -> Result<Decision> {
-        let (logp, value) = self.evaluate(obs)?;
+        let (logp, value) = self.evaluate_masked(obs, mask)?;
         let action = match mode {
             ActMode::Greedy => argmax(&logp),
             ActMode::Sample => sample(&logp, rng),

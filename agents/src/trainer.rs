@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::algorithm::{AlgorithmConfig, OnPolicyAlgorithm, UpdateStats};
 use crate::algorithms::ppo::PpoConfig;
 use crate::buffer::{GaeConfig, RolloutBuffer};
-use crate::distribution::{log_softmax, sample};
+use crate::distribution::{log_softmax, mask_logits, sample};
 use crate::error::{AgentError, Result};
 use crate::learner::Learner;
 use crate::network::{ActorCritic, NetworkConfig};
@@ -58,8 +58,16 @@ pub struct TrainConfig {
     pub learning_rate: f64,
     /// Anneal the learning rate linearly to 0 over the run (CleanRL: true).
     pub anneal_lr: bool,
-    /// Discount (Table 2: 0.99).
+    /// Discount (Table 2: 0.99), per step unless `discount_seconds`.
     pub gamma: f32,
+    /// Not in the paper: discount by mission time instead of by step. A
+    /// step that took `dt` seconds (the paper's motion model: a 1 m move at
+    /// 0.25 m/s is 4 s, a sample 5 s more) is discounted by
+    /// `gamma^(dt / discount_seconds)`, so that a sample costs what its time
+    /// costs. Default none (per step). The `mission` profile uses 4 s: gamma
+    /// per 1 m move.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub discount_seconds: Option<f32>,
     /// GAE lambda (CleanRL, SB3: 0.95).
     pub gae_lambda: f32,
     /// Global gradient-norm clip (CleanRL, SB3: 0.5); `None` for none.
@@ -87,6 +95,7 @@ impl Default for TrainConfig {
             learning_rate: 5e-4,
             anneal_lr: true,
             gamma: 0.99,
+            discount_seconds: None,
             gae_lambda: 0.95,
             max_grad_norm: Some(0.5),
             adam: AdamConfig::default(),
@@ -179,6 +188,14 @@ impl TrainConfig {
                 "gamma",
                 "gamma and gae_lambda must be in [0, 1]",
             ));
+        }
+        if let Some(t) = self.discount_seconds {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(AgentError::config(
+                    "discount_seconds",
+                    format!("must be a positive number of seconds, got {t}"),
+                ));
+            }
         }
         if let Some(c) = self.max_grad_norm {
             if c.is_nan() || c <= 0.0 {
@@ -388,6 +405,11 @@ impl Trainer {
     pub fn learners(&self) -> &[Learner] {
         &self.learners
     }
+    /// Learner `g`'s rollout buffer as the last update left it.
+    pub fn rollout(&self, g: usize) -> &RolloutBuffer {
+        &self.buffers[g]
+    }
+
     pub fn venv(&self) -> &VecEnv {
         &self.venv
     }
@@ -422,7 +444,12 @@ impl Trainer {
         let (n, d) = (self.config.slots(), self.venv.obs_dim());
         let width = self.venv.num_actions() + 1;
         let na = width - 1;
-        let gamma = self.config.gamma;
+        let gae = GaeConfig {
+            gamma: self.config.gamma,
+            lambda: self.config.gae_lambda,
+            discount_seconds: self.config.discount_seconds,
+        };
+        let seconds_of = |info: &Option<auditrl_env::StepInfo>| info.map_or(0.0, |i| i.seconds);
         let mut logp = vec![0.0f32; na];
         let mut finished: Vec<f32> = Vec::new();
         // Per group, its slots' values in group order.
@@ -442,7 +469,13 @@ impl Trainer {
         for b in &mut self.buffers {
             b.clear();
         }
+        let masking = self.config.env.mask_actions;
+        let mut masks = vec![true; n * na];
+        let mut logits = vec![0.0f32; na];
         for t in 0..self.config.num_steps {
+            if masking {
+                self.venv.action_masks(&mut masks);
+            }
             for (g, slots) in self.groups.iter().enumerate() {
                 let obs: &[f32] = if slots.len() == n {
                     self.venv.observations()
@@ -458,7 +491,11 @@ impl Trainer {
                 let out = self.learners[g].outputs(obs, slots.len())?;
                 for (i, &e) in slots.iter().enumerate() {
                     let row = &out[i * width..(i + 1) * width];
-                    log_softmax(&row[1..], &mut logp);
+                    let mask = &masks[e * na..(e + 1) * na];
+                    self.buffers[g].mask_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(mask);
+                    logits.copy_from_slice(&row[1..]);
+                    mask_logits(&mut logits, mask);
+                    log_softmax(&logits, &mut logp);
                     self.buffers[g].policy_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(&logp);
                     let a = sample(&logp, &mut rng);
                     self.actions[e] = a;
@@ -492,6 +529,7 @@ impl Trainer {
                     .filter(|&&e| group_of[e] == g)
                     .enumerate()
                 {
+                    let gamma = gae.discount(seconds_of(&self.venv.infos()[e]));
                     self.rewards[e] += gamma * v[k * width];
                 }
             }
@@ -507,6 +545,7 @@ impl Trainer {
                 for (i, &e) in slots.iter().enumerate() {
                     g_rewards[g][i] = self.rewards[e];
                     g_dones[g][i] = self.dones[e];
+                    self.buffers[g].seconds_row_mut(t)[i] = seconds_of(&self.venv.infos()[e]);
                 }
                 self.buffers[g].push(
                     &g_actions[g],
@@ -526,13 +565,7 @@ impl Trainer {
             }
             let out = self.learners[g].outputs(&self.group_obs, slots.len())?;
             let last: Vec<f32> = (0..slots.len()).map(|i| out[i * width]).collect();
-            self.buffers[g].compute_gae(
-                &last,
-                GaeConfig {
-                    gamma,
-                    lambda: self.config.gae_lambda,
-                },
-            );
+            self.buffers[g].compute_gae(&last, gae);
             stats.push(self.algos[g].update(
                 &mut self.learners[g],
                 &self.buffers[g],

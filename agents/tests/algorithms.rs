@@ -60,6 +60,7 @@ fn n_step_and_monte_carlo_returns_by_hand() {
     let g = GaeConfig {
         gamma: 0.5,
         lambda: 1.0,
+        discount_seconds: None,
     };
     // One env, 3 steps, no episode end, V(s_3) = 8.
     let mut b = RolloutBuffer::new(3, 1, 1, 2);

@@ -115,7 +115,7 @@ fn checkpoint_round_trip_is_exact_and_bad_checkpoints_are_refused() {
     );
     let obs = t.venv().observations()[..p.config.obs_dim].to_vec();
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
-    let a = p.act(&obs, ActMode::Greedy, &mut rng).unwrap();
+    let a = p.act(&obs, &[], ActMode::Greedy, &mut rng).unwrap();
     assert!(a.action < 8 && a.probability > 0.0);
     // Another observation layout is refused.
     let mut other = *p.env_config();

@@ -40,6 +40,8 @@ pub struct StepInfo {
     pub unique: bool,
     /// Ground truth: the waypoint's dirt level is above the dirty threshold.
     pub truly_dirty: bool,
+    /// Mission seconds the step took (`EnvConfig::step_seconds`).
+    pub seconds: f32,
     pub terms: RewardTerms,
     pub reward: f32,
     /// Cumulative reward of the episode after this step.
@@ -70,6 +72,8 @@ pub struct EnvCore {
     /// The sampled channel, row-major: 0 = not sampled, else `sampled_value`.
     sampled: Vec<f32>,
     steps: u32,
+    /// Mission seconds since the episode began.
+    elapsed: f32,
     episode_reward: f32,
     done: bool,
     rng: ChaCha8Rng,
@@ -95,6 +99,7 @@ impl EnvCore {
             pos: map.start(),
             sampled: vec![0.0; map.len()],
             steps: 0,
+            elapsed: 0.0,
             episode_reward: 0.0,
             done: false,
             rng: ChaCha8Rng::seed_from_u64(0),
@@ -121,6 +126,10 @@ impl EnvCore {
     pub fn steps(&self) -> u32 {
         self.steps
     }
+    /// Mission seconds since the episode began.
+    pub fn elapsed(&self) -> f32 {
+        self.elapsed
+    }
     pub fn episode_reward(&self) -> f32 {
         self.episode_reward
     }
@@ -133,6 +142,22 @@ impl EnvCore {
     }
     pub fn is_sampled(&self, cell: Cell) -> bool {
         self.sampled[self.map.index(cell)] > 0.0
+    }
+
+    /// The actions that are not known to be wasted, into `out` (one per
+    /// action, true = allowed): a move into an obstacle or off the map is
+    /// out, and so is sampling a cell already sampled (where the move ends).
+    /// Stay without sampling is always allowed, so at least one action is.
+    /// Other robots are not obstacles here: they move.
+    pub fn action_mask(&self, out: &mut [bool]) {
+        for (p, &(dr, dc)) in self.deltas.iter().enumerate() {
+            let to = self
+                .map
+                .offset(self.pos, dr, dc)
+                .filter(|&c| !self.map.is_obstacle(c));
+            out[2 * p] = to.is_some();
+            out[2 * p + 1] = to.is_some_and(|c| !self.is_sampled(c));
+        }
     }
 
     /// Starts a new episode and writes its first observation. `Some(seed)`
@@ -151,6 +176,7 @@ impl EnvCore {
         self.pos = start;
         self.sampled.fill(0.0);
         self.steps = 0;
+        self.elapsed = 0.0;
         self.episode_reward = 0.0;
         self.done = false;
         self.encoder.write_full(&self.sampled, self.pos, obs);
@@ -256,10 +282,16 @@ impl EnvCore {
         }
         let terms = self.config.reward.terms(collided, outcome);
         let reward = terms.total();
+        let moved = if to == from { 0.0 } else { 1.0 };
+        let seconds = self
+            .config
+            .step_seconds(moved, self.map.cell_size, act.sample);
         self.steps += 1;
+        self.elapsed += seconds;
         self.episode_reward += reward;
-        let terminated = self.episode_reward >= self.config.episode.max_reward;
-        let truncated = !terminated && self.steps >= self.config.episode.max_steps;
+        let episode = &self.config.episode;
+        let terminated = self.episode_reward >= episode.max_reward;
+        let truncated = !terminated && episode.out_of_time(self.steps, self.elapsed);
         self.done = terminated || truncated;
         self.encoder
             .update(&self.sampled, from, to, unique.then_some(to), obs);
@@ -272,6 +304,7 @@ impl EnvCore {
             score,
             unique,
             truly_dirty: self.truly_dirty[i],
+            seconds,
             terms,
             reward,
             episode_reward: self.episode_reward,
@@ -289,6 +322,9 @@ pub struct EnvSnapshot {
     /// Sampled-channel values of the sampled cells, by row-major index.
     pub sampled: Vec<(u32, f32)>,
     pub steps: u32,
+    /// Mission seconds (absent in snapshots written before it existed).
+    #[serde(default)]
+    pub elapsed: f32,
     pub episode_reward: f32,
     pub done: bool,
     /// The sensor-noise stream: seed and position in it.
@@ -319,6 +355,7 @@ impl EnvCore {
                 .map(|(i, &v)| (i as u32, v))
                 .collect(),
             steps: self.steps,
+            elapsed: self.elapsed,
             episode_reward: self.episode_reward,
             done: self.done,
             rng_seed: self.rng.get_seed(),
@@ -349,6 +386,7 @@ impl EnvCore {
         }
         self.pos = s.position;
         self.steps = s.steps;
+        self.elapsed = s.elapsed;
         self.episode_reward = s.episode_reward;
         self.done = s.done;
         self.rng = ChaCha8Rng::from_seed(s.rng_seed);

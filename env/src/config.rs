@@ -21,6 +21,13 @@ pub struct EnvConfig {
     /// other robots of the fleet stand on (the whole map, or the window),
     /// between the sampled channel and the position. Default false.
     pub robots_channel: bool,
+    /// Not in the paper: policies never take an action the robot knows to
+    /// be wasted. A move into a known obstacle or off the map and a sample
+    /// of a cell known to be sampled (by this robot or, shared, another)
+    /// get zero probability in rollouts, the loss, evaluation, missions and
+    /// deployment (see `EnvCore::action_mask`). Default false (the paper,
+    /// whose policy learns to avoid them from R_collision and R_unique).
+    pub mask_actions: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -52,7 +59,25 @@ impl EnvConfig {
     }
 }
 
+/// Seconds a stay or a blocked move takes (a control period).
+pub const SECONDS_PER_STAY: f32 = 1.0;
+
 impl EnvConfig {
+    /// How long a step takes by the paper's motion model: the move's
+    /// length (`cells` of `cell_size` metres) over the top speed, plus the
+    /// time per sample if it sampled; a stay or blocked move without a
+    /// sample takes [`SECONDS_PER_STAY`].
+    pub fn step_seconds(&self, cells: f32, cell_size: f32, sampled: bool) -> f32 {
+        let mut t = cells * cell_size / self.max_speed;
+        if sampled {
+            t += self.seconds_per_sample;
+        }
+        if t == 0.0 {
+            t = SECONDS_PER_STAY;
+        }
+        t
+    }
+
     /// Floats in one observation on a `rows x cols` map.
     pub fn obs_dim(&self, rows: usize, cols: usize) -> usize {
         let base = self.observation.dim(rows, cols);
@@ -70,6 +95,7 @@ impl Default for EnvConfig {
             action_set: ActionSet::default(),
             observation: ObservationLayout::default(),
             robots_channel: false,
+            mask_actions: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

@@ -44,6 +44,11 @@ pub struct EpisodeConfig {
     pub max_reward: f32,
     /// Truncated after this many steps. Default 35.
     pub max_steps: u32,
+    /// Not in the paper: truncated once the episode's mission seconds
+    /// (`StepInfo::seconds`, the paper's motion model) reach this, so that
+    /// a training episode is a time-budget mission. Default none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_seconds: Option<f32>,
 }
 
 impl Default for EpisodeConfig {
@@ -51,6 +56,7 @@ impl Default for EpisodeConfig {
         Self {
             max_reward: 10.0,
             max_steps: 35,
+            max_seconds: None,
         }
     }
 }
@@ -88,12 +94,35 @@ impl RewardConfig {
 }
 
 impl EpisodeConfig {
+    /// No limit at all: a mission or a deployment decides when to stop.
+    pub fn unlimited() -> Self {
+        Self {
+            max_reward: f32::MAX,
+            max_steps: u32::MAX,
+            max_seconds: None,
+        }
+    }
+
+    /// Whether an episode at `steps` steps and `seconds` mission seconds
+    /// is over by its limits (not the reward cap).
+    pub fn out_of_time(&self, steps: u32, seconds: f32) -> bool {
+        steps >= self.max_steps || self.max_seconds.is_some_and(|t| seconds >= t)
+    }
+
     pub fn validate(&self) -> Result<(), EnvError> {
         if self.max_steps == 0 {
             return Err(EnvError::config("episode.max_steps", "must be at least 1"));
         }
         if self.max_reward.is_nan() {
             return Err(EnvError::config("episode.max_reward", "must be a number"));
+        }
+        if let Some(t) = self.max_seconds {
+            if !(t.is_finite() && t > 0.0) {
+                return Err(EnvError::config(
+                    "episode.max_seconds",
+                    format!("must be a positive number of seconds, got {t}"),
+                ));
+            }
         }
         Ok(())
     }

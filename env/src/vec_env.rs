@@ -74,10 +74,7 @@ impl VecEnv {
         let mut core_config = config;
         if robots > 1 {
             // The fleet decides when its episode ends.
-            core_config.episode = EpisodeConfig {
-                max_reward: f32::MAX,
-                max_steps: u32::MAX,
-            };
+            core_config.episode = EpisodeConfig::unlimited();
         }
         let starts = maps
             .iter()
@@ -271,7 +268,15 @@ impl VecEnv {
                 .map(EnvCore::episode_reward)
                 .sum();
             let terminated = total >= self.fleet_episode.max_reward * n as f32;
-            let truncated = !terminated && self.envs[lo].steps() >= self.fleet_episode.max_steps;
+            // The fleet's clock is its slowest robot's.
+            let seconds = self.envs[lo..lo + n]
+                .iter()
+                .map(EnvCore::elapsed)
+                .fold(0.0, f32::max);
+            let truncated = !terminated
+                && self
+                    .fleet_episode
+                    .out_of_time(self.envs[lo].steps(), seconds);
             for r in lo..lo + n {
                 self.terminated[r] = terminated;
                 self.truncated[r] = truncated;
@@ -343,6 +348,14 @@ impl VecEnv {
     }
     /// Row `i` is the observation env `i` ended its episode on, valid where
     /// the last step terminated or truncated it.
+    /// Every env's action mask (`EnvCore::action_mask`), `n x num_actions`
+    /// row-major, into `out`.
+    pub fn action_masks(&self, out: &mut [bool]) {
+        for (e, core) in self.envs.iter().enumerate() {
+            core.action_mask(&mut out[e * self.num_actions..(e + 1) * self.num_actions]);
+        }
+    }
+
     pub fn final_observations(&self) -> &[f32] {
         &self.final_obs
     }

@@ -548,3 +548,96 @@ fn relocate_and_mark_sampled_keep_the_observation_exact() {
         assert!(e.relocate(Cell::new(99, 0), &mut obs).is_err());
     }
 }
+
+#[test]
+fn the_action_mask_forbids_known_obstacles_edges_and_sampled_cells() {
+    // Compass set: p 0 stay, 1 north, 2 east, 3 south, 4 west; a = 2p + S.
+    let config = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    let mut e = env(config);
+    e.reset(Some(0));
+    let mut mask = vec![false; 10];
+    e.core().action_mask(&mut mask);
+    // At (0, 0): north and west leave the map; stay and east and south are
+    // free, and nothing is sampled yet.
+    let want = [
+        true, true, false, false, true, true, true, true, false, false,
+    ];
+    assert_eq!(mask, want);
+    // Sample here, step east onto (0, 1): sampling the start cell again
+    // (west + sample) is out; south is the obstacle.
+    e.step(1).unwrap();
+    e.step(4).unwrap();
+    e.core().action_mask(&mut mask);
+    let want = [
+        true, true, false, false, true, true, false, false, true, false,
+    ];
+    assert_eq!(mask, want);
+    // Cells sampled by another robot count the same.
+    let mut obs = e.observation().to_vec();
+    let mut core = e.core().clone();
+    core.mark_sampled(Cell::new(0, 2), 0.0, &mut obs);
+    core.action_mask(&mut mask);
+    assert!(mask[4] && !mask[5], "east allowed, sampling there not");
+    // The vectorised env gives the same masks, row by row.
+    let v = VecEnv::new(&[tiny()], 2, config).unwrap();
+    let mut rows = vec![false; 20];
+    v.action_masks(&mut rows);
+    assert_eq!(
+        &rows[..10],
+        &[true, true, false, false, true, true, true, true, false, false]
+    );
+    assert_eq!(rows[..10], rows[10..]);
+}
+
+#[test]
+fn steps_take_mission_seconds_and_a_time_budget_truncates() {
+    // 1 m cells, 0.25 m/s, 5 s per sample: a move 4 s, a move and a
+    // sample 9 s, a stay or a blocked move 1 s, a sample in place 5 s.
+    let mut c = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    c.episode.max_reward = f32::MAX;
+    c.episode.max_steps = 100;
+    c.episode.max_seconds = Some(20.0);
+    let mut e = env(c);
+    e.reset(Some(0));
+    let mut t = Vec::new();
+    for a in [4, 5, 0, 2, 1] {
+        // east, east + sample, stay, north (off the map), stay + sample
+        let s = e.step(a).unwrap();
+        t.push((s.info.seconds, s.truncated));
+    }
+    assert_eq!(
+        t,
+        [
+            (4.0, false),
+            (9.0, false),
+            (1.0, false),
+            (1.0, false),
+            (5.0, true)
+        ]
+    );
+    assert_eq!(e.core().elapsed(), 20.0);
+    // Snapshots keep the clock.
+    let mut e = env(c);
+    e.reset(Some(0));
+    e.step(5).unwrap();
+    let snap = e.core().snapshot();
+    let other = env(c);
+    let mut obs = other.observation().to_vec();
+    let mut core = other.core().clone();
+    core.restore(&snap, &mut obs).unwrap();
+    assert_eq!(core.elapsed(), 9.0);
+    // A budget of zero or below, or not a number, is refused by name.
+    for bad in [0.0, -3.0, f32::NAN] {
+        c.episode.max_seconds = Some(bad);
+        let err = AuditEnv::new(tiny(), c).unwrap_err().to_string();
+        assert!(err.contains("episode.max_seconds"), "{err}");
+    }
+    let e = toml::from_str::<EnvConfig>("[episode]\nmax_seconds = 600.0\n").unwrap();
+    assert_eq!(e.episode.max_seconds, Some(600.0));
+}

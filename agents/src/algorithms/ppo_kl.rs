@@ -187,7 +187,7 @@ impl OnPolicyAlgorithm for PpoKl {
                     normalise(&mut mb.advantages);
                 }
                 let mbr: &Minibatch = mb;
-                learner.gradient_step(&mbr.obs, mbr.len, lr, |out, d| {
+                learner.gradient_step(&mbr.obs, &mbr.masks, mbr.len, lr, |out, d| {
                     ppo_kl_loss(cfg, beta, out, mbr, d)
                 })
             },
@@ -240,6 +240,7 @@ mod tests {
             returns: vec![1.0, -0.2],
             old_values: vec![0.0, 0.0],
             obs: vec![],
+            masks: vec![],
         };
         let mut d = vec![0.0; out.len()];
         ppo_kl_loss(&cfg, 0.7, &out, &mb, &mut d);

@@ -200,7 +200,7 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
     for _ in 0..3 {
         let (iters, took) = time_for(a.seconds / 3.0, || {
             learner
-                .gradient_step(&obs, mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
+                .gradient_step(&obs, &[], mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
                 .map(|_| ())
         })?;
         rates.push((iters * mb) as f64 / took);

@@ -17,9 +17,6 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::fleet::controller::Controller;
 
-/// Seconds a stay or a blocked move takes (a control period).
-pub const SECONDS_PER_STAY: f64 = 1.0;
-
 pub struct AuditRobot {
     pub id: RobotId,
     pub env: EnvCore,
@@ -103,27 +100,11 @@ impl AuditRobot {
         let info = self.env.step_among(action, &mut self.obs, others)?;
         self.trial.record(&info);
         self.steps += 1;
-        let seconds = step_seconds(&info, self.env.config(), map.cell_size as f64);
+        let seconds = info.seconds as f64;
         Ok(Step {
             info,
             vetoed,
             seconds,
         })
     }
-}
-
-/// How long a step takes a robot, by the paper's motion model: the move's
-/// length over the top speed, plus the time per sample if it sampled; a
-/// stay or a blocked move takes [`SECONDS_PER_STAY`].
-pub fn step_seconds(info: &StepInfo, env: &EnvConfig, cell_size: f64) -> f64 {
-    let (from, to) = (info.from, info.waypoint);
-    let cells = (from.row as f64 - to.row as f64).hypot(from.col as f64 - to.col as f64);
-    let mut t = cells * cell_size / env.max_speed as f64;
-    if info.score.is_some() {
-        t += env.seconds_per_sample as f64;
-    }
-    if t == 0.0 {
-        t = SECONDS_PER_STAY;
-    }
-    t
 }

@@ -107,7 +107,10 @@ impl Controller {
                 policy,
                 mode,
                 guard,
-            } => mode.choose(policy, guard, obs, rng)?,
+            } => {
+                let mask = policy.mask_in(env);
+                mode.choose(policy, guard, obs, &mask, rng)?
+            }
             Self::Heuristic(h) => h.act(env, others, rng),
         })
     }
@@ -132,8 +135,8 @@ impl Controller {
         match self {
             Self::Learned { policy, .. } => policy.env_config().episode,
             Self::Heuristic(_) => EpisodeConfig {
-                max_reward: f32::MAX,
                 max_steps: crate::fleet::mission::default_budget(map),
+                ..EpisodeConfig::unlimited()
             },
         }
     }
@@ -153,9 +156,6 @@ impl Controller {
 /// `env` with the episode limits lifted: a mission or a deployment decides
 /// when to stop, not the training episode's reward cap or step limit.
 pub fn lift_episode(mut env: EnvConfig) -> EnvConfig {
-    env.episode = EpisodeConfig {
-        max_reward: f32::MAX,
-        max_steps: u32::MAX,
-    };
+    env.episode = EpisodeConfig::unlimited();
     env
 }

@@ -6,7 +6,7 @@
 //! measure) or a step budget. A single-robot audit is a 1-robot mission.
 //!
 //! Time. Each robot has its own mission clock, advanced by the paper's
-//! motion model (`audit_robot::step_seconds`): a move takes its length over
+//! motion model (`EnvConfig::step_seconds`, in `StepInfo::seconds`): a move takes its length over
 //! the top speed (0.25 m/s), a sample the time per sample (5 s), a stay or
 //! a blocked move a control period (1 s). With a time budget a robot stops
 //! once its clock reaches it; a sample that completes after the budget does
