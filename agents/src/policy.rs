@@ -2,12 +2,11 @@
 //! checkpoint, acting greedily (the paper's Algorithm 2: the most probable
 //! action) or by sampling pi(a|s).
 //!
-//! A greedy policy is deterministic in its observation, and some actions
-//! leave the observation unchanged (stay without sampling, a blocked move,
-//! sampling a cell already sampled): then it would repeat the same action
-//! forever. [`LoopGuard`] breaks such loops: when the observation is the
-//! same as before the last action, that action is excluded and the next most
-//! probable untried one is taken, until the observation changes.
+//! A greedy policy is deterministic in its observation: once an observation
+//! comes back (a stay that changes nothing, a blocked move, a round trip
+//! between two cells) it would loop forever. [`LoopGuard`] remembers the
+//! actions taken from every observation seen and, when one comes back,
+//! takes the most probable action not yet taken from it.
 
 use std::path::Path;
 
@@ -88,6 +87,20 @@ impl Policy {
                 "robots_channel",
                 mine.robots_channel.to_string(),
                 env.robots_channel.to_string(),
+            );
+        }
+        if mine.summary_regions != env.summary_regions {
+            return mismatch(
+                "summary_regions",
+                mine.summary_regions.to_string(),
+                env.summary_regions.to_string(),
+            );
+        }
+        if mine.mask_actions != env.mask_actions {
+            return mismatch(
+                "mask_actions",
+                mine.mask_actions.to_string(),
+                env.mask_actions.to_string(),
             );
         }
         if mine.observation != env.observation {
@@ -182,31 +195,49 @@ impl Policy {
     }
 }
 
-/// Breaks the loops of a greedy policy whose observation does not change.
+/// Breaks the loops of a greedy policy. A greedy policy is a function of
+/// its observation, so once an observation comes back the robot would do
+/// the same again and again: a stay that changes nothing, or a round trip
+/// between two cells (A -> B -> A). The guard remembers, for every
+/// observation it has seen, the actions taken from it; on seeing an
+/// observation again it takes the most probable action not yet taken from
+/// it (masked actions, at probability 0, last of all), so each return
+/// tries something new until the observation changes for good (a sample,
+/// a new place). Memory is bounded: past [`LoopGuard::MAX_STATES`]
+/// observations it starts afresh.
 #[derive(Debug, Clone, Default)]
 pub struct LoopGuard {
-    last_obs: Vec<f32>,
-    tried: Vec<usize>,
+    /// Per observation (by hash of its bits), the actions taken from it.
+    tried: std::collections::HashMap<u64, Vec<usize>>,
+    /// Whether the last choice was not the plain argmax.
+    overrode: bool,
 }
 
 impl LoopGuard {
+    /// Observations remembered before the memory is cleared.
+    pub const MAX_STATES: usize = 1 << 16;
+
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// The most probable action not yet tried from this same observation.
+    /// The most probable action not yet taken from this observation.
     pub fn choose(&mut self, obs: &[f32], logp: &[f32]) -> usize {
-        if obs != self.last_obs.as_slice() {
-            self.last_obs.clear();
-            self.last_obs.extend_from_slice(obs);
+        use std::hash::{Hash, Hasher};
+        let mut h = std::collections::hash_map::DefaultHasher::new();
+        for v in obs {
+            v.to_bits().hash(&mut h);
+        }
+        if self.tried.len() >= Self::MAX_STATES {
             self.tried.clear();
         }
-        if self.tried.len() >= logp.len() {
-            self.tried.clear();
+        let tried = self.tried.entry(h.finish()).or_default();
+        if tried.len() >= logp.len() {
+            tried.clear();
         }
         let mut best = None;
         for (a, &lp) in logp.iter().enumerate() {
-            if self.tried.contains(&a) {
+            if tried.contains(&a) {
                 continue;
             }
             if best.is_none_or(|b: usize| lp > logp[b]) {
@@ -214,13 +245,14 @@ impl LoopGuard {
             }
         }
         let a = best.unwrap_or(0);
-        self.tried.push(a);
+        self.overrode = !tried.is_empty();
+        tried.push(a);
         a
     }
 
     /// Whether the guard overrode the plain argmax on its last choice.
     pub fn overriding(&self) -> bool {
-        self.tried.len() > 1
+        self.overrode
     }
 }
 
@@ -238,7 +270,13 @@ mod tests {
         assert_eq!(g.choose(&obs, &logp), 2);
         assert!(g.overriding());
         assert_eq!(g.choose(&obs, &logp), 0);
-        // The observation changed: argmax again.
+        // A new observation: argmax again.
         assert_eq!(g.choose(&[1.0, 1.0], &logp), 1);
+        assert!(!g.overriding());
+        // Back at the first observation (a round trip): the guard
+        // remembers what it took there and goes on to the next.
+        assert_eq!(g.choose(&obs, &logp), 3);
+        assert!(g.overriding());
+        assert_eq!(g.choose(&[1.0, 1.0], &logp), 2);
     }
 }

@@ -89,7 +89,8 @@ impl EnvCore {
                 config.observation,
                 &map,
                 config.robots_channel,
-            ),
+            )
+            .with_summary(&map, config.summary_regions),
             deltas: config.action_set.deltas(),
             num_actions: config.action_set.num_actions(),
             truly_dirty: map

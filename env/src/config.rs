@@ -28,6 +28,10 @@ pub struct EnvConfig {
     /// deployment (see `EnvCore::action_mask`). Default false (the paper,
     /// whose policy learns to avoid them from R_collision and R_unique).
     pub mask_actions: bool,
+    /// Not in the paper: the region summary of the whole map in the
+    /// observation, R x R regions (see `observation`), 0 for none, at most
+    /// 16. Default 0.
+    pub summary_regions: usize,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -50,6 +54,12 @@ impl EnvConfig {
             return Err(EnvError::config(
                 "seconds_per_sample",
                 "must be a finite number >= 0",
+            ));
+        }
+        if self.summary_regions > 16 {
+            return Err(EnvError::config(
+                "summary_regions",
+                format!("at most 16 regions a side, got {}", self.summary_regions),
             ));
         }
         if !(self.max_speed.is_finite() && self.max_speed > 0.0) {
@@ -80,7 +90,8 @@ impl EnvConfig {
 
     /// Floats in one observation on a `rows x cols` map.
     pub fn obs_dim(&self, rows: usize, cols: usize) -> usize {
-        let base = self.observation.dim(rows, cols);
+        let base =
+            self.observation.dim(rows, cols) + 2 * self.summary_regions * self.summary_regions;
         if self.robots_channel {
             base + self.observation.view_cells(rows, cols)
         } else {
@@ -96,6 +107,7 @@ impl Default for EnvConfig {
             observation: ObservationLayout::default(),
             robots_channel: false,
             mask_actions: false,
+            summary_regions: 0,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

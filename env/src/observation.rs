@@ -18,6 +18,14 @@
 //! - `egocentric:k` (k odd): the same two channels in the k x k window
 //!   centred on the robot (row-major, off-map reads as obstacle and not
 //!   sampled), then the position: `2k^2 + 2` floats on a map of any size.
+//!
+//! Options of either layout (`EnvConfig`), in this order between the
+//! channels and the position: the robots channel (`robots_channel`), then
+//! the region summary (`summary_regions = R`): the map cut into R x R
+//! regions, and per region the share of its free cells sampled, then the
+//! dirt found there (first-sample audit scores summed over its free cells,
+//! divided by their count): `2R^2` floats that tell a windowed policy where
+//! the unaudited and the dirty parts of the whole map are.
 
 use serde::{Deserialize, Serialize};
 
@@ -123,6 +131,12 @@ pub struct ObservationEncoder {
     pos_scale: (f32, f32),
     /// With the robots channel (other robots' cells).
     robots_channel: bool,
+    /// The region summary: R x R regions (0: none), each region's free
+    /// cells (row-major indices).
+    regions: usize,
+    region_cells: Vec<Vec<u32>>,
+    /// The region of each cell (`usize::MAX` for obstacles).
+    region_of: Vec<usize>,
 }
 
 impl ObservationEncoder {
@@ -144,6 +158,63 @@ impl ObservationEncoder {
             obstacle_f32: map.obstacles().iter().map(|&o| o as u8 as f32).collect(),
             pos_scale: (scale(map.cols()), scale(map.rows())),
             robots_channel,
+            regions: 0,
+            region_cells: Vec::new(),
+            region_of: Vec::new(),
+        }
+    }
+
+    /// This encoder with the region summary of `regions` x `regions`
+    /// regions (0: none; see `EnvConfig::summary_regions`). Region (i, j)
+    /// holds the cells with `row * R / rows = i` and `col * R / cols = j`.
+    pub fn with_summary(mut self, map: &GridMap, regions: usize) -> Self {
+        self.regions = regions;
+        self.region_cells = vec![Vec::new(); regions * regions];
+        self.region_of = vec![usize::MAX; map.len()];
+        if regions == 0 {
+            return self;
+        }
+        for c in map.free_cells() {
+            let i = map.index(c);
+            let r = (c.row as usize * regions / self.rows) * regions
+                + c.col as usize * regions / self.cols;
+            self.region_of[i] = r;
+            self.region_cells[r].push(i as u32);
+        }
+        self
+    }
+
+    /// Floats of the region summary: two per region.
+    fn summary_len(&self) -> usize {
+        2 * self.regions * self.regions
+    }
+
+    /// Rewrites region `r`'s two summary values: the share of its free
+    /// cells sampled, and the dirt found (the sum of first-sample audit
+    /// scores over its free cells, divided by their count). Recomputed from
+    /// the region's cells, so incremental and full writes agree exactly.
+    fn write_region(&self, r: usize, sampled: &[f32], out: &mut [f32]) {
+        let cells = &self.region_cells[r];
+        let (mut done, mut dirt) = (0.0f32, 0.0f32);
+        for &i in cells {
+            let v = sampled[i as usize];
+            if v > 0.0 {
+                done += 1.0;
+                dirt += 2.0 * v - 1.0;
+            }
+        }
+        let n = cells.len().max(1) as f32;
+        let rr = self.regions * self.regions;
+        let base = out.len() - 2 - self.summary_len();
+        out[base + r] = done / n;
+        out[base + rr + r] = dirt / n;
+    }
+
+    /// Updates the summary after cell index `i` was first sampled.
+    #[inline]
+    fn write_summary_cell(&self, i: usize, sampled: &[f32], out: &mut [f32]) {
+        if self.regions > 0 && self.region_of[i] != usize::MAX {
+            self.write_region(self.region_of[i], sampled, out);
         }
     }
 
@@ -152,7 +223,7 @@ impl ObservationEncoder {
     }
 
     pub fn dim(&self) -> usize {
-        let base = self.layout.dim(self.rows, self.cols);
+        let base = self.layout.dim(self.rows, self.cols) + self.summary_len();
         if self.robots_channel {
             base + self.layout.view_cells(self.rows, self.cols)
         } else {
@@ -203,6 +274,9 @@ impl ObservationEncoder {
             }
             ObservationLayout::Egocentric { k } => self.write_window(k, sampled, pos, out),
         }
+        for r in 0..self.regions * self.regions {
+            self.write_region(r, sampled, out);
+        }
         self.write_position(pos, out);
     }
 
@@ -218,6 +292,9 @@ impl ObservationEncoder {
         sampled_cell: Option<Cell>,
         out: &mut [f32],
     ) {
+        if let Some(c) = sampled_cell {
+            self.write_summary_cell(c.row as usize * self.cols + c.col as usize, sampled, out);
+        }
         match self.layout {
             ObservationLayout::Global => {
                 if let Some(c) = sampled_cell {
@@ -247,6 +324,7 @@ impl ObservationEncoder {
     /// observation shows it.
     pub fn write_sampled_cell(&self, sampled: &[f32], pos: Cell, cell: Cell, out: &mut [f32]) {
         let i = cell.row as usize * self.cols + cell.col as usize;
+        self.write_summary_cell(i, sampled, out);
         match self.layout {
             ObservationLayout::Global => out[self.rows * self.cols + i] = sampled[i],
             ObservationLayout::Egocentric { k } => {

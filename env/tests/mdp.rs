@@ -249,17 +249,20 @@ fn incremental_observations_equal_full_rewrites() {
     use auditrl_env::observation::ObservationEncoder;
     use rand::{Rng, SeedableRng};
     let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
-    for layout in [
-        ObservationLayout::Global,
-        ObservationLayout::Egocentric { k: 5 },
+    for (layout, regions) in [
+        (ObservationLayout::Global, 0),
+        (ObservationLayout::Egocentric { k: 5 }, 0),
+        (ObservationLayout::Global, 3),
+        (ObservationLayout::Egocentric { k: 5 }, 2),
     ] {
         let c = EnvConfig {
             observation: layout,
             action_set: ActionSet::Compass,
+            summary_regions: regions,
             ..EnvConfig::default()
         };
         let mut e = AuditEnv::new(map.clone(), c).unwrap();
-        let enc = ObservationEncoder::new(layout, &map);
+        let enc = ObservationEncoder::new(layout, &map).with_summary(&map, regions);
         let mut full = vec![0.0; e.obs_dim()];
         let mut rng = rand::rngs::SmallRng::seed_from_u64(9);
         for _ in 0..2000 {
@@ -640,4 +643,33 @@ fn steps_take_mission_seconds_and_a_time_budget_truncates() {
     }
     let e = toml::from_str::<EnvConfig>("[episode]\nmax_seconds = 600.0\n").unwrap();
     assert_eq!(e.episode.max_seconds, Some(600.0));
+}
+
+#[test]
+fn the_region_summary_shows_what_is_sampled_and_found_per_region() {
+    // The tiny map in 2 x 2 regions (region of a row: row * 2 / 3): rows
+    // 0-1 | 2, cols 0-1 | 2. Free cells per region: 3, 2, 2, 1.
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k: 1 },
+        summary_regions: 2,
+        ..EnvConfig::default()
+    };
+    let mut e = env(c);
+    e.reset(Some(0));
+    assert_eq!(e.obs_dim(), 2 + 8 + 2);
+    assert_eq!(&e.observation()[2..10], &[0.0; 8]);
+    // Sample the start (clean), then east onto the 0.1 cell and sample it:
+    // region 0 has 2 of its 3 cells sampled and 0.1 of dirt over 3 cells.
+    e.step(1).unwrap();
+    e.step(5).unwrap();
+    let summary = &e.observation()[2..10];
+    assert!((summary[0] - 2.0 / 3.0).abs() < 1e-6, "{summary:?}");
+    assert_eq!(summary[1..4], [0.0, 0.0, 0.0]);
+    assert!((summary[4] - 0.1 / 3.0).abs() < 1e-6, "{summary:?}");
+    assert_eq!(summary[5..], [0.0, 0.0, 0.0]);
+    let mut bad = c;
+    bad.summary_regions = 17;
+    let err = AuditEnv::new(tiny(), bad).unwrap_err().to_string();
+    assert!(err.contains("summary_regions"), "{err}");
 }
