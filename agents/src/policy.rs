@@ -201,7 +201,7 @@ impl Policy {
 /// between two cells (A -> B -> A). The guard remembers, for every
 /// observation it has seen, the actions taken from it; on seeing an
 /// observation again it takes the most probable action not yet taken from
-/// it (masked actions, at probability 0, last of all), so each return
+/// it (never a masked action, at probability 0), so each return
 /// tries something new until the observation changes for good (a sample,
 /// a new place). Memory is bounded: past [`LoopGuard::MAX_STATES`]
 /// observations it starts afresh.
@@ -232,12 +232,15 @@ impl LoopGuard {
             self.tried.clear();
         }
         let tried = self.tried.entry(h.finish()).or_default();
-        if tried.len() >= logp.len() {
+        // Masked actions (probability 0) are never candidates; once every
+        // other action was tried from here, start over.
+        let possible = |a: usize| logp[a].exp() > 0.0;
+        if (0..logp.len()).all(|a| !possible(a) || tried.contains(&a)) {
             tried.clear();
         }
         let mut best = None;
         for (a, &lp) in logp.iter().enumerate() {
-            if tried.contains(&a) {
+            if tried.contains(&a) || !possible(a) {
                 continue;
             }
             if best.is_none_or(|b: usize| lp > logp[b]) {

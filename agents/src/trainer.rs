@@ -25,6 +25,24 @@ use crate::learner::Learner;
 use crate::network::{ActorCritic, NetworkConfig};
 use crate::optim::AdamConfig;
 
+/// The `mission` profile's training maps: 30 seeds of eight generated
+/// families, every dirt model and layout, at sizes and densities the
+/// held-out suite does not have (so a study's maps differ from these in
+/// size and density, not only in seed).
+pub const MISSION_MAPS: &[&str] = &[
+    "gen:14x14:floor:open:dirt=0.08:seed=0..30",
+    "gen:18x18:floor:rooms:dirt=0.12:seed=0..30",
+    "gen:22x22:floor:open:dirt=0.18:seed=0..30",
+    "gen:10x10:floor:corridors:dirt=0.18:seed=0..30",
+    "gen:18x18:clusters:open:dirt=0.12:seed=0..30",
+    "gen:22x22:clusters:rooms:dirt=0.08:seed=0..30",
+    "gen:14x14:near-obstacles:corridors:dirt=0.25:seed=0..30",
+    "gen:18x18:uniform:rooms:dirt=0.08:seed=0..30",
+];
+
+/// The `mission` profile's episode: mission seconds per training episode.
+pub const MISSION_SECONDS: f32 = 1500.0;
+
 /// Everything a training run is made of. Unknown fields are refused.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -149,14 +167,59 @@ impl TrainConfig {
         })
     }
 
-    /// A named profile: `default` or `paper`.
+    /// The audit mission, not the paper's episode: a policy trained to find
+    /// dirt fast on maps it never saw (see the README's audit study).
+    ///
+    /// - **Maps**: [`MISSION_MAPS`], generated pools of every dirt model
+    ///   and layout whose sizes (10-22) and densities (0.08-0.25) are all
+    ///   other than the held-out suite's (12/16/20; 0.1/0.15/0.2).
+    /// - **Episode**: a time budget, `max_seconds` of mission time (the
+    ///   paper's motion model), no reward cap.
+    /// - **Reward**: +1 per dirty cell found (`dirt`); no pay for a clean
+    ///   unique sample (`unique` 0: the paper's eq. 5 pays for sampling
+    ///   everything); repeats -1 and collisions -1, though masked.
+    /// - **Time**: discounted per mission second (`discount_seconds` 4 s,
+    ///   gamma per 1 m move), so a sample's 5 s cost what they cost.
+    /// - **Actions** masked (`mask_actions`); compass moves; an 11 x 11
+    ///   egocentric window and a 4 x 4 region summary of the whole map.
+    pub fn mission() -> Self {
+        let mut env = EnvConfig {
+            action_set: auditrl_env::ActionSet::Compass,
+            observation: auditrl_env::ObservationLayout::Egocentric { k: 11 },
+            mask_actions: true,
+            summary_regions: 4,
+            ..EnvConfig::default()
+        };
+        env.reward = auditrl_env::RewardConfig {
+            dirt: 1.0,
+            unique: 0.0,
+            repeat: -1.0,
+            collision: -1.0,
+            clean_sample: 0.0,
+        };
+        env.episode = auditrl_env::EpisodeConfig {
+            max_reward: f32::MAX,
+            max_steps: 2000,
+            max_seconds: Some(MISSION_SECONDS),
+        };
+        Self {
+            maps: MISSION_MAPS.iter().map(|m| m.to_string()).collect(),
+            total_steps: 2_000_000,
+            discount_seconds: Some(4.0),
+            env,
+            ..Self::default()
+        }
+    }
+
+    /// A named profile: `default`, `paper` or `mission`.
     pub fn profile(name: &str) -> Result<Self> {
         match name {
             "default" => Ok(Self::default()),
             "paper" => Ok(Self::paper()),
+            "mission" => Ok(Self::mission()),
             other => Err(AgentError::config(
                 "profile",
-                format!("unknown profile {other:?}; expected default or paper"),
+                format!("unknown profile {other:?}; expected default, paper or mission"),
             )),
         }
     }

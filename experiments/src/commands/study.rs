@@ -31,6 +31,10 @@ pub struct StudyArgs {
     /// k = 0, 1, ...) under OUT/train/NAME/, then study them; repeatable.
     #[arg(long, value_name = "NAME=FILE")]
     pub train: Vec<String>,
+    /// The profile every `--train` file is laid over (as `train
+    /// --profile`): `default`, `paper` or `mission`.
+    #[arg(long, default_value = "default")]
+    pub profile: String,
     /// The heuristics to run.
     #[arg(
         long,
@@ -127,7 +131,7 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
         tracing::info!(config = name, seed, out = %dir.display(), "study: training");
         train::run(TrainArgs {
             config: Some(file.clone()),
-            profile: "default".into(),
+            profile: a.profile.clone(),
             algo: "ppo".into(),
             maps: None,
             steps: None,

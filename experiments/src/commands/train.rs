@@ -24,7 +24,9 @@ pub struct TrainArgs {
     /// A TOML file of TrainConfig fields, over the profile.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// `default` (learns reliably) or `paper` (Table 2: lr 1e-3, 16 epochs; PPO only).
+    /// `default` (learns reliably), `paper` (Table 2: lr 1e-3, 16 epochs;
+    /// PPO only) or `mission` (the audit mission: time budget, dirt found,
+    /// masked actions, generated map pools; see README).
     #[arg(long, default_value = "default")]
     pub profile: String,
     /// The on-policy algorithm: ppo, ppo-kl, a2c or vpg (each with its own
