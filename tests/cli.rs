@@ -123,6 +123,38 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             ],
             "odd",
         ),
+        (
+            [
+                "train",
+                "--steps",
+                "0",
+                "--out",
+                &dir.join("t0").display().to_string(),
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--steps 0",
+        ),
+        (
+            [
+                "eval",
+                "--baseline",
+                "coverage",
+                "--maps",
+                "paper-1",
+                "--episodes",
+                "0",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--episodes 0",
+        ),
+        (
+            ["train", "--profile", "missions"]
+                .map(String::from)
+                .to_vec(),
+            "expected default, paper or mission",
+        ),
     ];
     for (args, needle) in cases {
         let args: Vec<&str> = args.iter().map(String::as_str).collect();

@@ -228,6 +228,9 @@ impl TrainConfig {
         if self.maps.is_empty() {
             return Err(AgentError::config("maps", "needs at least one map"));
         }
+        if self.total_steps == 0 {
+            return Err(AgentError::config("total_steps", "must be at least 1"));
+        }
         if self.num_envs == 0 || self.num_steps == 0 {
             return Err(AgentError::config(
                 "num_envs",
@@ -306,7 +309,17 @@ pub struct TrainState {
     pub episodes: u64,
     /// Wall-clock seconds spent before this process (resumed runs).
     pub wall_seconds: f64,
+    /// The rewards of the last [`REWARD_WINDOW`] episodes finished (oldest
+    /// first), which the reported episode reward is the mean of.
+    #[serde(default)]
+    pub recent_rewards: Vec<f32>,
 }
+
+/// Episodes the reported episode reward is averaged over (SB3's
+/// `stats_window_size`): an update in which no episode ended (every update
+/// of a run whose episodes outlast a rollout) reports the last finished
+/// ones, so the learning curve stays continuous instead of reading NaN.
+pub const REWARD_WINDOW: usize = 100;
 
 /// One row of `metrics.csv`.
 #[derive(Debug, Clone)]
@@ -317,8 +330,10 @@ pub struct UpdateRecord {
     /// Env steps per second of this update (rollout and learning).
     pub steps_per_second: f64,
     pub learning_rate: f64,
-    /// Episodes that ended in this rollout, and their rewards.
+    /// Episodes that ended in this rollout.
     pub episodes: usize,
+    /// Mean, min and max reward of the last [`REWARD_WINDOW`] episodes
+    /// finished, in this rollout or before; NaN until the first one ends.
     pub reward_mean: f64,
     pub reward_min: f64,
     pub reward_max: f64,
@@ -641,14 +656,18 @@ impl Trainer {
         self.state.update += 1;
         self.state.env_steps += steps;
         self.state.episodes += finished.len() as u64;
-        let (mean, min, max) = if finished.is_empty() {
+        let recent = &mut self.state.recent_rewards;
+        recent.extend_from_slice(&finished);
+        let excess = recent.len().saturating_sub(REWARD_WINDOW);
+        recent.drain(..excess);
+        let (mean, min, max) = if recent.is_empty() {
             (f64::NAN, f64::NAN, f64::NAN)
         } else {
-            let sum: f64 = finished.iter().map(|&r| r as f64).sum();
+            let sum: f64 = recent.iter().map(|&r| r as f64).sum();
             (
-                sum / finished.len() as f64,
-                finished.iter().copied().fold(f32::INFINITY, f32::min) as f64,
-                finished.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64,
+                sum / recent.len() as f64,
+                recent.iter().copied().fold(f32::INFINITY, f32::min) as f64,
+                recent.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64,
             )
         };
         Ok(UpdateRecord {

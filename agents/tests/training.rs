@@ -263,3 +263,25 @@ fn separate_policies_train_and_resume_exactly() {
     std::fs::remove_dir_all(&run).unwrap();
     std::fs::remove_dir_all(&run2).unwrap();
 }
+
+#[test]
+fn the_reported_reward_stays_continuous_when_episodes_outlast_a_rollout() {
+    // 50-step episodes, 32-step rollouts: some updates end no episode.
+    let mut c = tiny_config(8, 8 * 32 * 6);
+    c.env.episode.max_reward = f32::MAX;
+    c.env.episode.max_steps = 50;
+    let mut t = Trainer::new(c).unwrap();
+    let mut rows = Vec::new();
+    while !t.is_done() {
+        let r = t.run_update().unwrap();
+        rows.push((r.episodes, r.reward_mean));
+    }
+    assert!(
+        rows.iter().any(|r| r.0 == 0),
+        "an update with no episode: {rows:?}"
+    );
+    let first = rows.iter().position(|r| r.0 > 0).unwrap();
+    assert!(rows[..first].iter().all(|r| r.1.is_nan()), "{rows:?}");
+    assert!(rows[first..].iter().all(|r| r.1.is_finite()), "{rows:?}");
+    assert!(t.state.recent_rewards.len() <= auditrl_agents::trainer::REWARD_WINDOW);
+}

@@ -45,9 +45,6 @@ pub struct DemoArgs {
 
 const MAPS: &str = "paper-1,paper-2,paper-3,paper-4";
 
-/// The audit configuration the study trains (`experiments/configs/`).
-const AUDIT_CONFIG: &str = include_str!("../../configs/audit-egocentric.toml");
-
 /// The first two maps of every family of `heldout-v1`.
 fn demo_maps() -> anyhow::Result<Vec<String>> {
     Ok(auditrl_env::suite::suite("heldout-v1")?
@@ -154,20 +151,19 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     };
     println!(
         "auditrl demo, part 2: audit missions on {} maps no policy was trained on. A learned \
-         audit policy (experiments/configs/audit-egocentric.toml, {} env steps; the study \
-         trains 2 M) beside the heuristics, alone and as a fleet of {} sharing over Zenoh or \
-         not, at a time budget of a third of what one coverage robot needs to sample every \
-         free cell.\n",
+         audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
+         masked actions, trained on maps of other sizes and densities; {} env steps, the study \
+         trains 2 M), acting greedily as in deployment, beside the heuristics, alone and as a \
+         fleet of {} sharing over Zenoh or not, at a time budget of a third of what one \
+         coverage robot needs to sample every free cell.\n",
         maps.len(),
         a.mission_steps,
         a.robots
     );
     std::fs::create_dir_all(&a.out)?;
-    let config = a.out.join("audit-config.toml");
-    std::fs::write(&config, AUDIT_CONFIG)?;
     let learned = train::run(TrainArgs {
-        config: Some(config),
-        profile: "default".into(),
+        config: None,
+        profile: "mission".into(),
         algo: "ppo".into(),
         maps: None,
         steps: Some(a.mission_steps),
@@ -198,7 +194,7 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         seeds: 1,
         budget: 1.0 / 3.0,
         horizon: 1.5,
-        sample: true,
+        sample: false,
         seed: a.seed,
         env: EnvConfig::default(),
     };

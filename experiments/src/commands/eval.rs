@@ -66,6 +66,10 @@ impl EvalResult {
 }
 
 pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
+    anyhow::ensure!(
+        a.episodes >= 1,
+        "--episodes 0: an evaluation runs at least one episode per map"
+    );
     if let Some(name) = &a.baseline {
         let baseline = Baseline::by_name(name)?;
         let env_config = match &a.env_config {
@@ -76,7 +80,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         let mut per_map = Vec::new();
         for spec in expand(a.maps.as_deref().unwrap_or_default())? {
             let map = Arc::new(load_map(&spec)?);
-            let trials = (0..a.episodes.max(1))
+            let trials = (0..a.episodes)
                 .map(|ep| {
                     run_baseline(
                         baseline,
@@ -115,7 +119,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
     for spec in &maps {
         let map = Arc::new(load_map(spec)?);
         let mut trials = Vec::new();
-        for ep in 0..a.episodes.max(1) {
+        for ep in 0..a.episodes {
             let seed = a.seed.wrapping_add(ep as u64);
             let (trial, _) = run_trial(&policy, map.clone(), env_config, mode, seed)
                 .with_context(|| format!("trial on {spec}"))?;

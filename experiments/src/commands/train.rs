@@ -122,6 +122,10 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
 
 /// Runs `train` and returns the run directory.
 pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
+    anyhow::ensure!(
+        a.steps != Some(0),
+        "--steps 0: a run trains for at least one env step"
+    );
     let (mut trainer, run_dir) = match &a.resume {
         Some(path) => {
             let mut t = checkpoint::resume(path)?;
@@ -220,20 +224,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
     let ck = checkpoint::save(&trainer, &run_dir)?;
     metrics.flush()?;
     plot_curve(&run_dir, &metrics.curve);
-    let last: Vec<f64> = metrics
-        .curve
-        .iter()
-        .rev()
-        .take(5)
-        .map(|p| p.1)
-        .filter(|v| v.is_finite())
-        .collect();
+    let last = metrics.curve.last().map_or(f64::NAN, |p| p.1);
     println!(
-        "trained {} env steps in {:.0} s; mean episode reward over the last {} updates {:.2}; checkpoint {}",
+        "trained {} env steps in {:.0} s; mean reward of the last {} episodes {:.2}; checkpoint {}",
         trainer.state.env_steps,
         trainer.wall_seconds(),
-        last.len(),
-        last.iter().sum::<f64>() / last.len().max(1) as f64,
+        trainer.state.recent_rewards.len(),
+        last,
         ck.display()
     );
     Ok(run_dir)
