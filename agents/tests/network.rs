@@ -174,5 +174,5 @@ fn paper_network_has_582k_parameters() {
         c.parameter_count(100, 8),
         100 * 512 + 512 + 2 * (512 * 512 + 512) + 512 * 9 + 9
     );
-    assert_eq!(c.parameter_count(100, 8), 581_641); // "582k" in DESIGN.md, rounded
+    assert_eq!(c.parameter_count(100, 8), 581_641); // about 582k: the paper's Fig. 3 network on 100 floats and 8 actions
 }

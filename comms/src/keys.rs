@@ -1,4 +1,4 @@
-//! The fleet's key expressions, all in one place (DESIGN.md, "Zenoh
+//! The fleet's key expressions, all in one place (README, "The fleet
 //! protocol"). One fleet is one prefix, `auditrl/<fleet>/`:
 //!
 //! | key expression                   | kind             | payload                     |

@@ -1,4 +1,4 @@
-//! auditrl-comms: the fleet protocol (DESIGN.md, "The fleet").
+//! auditrl-comms: the fleet protocol (README, "The fleet protocol").
 //!
 //! - [`message`]: versioned messages (sample, pose, set chunk), their
 //!   compact encoding and the checks a receiver applies;

@@ -1,4 +1,5 @@
-//! An in-process fleet transport, for fast multi-robot training: a hub holds
+//! An in-process fleet transport (tests and in-process runs; fleet training
+//! shares its sampled set in the `VecEnv` instead): a hub holds
 //! one inbox of raw payloads per member; a publish encodes the message once
 //! and appends the bytes to every other member's inbox; `receive` decodes,
 //! validates and merges them, as a Zenoh subscriber would. A member that

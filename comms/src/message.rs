@@ -1,4 +1,4 @@
-//! Fleet messages (DESIGN.md, "Zenoh protocol"): versioned serde
+//! Fleet messages (README, "The fleet protocol"): versioned serde
 //! structures in postcard's compact encoding (varint integers, length-
 //! prefixed strings, f32/f64 little-endian; a sample is about 30 bytes).
 //!

@@ -1,4 +1,4 @@
-//! The fleet over Zenoh (DESIGN.md, "Zenoh protocol"; keys in [`keys`]).
+//! The fleet over Zenoh (README, "The fleet protocol"; keys in [`keys`]).
 //!
 //! One member = one Zenoh session with, in the order declared:
 //! - subscribers on `sample/*` and `pose/*` (remote origin only) whose

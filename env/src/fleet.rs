@@ -11,8 +11,9 @@
 //! are of the same cell).
 //!
 //! The observation is the single robot's, so a policy trained alone runs in
-//! a fleet and the reverse; other robots' positions are not in it (they show
-//! only through collisions).
+//! a fleet and the reverse; other robots' positions are in it only with the
+//! robots channel (`EnvConfig::robots_channel`), else they show only through
+//! collisions and the shared sampled set.
 //!
 //! Episode: the fleet's, not each robot's. It terminates when the robots'
 //! rewards sum to `max_reward` per robot, and is truncated after

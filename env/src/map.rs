@@ -1,5 +1,5 @@
 //! The grid map: free and obstacle cells, a dirt level per free cell, and the
-//! robot's start. Also the plain-text map format (DESIGN.md, "Map files").
+//! robot's start. Also the plain-text map format (README, "Map files").
 //!
 //! Coordinates: a cell is `(row, col)`, row 0 at the top (north), column 0 at
 //! the left (west). The metric map frame has x east and y north, its origin at
