@@ -73,6 +73,12 @@ fn bad_input_is_a_clear_error_not_a_panic() {
         (agent(&["--zenoh-config", &bad_zenoh_s]), "zenoh.json5"),
         (agent(&["--script", &bad_script_s]), "script.csv:2: score"),
         (
+            ["agent", "--fleet", "lab/*", "--id", "0", "--map", "paper-1"]
+                .map(String::from)
+                .to_vec(),
+            "fleet name \"lab/*\"",
+        ),
+        (
             agent(&[
                 "--fleet-credentials",
                 &bad_dict_s,

@@ -10,6 +10,29 @@
 
 use crate::message::RobotId;
 
+/// The longest fleet name.
+pub const MAX_FLEET_NAME: usize = 64;
+
+/// Refuses a fleet name that is not one key chunk of safe characters:
+/// 1 to [`MAX_FLEET_NAME`] ASCII letters, digits, `-` or `_`. Anything else
+/// could change what the fleet's keys mean (`*` and `**` are wildcards,
+/// `/` adds chunks, `$` starts Zenoh's special chunks), in key expressions
+/// and in the access-control lists built from them.
+pub fn check_fleet_name(fleet: &str) -> Result<(), String> {
+    let ok = !fleet.is_empty()
+        && fleet.len() <= MAX_FLEET_NAME
+        && fleet
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "fleet name {fleet:?}: 1 to {MAX_FLEET_NAME} letters, digits, '-' or '_' (it becomes one chunk of every key)"
+        ))
+    }
+}
+
 /// The keys of one fleet.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct FleetKeys {
@@ -72,6 +95,25 @@ impl FleetKeys {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fleet_names_are_one_safe_key_chunk() {
+        for good in ["lab", "floor-2", "A_b-9", &"x".repeat(MAX_FLEET_NAME)] {
+            assert!(check_fleet_name(good).is_ok(), "{good}");
+        }
+        for bad in [
+            "",
+            "*",
+            "**",
+            "a/b",
+            "$x",
+            "a b",
+            "é",
+            &"x".repeat(MAX_FLEET_NAME + 1),
+        ] {
+            assert!(check_fleet_name(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn keys_and_their_robot() {

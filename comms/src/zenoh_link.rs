@@ -359,6 +359,7 @@ impl ZenohLink {
         validator: Validator,
         options: &ZenohOptions,
     ) -> Result<Self, LinkError> {
+        crate::keys::check_fleet_name(&validator.fleet).map_err(LinkError::Config)?;
         let keys = FleetKeys::new(&validator.fleet);
         let session = zenoh::open(options.config(&[keys.all()])?)
             .wait()
