@@ -304,6 +304,33 @@ mod tests {
     }
 
     #[test]
+    fn a_fleet_episode_ends_on_observations_of_where_the_others_stand_now() {
+        // The same fleet twice, one truncated after 5 steps: its final
+        // observations (what a truncation bootstrap reads) equal the
+        // unlimited one's live observations after that step.
+        let maps = [Arc::new(load_map("paper-1").unwrap())];
+        let mut cfg = EnvConfig {
+            robots_channel: true,
+            ..compass()
+        };
+        cfg.episode.max_reward = f32::MAX;
+        cfg.episode.max_steps = 5;
+        let mut short = VecEnv::new_fleet(&maps, 1, 3, cfg).unwrap();
+        cfg.episode.max_steps = 1000;
+        let mut long = VecEnv::new_fleet(&maps, 1, 3, cfg).unwrap();
+        short.reset(4);
+        long.reset(4);
+        let mut x = 11u64;
+        for _ in 0..5 {
+            let acts = random_actions(&mut x, 3, short.num_actions());
+            short.step(&acts).unwrap();
+            long.step(&acts).unwrap();
+        }
+        assert!(short.truncated().iter().all(|&t| t));
+        assert_eq!(short.final_observations(), long.observations());
+    }
+
+    #[test]
     fn shared_samples_update_egocentric_observations_exactly() {
         let maps = [Arc::new(load_map("gen:12x12:clusters:seed=3").unwrap())];
         let cfg = EnvConfig {

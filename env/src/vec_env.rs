@@ -286,6 +286,9 @@ impl VecEnv {
                 }
             }
             if terminated || truncated {
+                // The final observations show the others where they stand
+                // after this step (the bootstrap's V(s_final) reads them).
+                self.refresh_group(lo);
                 self.final_obs[lo * d..(lo + n) * d]
                     .copy_from_slice(&self.obs[lo * d..(lo + n) * d]);
                 let mut m = self.map_index[lo];
