@@ -2,7 +2,9 @@
 //! either side: it subscribes to the keys it reads, queues what arrives,
 //! and puts on the keys it writes. Blocking API only, like `ZenohLink`.
 
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, TrySendError};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -18,12 +20,29 @@ pub struct Received {
     pub payload: Vec<u8>,
 }
 
+/// Payloads queued and not yet read, at most: a peer that floods the keys
+/// fills the queue and what does not fit is dropped (and counted), rather
+/// than growing memory without bound.
+pub const INBOX_CAPACITY: usize = 1024;
+
+/// Payloads larger than this are dropped (and counted) before they are
+/// copied: every robot-protocol and ROS 2 message read here is smaller.
+pub const MAX_RECEIVED_PAYLOAD: usize = 4096;
+
+/// What the link dropped before it reached the reader, by reason.
+#[derive(Debug, Default)]
+struct Drops {
+    oversized: AtomicU64,
+    overflow: AtomicU64,
+}
+
 pub struct RobotLink {
     /// Held so the session lives as long as the link.
     _session: Session,
     publishers: Vec<(String, Publisher<'static>)>,
     _subscribers: Vec<Subscriber<()>>,
     inbox: Receiver<Received>,
+    drops: Arc<Drops>,
 }
 
 fn zerr(e: impl std::fmt::Display) -> LinkError {
@@ -40,17 +59,25 @@ impl RobotLink {
         allowed: &[String],
     ) -> Result<Self, LinkError> {
         let session = zenoh::open(options.config(allowed)?).wait().map_err(zerr)?;
-        let (tx, inbox) = mpsc::channel();
+        let (tx, inbox) = mpsc::sync_channel(INBOX_CAPACITY);
+        let drops = Arc::new(Drops::default());
         let mut subscribers = Vec::new();
         for key in reads {
-            let tx = tx.clone();
+            let (tx, drops) = (tx.clone(), drops.clone());
             let sub = session
                 .declare_subscriber(key.clone())
                 .callback(move |s| {
-                    let _ = tx.send(Received {
+                    if s.payload().len() > MAX_RECEIVED_PAYLOAD {
+                        drops.oversized.fetch_add(1, Ordering::Relaxed);
+                        return;
+                    }
+                    let r = Received {
                         key: s.key_expr().as_str().to_string(),
                         payload: s.payload().to_bytes().into_owned(),
-                    });
+                    };
+                    if let Err(TrySendError::Full(_)) = tx.try_send(r) {
+                        drops.overflow.fetch_add(1, Ordering::Relaxed);
+                    }
                 })
                 .wait()
                 .map_err(zerr)?;
@@ -69,7 +96,17 @@ impl RobotLink {
             publishers,
             _subscribers: subscribers,
             inbox,
+            drops,
         })
+    }
+
+    /// Payloads dropped before the reader saw them: `(oversized, inbox
+    /// full)`.
+    pub fn dropped(&self) -> (u64, u64) {
+        (
+            self.drops.oversized.load(Ordering::Relaxed),
+            self.drops.overflow.load(Ordering::Relaxed),
+        )
     }
 
     /// Puts `payload` on `key` (one of the keys this link writes).

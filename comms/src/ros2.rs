@@ -33,10 +33,17 @@ pub const CDR_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 /// The encapsulation header of big-endian CDR.
 pub const CDR_BE: [u8; 4] = [0x00, 0x00, 0x00, 0x00];
 
+/// The largest CDR payload decoded: the messages read here (poses, goal
+/// status, strings of frame ids) are a few hundred bytes; a larger payload
+/// is refused before it is read.
+pub const MAX_CDR_PAYLOAD: usize = 4096;
+
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum Ros2Error {
     #[error("CDR payload of {0} bytes is shorter than its 4-byte header")]
     Short(usize),
+    #[error("CDR payload of {0} bytes is larger than {MAX_CDR_PAYLOAD}")]
+    TooLarge(usize),
     #[error("CDR encapsulation {0:02x?} is not CDR_LE or CDR_BE")]
     Encapsulation([u8; 4]),
     #[error("CDR payload does not decode as {what}: {message}")]
@@ -194,6 +201,9 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], what: &'static str) -> Result<T
     if bytes.len() < 4 {
         return Err(Ros2Error::Short(bytes.len()));
     }
+    if bytes.len() > MAX_CDR_PAYLOAD {
+        return Err(Ros2Error::TooLarge(bytes.len()));
+    }
     let header = [bytes[0], bytes[1], bytes[2], bytes[3]];
     let body = &bytes[4..];
     let decoded = match header {
@@ -285,6 +295,14 @@ mod tests {
             decode::<PoseWithCovarianceStamped>(&got, "PoseWithCovarianceStamped").unwrap(),
             msg
         );
+    }
+
+    #[test]
+    fn an_oversized_payload_is_refused_before_it_is_read() {
+        let mut big = CDR_LE.to_vec();
+        big.resize(MAX_CDR_PAYLOAD + 1, 0);
+        let e = decode::<Time>(&big, "Time").unwrap_err();
+        assert_eq!(e, Ros2Error::TooLarge(MAX_CDR_PAYLOAD + 1));
     }
 
     #[test]

@@ -403,3 +403,36 @@ fn a_closed_fleet_keeps_outsiders_out() {
     assert!(elsewhere.try_recv().unwrap().is_none(), "other keys do not");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+#[test]
+fn the_robot_link_drops_oversized_payloads_and_bounds_its_inbox() {
+    use auditrl_comms::robot_link::{RobotLink, INBOX_CAPACITY, MAX_RECEIVED_PAYLOAD};
+    let (a, b) = (free_port().unwrap(), free_port().unwrap());
+    let key = "auditrl-robot/flood/status".to_string();
+    let reader = RobotLink::open(&peer(a, &[]), std::slice::from_ref(&key), &[], &[]).unwrap();
+    let writer = RobotLink::open(&peer(b, &[a]), &[], std::slice::from_ref(&key), &[]).unwrap();
+    assert!(writer.wait_for_reader(&key, T), "the reader subscribed");
+    // One oversized payload, then a flood nobody reads.
+    writer.put(&key, vec![7; MAX_RECEIVED_PAYLOAD + 1]).unwrap();
+    let flood = INBOX_CAPACITY + 500;
+    for i in 0..flood {
+        writer.put(&key, (i as u32).to_le_bytes().to_vec()).unwrap();
+    }
+    let end = Instant::now() + T;
+    while reader.dropped().1 == 0 && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (oversized, overflow) = reader.dropped();
+    assert_eq!(oversized, 1, "the oversized payload is dropped and counted");
+    assert!(overflow >= 1, "a full inbox drops and counts");
+    // What was queued is at most the capacity, and in order.
+    let mut got = 0usize;
+    while let Some(r) = reader.recv_timeout(Duration::from_millis(200)).unwrap() {
+        assert!(r.payload.len() <= MAX_RECEIVED_PAYLOAD);
+        got += 1;
+    }
+    assert!(got <= INBOX_CAPACITY, "{got} queued");
+    // (Zenoh itself may drop under congestion, so not every put need be
+    // either queued or counted.)
+    assert!(got as u64 + reader.dropped().1 <= flood as u64);
+}
