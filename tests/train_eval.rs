@@ -77,6 +77,21 @@ fn train_writes_a_run_directory_and_resume_continues_it() {
     let m = rows(&run.join("metrics.csv"));
     assert_eq!(m.len(), 1 + 16, "{m:?}");
     assert!(m[16].starts_with("16,2048,"), "{}", m[16]);
+    // Flags a resume would ignore are refused by name, and nothing is
+    // written.
+    let (ok, _, err) = auditrl(&[
+        "train",
+        "--resume",
+        &run_s,
+        "--steps",
+        "4096",
+        "--seed",
+        "3",
+        "--set",
+        "gamma=0.9",
+    ]);
+    assert!(!ok && err.contains("--seed, --set"), "{err}");
+    assert_eq!(rows(&run.join("metrics.csv")).len(), 1 + 16);
     std::fs::remove_dir_all(&d).unwrap();
 }
 

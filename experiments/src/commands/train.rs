@@ -120,6 +120,31 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     Ok(config)
 }
 
+/// A resumed run keeps its own config (in the checkpoint); flags that
+/// would change it are refused by name rather than ignored. Only `--steps`
+/// (extend or shorten the run), `--out` and `--quiet` apply.
+fn refuse_ignored_on_resume(a: &TrainArgs) -> anyhow::Result<()> {
+    let ignored: Vec<&str> = [
+        (a.config.is_some(), "--config"),
+        (a.profile != "default", "--profile"),
+        (a.algo != "ppo", "--algo"),
+        (a.maps.is_some(), "--maps"),
+        (a.seed.is_some(), "--seed"),
+        (a.robots.is_some(), "--robots"),
+        (a.separate_policies, "--separate-policies"),
+        (!a.set.is_empty(), "--set"),
+    ]
+    .into_iter()
+    .filter_map(|(given, name)| given.then_some(name))
+    .collect();
+    anyhow::ensure!(
+        ignored.is_empty(),
+        "--resume continues a run with the config in its checkpoint; {} would be ignored (only --steps, --out and --quiet apply to a resume)",
+        ignored.join(", ")
+    );
+    Ok(())
+}
+
 /// Runs `train` and returns the run directory.
 pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
     anyhow::ensure!(
@@ -128,6 +153,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
     );
     let (mut trainer, run_dir) = match &a.resume {
         Some(path) => {
+            refuse_ignored_on_resume(&a)?;
             let mut t = checkpoint::resume(path)?;
             if let Some(s) = a.steps {
                 t.config.total_steps = s;
