@@ -87,11 +87,70 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {
     move |e| AgentError::io(path, e)
 }
 
-/// Writes a file whole, then renames it over `path`.
+/// Writes a file whole, flushes it to the disk, renames it over `path`
+/// and flushes the directory, so that a power loss leaves the old file or
+/// the new one, never a torn or missing one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    sync_file(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(io(path))?;
+    sync_parent(path)
+}
+
+/// Flushes a written file's data to the disk.
+fn sync_file(path: &Path) -> Result<()> {
+    std::fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .map_err(io(path))
+}
+
+/// Flushes a directory (its entries: a rename or a new file in it).
+fn sync_dir(dir: &Path) -> Result<()> {
+    // Directories can be opened and synced on Unix; elsewhere this is
+    // best effort.
+    match std::fs::File::open(dir) {
+        Ok(f) => f.sync_all().or(Ok(())),
+        Err(e) => Err(AgentError::io(dir, e)),
+    }
+}
+
+fn sync_parent(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => sync_dir(p),
+        _ => Ok(()),
+    }
+}
+
+/// Puts the complete checkpoint `tmp` in place as `dir`. A checkpoint of
+/// the same name already there (a run saved twice at one update) is moved
+/// aside first and removed only once the new one is in place; `resolve`
+/// falls back to it if a crash comes in between.
+fn put_in_place(tmp: &Path, dir: &Path) -> Result<()> {
+    for entry in std::fs::read_dir(tmp).map_err(io(tmp))? {
+        sync_file(&entry.map_err(io(tmp))?.path())?;
+    }
+    sync_dir(tmp)?;
+    let aside = replaced(dir);
+    if dir.exists() {
+        if aside.exists() {
+            std::fs::remove_dir_all(&aside).map_err(io(&aside))?;
+        }
+        std::fs::rename(dir, &aside).map_err(io(dir))?;
+    }
+    std::fs::rename(tmp, dir).map_err(io(dir))?;
+    sync_parent(dir)?;
+    if aside.exists() {
+        std::fs::remove_dir_all(&aside).map_err(io(&aside))?;
+    }
+    Ok(())
+}
+
+/// Where a checkpoint being replaced waits until its replacement is in.
+fn replaced(dir: &Path) -> PathBuf {
+    let mut name = dir.file_name().unwrap_or_default().to_os_string();
+    name.push(".replaced");
+    dir.with_file_name(name)
 }
 
 /// Saves a checkpoint of the trainer under `run_dir/checkpoints/` and
@@ -159,10 +218,7 @@ pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
         serde_json::to_vec(&state).expect("state serialises"),
     )
     .map_err(io(&tmp))?;
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(io(&dir))?;
-    }
-    std::fs::rename(&tmp, &dir).map_err(io(&dir))?;
+    put_in_place(&tmp, &dir)?;
     write_atomic(&root.join("latest"), name.as_bytes())?;
     prune(&root, KEEP);
     Ok(dir)
@@ -211,6 +267,12 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
         if dir.join("config.json").is_file() {
             return Ok(dir);
         }
+        // A crash while the checkpoint was being replaced by one of the
+        // same name: the old one is complete, aside.
+        let aside = replaced(&dir);
+        if aside.join("config.json").is_file() {
+            return Ok(aside);
+        }
         return Err(AgentError::checkpoint(
             &latest,
             format!("names {}, which is not a checkpoint", dir.display()),
@@ -252,6 +314,23 @@ pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic
 /// Robot `g`'s network of a checkpoint with separate policies (learner 0,
 /// the shared one, otherwise).
 pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Result<ActorCritic> {
+    // config.json's sizes decide what is allocated: check them against the
+    // weight file first (a tampered or corrupt config must not allocate
+    // gigabytes before the weights are read).
+    let file = dir.join(model_file(g));
+    let bytes = std::fs::metadata(&file).map_err(io(&file))?.len();
+    let params = checked_parameter_count(&config.train.network, config.obs_dim, config.num_actions);
+    if params.is_none_or(|n| (n as u64).saturating_mul(4) > bytes) {
+        return Err(AgentError::checkpoint(
+            &file,
+            format!(
+                "config.json describes a network of {} parameters on {} floats and {} actions; the file holds {bytes} bytes",
+                params.map_or("too many".to_string(), |n| n.to_string()),
+                config.obs_dim,
+                config.num_actions
+            ),
+        ));
+    }
     // The init is overwritten by the saved weights.
     let mut init = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let mut net = ActorCritic::new(
@@ -262,6 +341,25 @@ pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Resul
     )?;
     net.load(&dir.join(model_file(g)))?;
     Ok(net)
+}
+
+/// `NetworkConfig::parameter_count` without overflow (None if it would).
+fn checked_parameter_count(
+    net: &crate::network::NetworkConfig,
+    obs_dim: usize,
+    num_actions: usize,
+) -> Option<usize> {
+    let mut n = 0usize;
+    let mut prev = obs_dim;
+    for &w in net
+        .hidden
+        .iter()
+        .chain(std::iter::once(&num_actions.checked_add(1)?))
+    {
+        n = n.checked_add(prev.checked_mul(w)?.checked_add(w)?)?;
+        prev = w;
+    }
+    Some(n)
 }
 
 /// Restores a trainer from a checkpoint (or a run directory's latest).

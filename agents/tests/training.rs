@@ -285,3 +285,47 @@ fn the_reported_reward_stays_continuous_when_episodes_outlast_a_rollout() {
     assert!(rows[first..].iter().all(|r| r.1.is_finite()), "{rows:?}");
     assert!(t.state.recent_rewards.len() <= auditrl_agents::trainer::REWARD_WINDOW);
 }
+
+#[test]
+fn re_saving_an_update_never_leaves_latest_pointing_at_nothing() {
+    let run = temp_run("resave");
+    let mut t = Trainer::new(tiny_config(6, 1024)).unwrap();
+    t.run_update().unwrap();
+    let dir = checkpoint::save(&t, &run).unwrap();
+    let good = t.learner().net.flat_parameters().unwrap();
+    // Saved again at the same update: replaced, still loadable.
+    checkpoint::save(&t, &run).unwrap();
+    assert!(dir.join("config.json").is_file());
+    assert!(!run.join("checkpoints/update-000001.replaced").exists());
+    // A crash between moving the old one aside and putting the new one in
+    // place: `latest` names a missing directory, the old one is aside.
+    std::fs::rename(&dir, run.join("checkpoints/update-000001.replaced")).unwrap();
+    let p = Policy::load(&run).unwrap();
+    assert_eq!(p.net.flat_parameters().unwrap(), good);
+    // The next save at that update puts things right.
+    checkpoint::save(&t, &run).unwrap();
+    assert!(dir.join("config.json").is_file());
+    assert!(!run.join("checkpoints/update-000001.replaced").exists());
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn a_config_that_describes_a_huge_network_is_refused_before_allocating() {
+    let run = temp_run("huge");
+    let mut t = Trainer::new(tiny_config(7, 1024)).unwrap();
+    t.run_update().unwrap();
+    let dir = checkpoint::save(&t, &run).unwrap();
+    let path = dir.join("config.json");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for obs_dim in [1u64 << 40, u64::MAX / 2] {
+        v["obs_dim"] = serde_json::json!(obs_dim);
+        std::fs::write(&path, serde_json::to_vec(&v).unwrap()).unwrap();
+        let e = Policy::load(&run).err().unwrap().to_string();
+        assert!(
+            e.contains("model.safetensors") && e.contains("bytes"),
+            "{e}"
+        );
+    }
+    std::fs::remove_dir_all(&run).unwrap();
+}
