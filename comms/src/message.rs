@@ -19,6 +19,12 @@ pub const PROTOCOL_VERSION: u16 = 1;
 /// Default size limit of one payload, bytes.
 pub const DEFAULT_MAX_PAYLOAD: usize = 4096;
 
+/// The largest sequence number (and sample count of a pose) accepted: far
+/// above what a robot samples in one incarnation (a 1000 x 1000 map has 1 M
+/// cells), low enough that `seq + 1` never overflows and a gap scan or a
+/// repair it triggers stays bounded.
+pub const MAX_SEQ: u64 = 1 << 24;
+
 /// A robot's id within its fleet.
 pub type RobotId = u32;
 
@@ -89,6 +95,10 @@ pub enum DropReason {
     CellOffMap,
     #[error("score outside [0, 1] or not a number")]
     BadScore,
+    #[error("time or pose not a finite number, or a negative time")]
+    BadNumber,
+    #[error("sequence number or sample count above the limit")]
+    BadSeq,
     #[error("sender in the payload differs from the key expression")]
     KeyMismatch,
     #[error("key expression not of the fleet protocol")]
@@ -124,15 +134,32 @@ pub fn decode(bytes: &[u8], v: &Validator) -> Result<Envelope, DropReason> {
     if e.fleet != v.fleet {
         return Err(DropReason::OtherFleet);
     }
+    let time_ok = |t: f64| t.is_finite() && t >= 0.0;
     let check_sample = |s: &Sample| {
         if !(0.0..=1.0).contains(&s.score) {
             return Err(DropReason::BadScore);
+        }
+        // A non-finite time would make "the first sample of a cell" depend
+        // on arrival order, and replicas would disagree.
+        if !time_ok(s.time) {
+            return Err(DropReason::BadNumber);
+        }
+        if s.seq > MAX_SEQ {
+            return Err(DropReason::BadSeq);
         }
         v.check_cell(s.cell)
     };
     match &e.body {
         Body::Sample(s) => check_sample(s)?,
-        Body::Pose(p) => v.check_cell(p.cell)?,
+        Body::Pose(p) => {
+            if !(time_ok(p.time) && [p.x, p.y, p.yaw].iter().all(|c| c.is_finite())) {
+                return Err(DropReason::BadNumber);
+            }
+            if p.samples > MAX_SEQ + 1 {
+                return Err(DropReason::BadSeq);
+            }
+            v.check_cell(p.cell)?
+        }
         Body::SetChunk(samples) => {
             for (_, s) in samples {
                 check_sample(s)?;
@@ -185,6 +212,48 @@ mod tests {
         let bytes = encode(&e);
         assert!(bytes.len() <= 40, "{} bytes", bytes.len());
         assert_eq!(decode(&bytes, &validator()), Ok(e));
+    }
+
+    #[test]
+    fn non_finite_numbers_and_huge_sequence_numbers_are_dropped() {
+        let v = validator();
+        let with = |f: &dyn Fn(&mut Sample)| {
+            let mut e = sample(Cell::new(1, 1), 0.5);
+            if let Body::Sample(s) = &mut e.body {
+                f(s);
+            }
+            decode(&encode(&e), &v)
+        };
+        for t in [f64::NAN, f64::INFINITY, -1.0] {
+            assert_eq!(with(&|s| s.time = t), Err(DropReason::BadNumber), "{t}");
+        }
+        assert_eq!(with(&|s| s.seq = u64::MAX), Err(DropReason::BadSeq));
+        assert_eq!(with(&|s| s.seq = MAX_SEQ + 1), Err(DropReason::BadSeq));
+        assert!(with(&|s| s.seq = MAX_SEQ).is_ok());
+        let pose = |f: &dyn Fn(&mut Pose)| {
+            let mut p = Pose {
+                cell: Cell::new(1, 1),
+                x: 1.5,
+                y: 5.5,
+                yaw: 0.0,
+                time: 3.0,
+                epoch: 1,
+                samples: 4,
+            };
+            f(&mut p);
+            let e = Envelope {
+                version: PROTOCOL_VERSION,
+                fleet: "f1".into(),
+                robot: 3,
+                body: Body::Pose(p),
+            };
+            decode(&encode(&e), &v)
+        };
+        assert!(pose(&|_| ()).is_ok());
+        assert_eq!(pose(&|p| p.x = f32::NAN), Err(DropReason::BadNumber));
+        assert_eq!(pose(&|p| p.yaw = f32::INFINITY), Err(DropReason::BadNumber));
+        assert_eq!(pose(&|p| p.time = f64::NAN), Err(DropReason::BadNumber));
+        assert_eq!(pose(&|p| p.samples = u64::MAX), Err(DropReason::BadSeq));
     }
 
     #[test]

@@ -48,9 +48,16 @@ pub struct SampledSet {
     sources: BTreeMap<Source, (u64, u64)>,
 }
 
+/// The order that decides a cell's first sample: time (a total order, so
+/// even a NaN that got past validation orders the same on every replica),
+/// then robot, epoch and seq.
 fn earlier(a: &FirstSample, b: &FirstSample) -> bool {
-    let key = |f: &FirstSample| (f.sample.time, f.robot, f.sample.epoch, f.sample.seq);
-    key(a) < key(b)
+    let rest = |f: &FirstSample| (f.robot, f.sample.epoch, f.sample.seq);
+    a.sample
+        .time
+        .total_cmp(&b.sample.time)
+        .then(rest(a).cmp(&rest(b)))
+        .is_lt()
 }
 
 impl SampledSet {
@@ -113,7 +120,7 @@ impl SampledSet {
     pub fn has_gap(&self, source: Source) -> bool {
         self.sources
             .get(&source)
-            .is_some_and(|&(count, max)| count < max + 1)
+            .is_some_and(|&(count, max)| count <= max)
     }
 
     /// A fingerprint of the whole set (FNV-1a over every sample in key
@@ -183,8 +190,14 @@ impl SampledSet {
         by_source
             .into_iter()
             .filter_map(|(r, seqs)| {
-                let max = *seqs.iter().next_back()?;
-                let missing: Vec<u64> = (0..max).filter(|s| !seqs.contains(s)).collect();
+                // Walk the holes between the seqs held, not every number
+                // up to the highest: the cost is what is missing.
+                let mut missing = Vec::new();
+                let mut next = 0u64;
+                for &s in &seqs {
+                    missing.extend(next..s);
+                    next = s.saturating_add(1);
+                }
                 (!missing.is_empty()).then_some((r, missing))
             })
             .collect()

@@ -557,6 +557,12 @@ impl ZenohLink {
     }
 }
 
+/// The least time between two set queries to one robot. A peer whose poses
+/// announce samples it never sends would otherwise have every member query
+/// its whole set on every pose; with this, a repair waits its turn (it is
+/// delayed, never dropped, so a real loss is still repaired).
+pub const MIN_REPAIR_INTERVAL: Duration = Duration::from_millis(250);
+
 fn repair_worker(
     rx: Receiver<Job>,
     session: Session,
@@ -564,7 +570,15 @@ fn repair_worker(
     keys: FleetKeys,
     timeout: Duration,
 ) {
+    let mut last_query: BTreeMap<RobotId, Instant> = BTreeMap::new();
     while let Ok(Job::Repair(robot)) = rx.recv() {
+        if let Some(wait) = last_query
+            .get(&robot)
+            .and_then(|t| MIN_REPAIR_INTERVAL.checked_sub(t.elapsed()))
+        {
+            std::thread::sleep(wait);
+        }
+        last_query.insert(robot, Instant::now());
         let key = keys.set(robot);
         tracing::debug!(robot, "asking for a set");
         // Clear `pending` before asking, so a gap seen during the query asks

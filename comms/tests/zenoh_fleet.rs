@@ -224,6 +224,31 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
         sample("mine", 9, Cell::new(7, 0), 0.5),
     );
     put("auditrl/mine/sample/9", sample("mine", 9, cell(1), 2.0));
+    let mut nan = sample("mine", 9, cell(1), 0.5);
+    let mut huge = nan.clone();
+    if let Ok(Envelope {
+        body: Body::Sample(mut s),
+        ..
+    }) = auditrl_comms::message::decode(&nan, &validator("mine"))
+    {
+        s.time = f64::NAN;
+        nan = encode(&Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: "mine".into(),
+            robot: 9,
+            body: Body::Sample(s),
+        });
+        s.time = 0.0;
+        s.seq = u64::MAX;
+        huge = encode(&Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: "mine".into(),
+            robot: 9,
+            body: Body::Sample(s),
+        });
+    }
+    put("auditrl/mine/sample/9", nan);
+    put("auditrl/mine/sample/9", huge);
     put("auditrl/mine/sample/9", sample("mine", 1, cell(1), 0.5));
     put("auditrl/mine/sample/robot", sample("mine", 9, cell(1), 0.5));
     let v = Envelope {
@@ -235,7 +260,7 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
     put("auditrl/mine/pose/9", encode(&v));
     for l in &links {
         assert!(
-            l.wait_until(T, |v| v.drops.values().sum::<u64>() >= 8),
+            l.wait_until(T, |v| v.drops.values().sum::<u64>() >= 10),
             "robot {} drops: {:?}",
             l.robot(),
             l.drops()
@@ -252,6 +277,8 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
             (DropReason::OtherFleet, 1),
             (DropReason::CellOffMap, 1),
             (DropReason::BadScore, 1),
+            (DropReason::BadNumber, 1),
+            (DropReason::BadSeq, 1),
             (DropReason::KeyMismatch, 1),
             (DropReason::BadKey, 1),
             (DropReason::UnknownVersion, 1),
@@ -435,4 +462,57 @@ fn the_robot_link_drops_oversized_payloads_and_bounds_its_inbox() {
     // (Zenoh itself may drop under congestion, so not every put need be
     // either queued or counted.)
     assert!(got as u64 + reader.dropped().1 <= flood as u64);
+}
+
+#[test]
+fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
+    // A rogue session repeats robot 1's pose announcing 1000 samples (it
+    // holds one): every such pose asks robot 1 for its set. Queries to one
+    // robot are at least MIN_REPAIR_INTERVAL apart, so a flood of 40 poses
+    // over about 0.4 s costs a handful of set replies, not 40.
+    let (mut links, ports) = fleet("amp", 2);
+    links[1].publish_sample(cell(3), 0.5, 0.0).unwrap();
+    assert!(wait_for_count(&links[0], 1));
+    let rogue = raw_session(ports[0], None).unwrap();
+    let pose = encode(&Envelope {
+        version: PROTOCOL_VERSION,
+        fleet: "amp".into(),
+        robot: 1,
+        body: Body::Pose(auditrl_comms::Pose {
+            cell: cell(3),
+            x: 0.5,
+            y: 0.5,
+            yaw: 0.0,
+            time: 1.0,
+            epoch: 0,
+            samples: 1000,
+        }),
+    });
+    // The rogue's puts reach robot 0 once its subscription matches.
+    let publisher = rogue
+        .declare_publisher("auditrl/amp/pose/1")
+        .wait()
+        .unwrap();
+    let end = Instant::now() + T;
+    while !publisher.matching_status().wait().unwrap().matching() && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let before = links[1].traffic().messages;
+    let started = Instant::now();
+    for _ in 0..40 {
+        publisher.put(pose.clone()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Let the queued repairs drain.
+    assert!(links[0].wait_until(T, |v| v.syncing == 0));
+    std::thread::sleep(auditrl_comms::zenoh_link::MIN_REPAIR_INTERVAL * 2);
+    assert!(links[0].wait_until(T, |v| v.syncing == 0));
+    let replies = links[1].traffic().messages - before;
+    let allowed = 2 + (started.elapsed().as_millis() / 250) as u64;
+    assert!(
+        replies <= allowed,
+        "{replies} set replies for 40 poses in {:?} (allowed {allowed})",
+        started.elapsed()
+    );
+    assert!(replies >= 1, "the announced loss was asked about");
 }
