@@ -83,6 +83,21 @@ pub trait FleetLink: Send {
 /// cell 6, score 4, time 8, epoch 10, seq 10.
 const MAX_SAMPLE_BYTES: usize = 43;
 
+/// Whether a payload's body is of the kind its key says: samples on
+/// `sample/<robot>`, poses on `pose/<robot>`, set chunks only as replies on
+/// `set/<robot>`. A key of no fleet kind (in-process or test traffic)
+/// takes any body.
+fn kind_matches(key: &str, body: &Body) -> bool {
+    let kind = key.rsplit('/').nth(1);
+    match (kind, body) {
+        (Some("sample"), Body::Sample(_)) => true,
+        (Some("pose"), Body::Pose(_)) => true,
+        (Some("set"), Body::SetChunk(_)) => true,
+        (Some("sample" | "pose" | "set"), _) => false,
+        _ => true,
+    }
+}
+
 /// The state every member keeps, whatever the transport.
 #[derive(Debug)]
 pub(crate) struct MemberState {
@@ -95,6 +110,9 @@ pub(crate) struct MemberState {
     pub drops: BTreeMap<DropReason, u64>,
     pub traffic: Traffic,
     warned: BTreeSet<DropReason>,
+    /// Set once a session that started before this one was heard using
+    /// this member's robot id: this member is the duplicate and must stop.
+    pub duplicate_of: Option<u64>,
 }
 
 impl MemberState {
@@ -109,6 +127,7 @@ impl MemberState {
             drops: BTreeMap::new(),
             traffic: Traffic::default(),
             warned: BTreeSet::new(),
+            duplicate_of: None,
         }
     }
 
@@ -200,6 +219,27 @@ impl MemberState {
             self.drop_payload(DropReason::KeyMismatch, key);
             return None;
         }
+        if !kind_matches(key, &e.body) {
+            self.drop_payload(DropReason::WrongKind, key);
+            return None;
+        }
+        if key_robot == Some(self.robot) {
+            // Our own id on a live key, from another session (subscribers
+            // hear only remote puts): two robots were started with one id.
+            // The later incarnation (higher epoch) is the duplicate.
+            let theirs = match &e.body {
+                Body::Sample(s) => s.epoch,
+                Body::Pose(p) => p.epoch,
+                Body::SetChunk(_) => self.epoch,
+            };
+            if theirs != self.epoch {
+                if theirs < self.epoch {
+                    self.duplicate_of = Some(theirs);
+                }
+                self.drop_payload(DropReason::DuplicateId, key);
+                return None;
+            }
+        }
         match e.body {
             Body::Sample(sample) => {
                 self.merge(e.robot, sample);
@@ -218,6 +258,14 @@ impl MemberState {
                 }
                 None
             }
+        }
+    }
+
+    /// Refuses to publish once this member is known to be a duplicate.
+    pub fn check_unique(&self) -> Result<(), LinkError> {
+        match self.duplicate_of {
+            Some(_) => Err(LinkError::DuplicateId(self.robot)),
+            None => Ok(()),
         }
     }
 

@@ -103,6 +103,10 @@ pub enum DropReason {
     KeyMismatch,
     #[error("key expression not of the fleet protocol")]
     BadKey,
+    #[error("body of another kind than its key (a set chunk on a sample or pose key, ...)")]
+    WrongKind,
+    #[error("another session uses this member's robot id")]
+    DuplicateId,
 }
 
 /// What a receiver checks a payload against.

@@ -632,6 +632,7 @@ impl FleetLink for ZenohLink {
     fn publish_sample(&mut self, cell: Cell, score: f32, time: f64) -> Result<Sample, LinkError> {
         let (sample, bytes) = {
             let mut inner = self.shared.lock();
+            inner.member.check_unique()?;
             let sample = inner.member.own_sample(cell, score, time);
             (sample, inner.member.outgoing(Body::Sample(sample)))
         };
@@ -646,6 +647,7 @@ impl FleetLink for ZenohLink {
     fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError> {
         let bytes = {
             let mut inner = self.shared.lock();
+            inner.member.check_unique()?;
             let pose = inner.member.own_pose(cell, xyyaw, time);
             inner.member.outgoing(Body::Pose(pose))
         };

@@ -249,6 +249,23 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
     }
     put("auditrl/mine/sample/9", nan);
     put("auditrl/mine/sample/9", huge);
+    // A set chunk is an answer to a query, never a live sample.
+    let chunk = encode(&Envelope {
+        version: PROTOCOL_VERSION,
+        fleet: "mine".into(),
+        robot: 9,
+        body: Body::SetChunk(vec![(
+            9,
+            Sample {
+                cell: cell(1),
+                score: 0.5,
+                time: 0.0,
+                epoch: 0,
+                seq: 0,
+            },
+        )]),
+    });
+    put("auditrl/mine/sample/9", chunk);
     put("auditrl/mine/sample/9", sample("mine", 1, cell(1), 0.5));
     put("auditrl/mine/sample/robot", sample("mine", 9, cell(1), 0.5));
     let v = Envelope {
@@ -260,7 +277,7 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
     put("auditrl/mine/pose/9", encode(&v));
     for l in &links {
         assert!(
-            l.wait_until(T, |v| v.drops.values().sum::<u64>() >= 10),
+            l.wait_until(T, |v| v.drops.values().sum::<u64>() >= 11),
             "robot {} drops: {:?}",
             l.robot(),
             l.drops()
@@ -282,6 +299,7 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
             (DropReason::KeyMismatch, 1),
             (DropReason::BadKey, 1),
             (DropReason::UnknownVersion, 1),
+            (DropReason::WrongKind, 1),
         ];
         assert_eq!(d, expect.into_iter().collect(), "robot {}", l.robot());
         assert!(l.sampled_set().samples().all(|(r, _)| r == 0));
@@ -515,4 +533,58 @@ fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
         started.elapsed()
     );
     assert!(replies >= 1, "the announced loss was asked about");
+}
+
+#[test]
+fn a_second_session_with_a_robots_id_is_refused_and_reported() {
+    // Robot 0 and 1 form a fleet; a second robot 0 starts later. On the
+    // first thing either robot 0 publishes, the later one learns it is the
+    // duplicate (its publishes fail with DuplicateId) and the first counts
+    // the intruder; neither merges the other's samples as its own.
+    let (mut links, ports) = fleet("dup", 2);
+    let mut second =
+        ZenohLink::open(0, validator("dup"), &peer(free_port().unwrap(), &ports)).unwrap();
+    assert!(second.wait_for_members(&[0, 1], T));
+    // Publish poses until each robot 0 has heard the other (the first
+    // puts may go before the subscriptions match).
+    let end = Instant::now() + T;
+    let mut second_refused = false;
+    while Instant::now() < end {
+        links[0]
+            .publish_pose(cell(1), [1.5, 5.5, 0.0], 1.0)
+            .unwrap();
+        match second.publish_pose(cell(2), [2.5, 5.5, 0.0], 1.0) {
+            Err(auditrl_comms::LinkError::DuplicateId(0)) => second_refused = true,
+            Err(e) => panic!("{e}"),
+            Ok(()) => {}
+        }
+        let first_saw = links[0]
+            .drops()
+            .get(&DropReason::DuplicateId)
+            .copied()
+            .unwrap_or(0)
+            > 0;
+        if second_refused && first_saw {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(second_refused, "the later robot 0 is refused");
+    assert!(
+        links[0]
+            .drops()
+            .get(&DropReason::DuplicateId)
+            .copied()
+            .unwrap_or(0)
+            > 0,
+        "the first robot 0 counts the duplicate: {:?}",
+        links[0].drops()
+    );
+    assert!(matches!(
+        second.publish_sample(cell(3), 0.5, 2.0),
+        Err(auditrl_comms::LinkError::DuplicateId(0))
+    ));
+    // The first goes on working.
+    links[0].publish_sample(cell(4), 0.5, 2.0).unwrap();
+    assert!(wait_for_count(&links[1], 1));
 }
