@@ -224,31 +224,25 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
         sample("mine", 9, Cell::new(7, 0), 0.5),
     );
     put("auditrl/mine/sample/9", sample("mine", 9, cell(1), 2.0));
-    let mut nan = sample("mine", 9, cell(1), 0.5);
-    let mut huge = nan.clone();
-    if let Ok(Envelope {
-        body: Body::Sample(mut s),
-        ..
-    }) = auditrl_comms::message::decode(&nan, &validator("mine"))
-    {
-        s.time = f64::NAN;
-        nan = encode(&Envelope {
+    // A sample of robot 9 with one field made hostile.
+    let hostile = |edit: &dyn Fn(&mut Sample)| {
+        let mut s = Sample {
+            cell: cell(1),
+            score: 0.5,
+            time: 0.0,
+            epoch: 0,
+            seq: 0,
+        };
+        edit(&mut s);
+        encode(&Envelope {
             version: PROTOCOL_VERSION,
             fleet: "mine".into(),
             robot: 9,
             body: Body::Sample(s),
-        });
-        s.time = 0.0;
-        s.seq = u64::MAX;
-        huge = encode(&Envelope {
-            version: PROTOCOL_VERSION,
-            fleet: "mine".into(),
-            robot: 9,
-            body: Body::Sample(s),
-        });
-    }
-    put("auditrl/mine/sample/9", nan);
-    put("auditrl/mine/sample/9", huge);
+        })
+    };
+    put("auditrl/mine/sample/9", hostile(&|s| s.time = f64::NAN));
+    put("auditrl/mine/sample/9", hostile(&|s| s.seq = u64::MAX));
     // A set chunk is an answer to a query, never a live sample.
     let chunk = encode(&Envelope {
         version: PROTOCOL_VERSION,
