@@ -319,7 +319,10 @@ pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Resul
     // gigabytes before the weights are read).
     let file = dir.join(model_file(g));
     let bytes = std::fs::metadata(&file).map_err(io(&file))?.len();
-    let params = checked_parameter_count(&config.train.network, config.obs_dim, config.num_actions);
+    let params = config
+        .train
+        .network
+        .checked_parameter_count(config.obs_dim, config.num_actions);
     if params.is_none_or(|n| (n as u64).saturating_mul(4) > bytes) {
         return Err(AgentError::checkpoint(
             &file,
@@ -341,25 +344,6 @@ pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Resul
     )?;
     net.load(&dir.join(model_file(g)))?;
     Ok(net)
-}
-
-/// `NetworkConfig::parameter_count` without overflow (None if it would).
-fn checked_parameter_count(
-    net: &crate::network::NetworkConfig,
-    obs_dim: usize,
-    num_actions: usize,
-) -> Option<usize> {
-    let mut n = 0usize;
-    let mut prev = obs_dim;
-    for &w in net
-        .hidden
-        .iter()
-        .chain(std::iter::once(&num_actions.checked_add(1)?))
-    {
-        n = n.checked_add(prev.checked_mul(w)?.checked_add(w)?)?;
-        prev = w;
-    }
-    Some(n)
 }
 
 /// Restores a trainer from a checkpoint (or a run directory's latest).

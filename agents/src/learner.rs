@@ -66,7 +66,9 @@ impl Learner {
         let width = self.net.num_actions() + 1;
         let mut d_out = vec![0.0f32; rows * width];
         let na = width - 1;
-        let report = if mask.is_empty() {
+        // A mask that allows everything (every rollout of an env without
+        // `mask_actions`) is no mask: the outputs go to the loss uncopied.
+        let report = if !mask.contains(&false) {
             with_slice(&out, |o| loss(o, &mut d_out))?
         } else {
             let mut o = with_slice(&out, |o| o.to_vec())?;

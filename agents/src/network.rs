@@ -50,17 +50,24 @@ impl NetworkConfig {
 
     /// Number of parameters for this observation and action count.
     pub fn parameter_count(&self, obs_dim: usize, num_actions: usize) -> usize {
-        let mut n = 0;
+        self.checked_parameter_count(obs_dim, num_actions)
+            .expect("a network that fits in memory has a countable size")
+    }
+
+    /// `parameter_count`, or None where the count overflows (sizes read
+    /// from a file that nothing has checked yet).
+    pub fn checked_parameter_count(&self, obs_dim: usize, num_actions: usize) -> Option<usize> {
+        let mut n = 0usize;
         let mut prev = obs_dim;
         for &w in self
             .hidden
             .iter()
-            .chain(std::iter::once(&(num_actions + 1)))
+            .chain(std::iter::once(&num_actions.checked_add(1)?))
         {
-            n += prev * w + w;
+            n = n.checked_add(prev.checked_mul(w)?.checked_add(w)?)?;
             prev = w;
         }
-        n
+        Some(n)
     }
 }
 

@@ -198,9 +198,9 @@ impl TrainConfig {
             clean_sample: 0.0,
         };
         env.episode = auditrl_env::EpisodeConfig {
-            max_reward: f32::MAX,
             max_steps: 2000,
             max_seconds: Some(MISSION_SECONDS),
+            ..auditrl_env::EpisodeConfig::unlimited()
         };
         Self {
             maps: MISSION_MAPS.iter().map(|m| m.to_string()).collect(),
@@ -547,8 +547,10 @@ impl Trainer {
         for b in &mut self.buffers {
             b.clear();
         }
+        // The buffer's masks stay all true (its initial value) unless the
+        // env masks actions.
         let masking = self.config.env.mask_actions;
-        let mut masks = vec![true; n * na];
+        let mut masks = vec![true; if masking { n * na } else { 0 }];
         let mut logits = vec![0.0f32; na];
         for t in 0..self.config.num_steps {
             if masking {
@@ -569,11 +571,15 @@ impl Trainer {
                 let out = self.learners[g].outputs(obs, slots.len())?;
                 for (i, &e) in slots.iter().enumerate() {
                     let row = &out[i * width..(i + 1) * width];
-                    let mask = &masks[e * na..(e + 1) * na];
-                    self.buffers[g].mask_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(mask);
-                    logits.copy_from_slice(&row[1..]);
-                    mask_logits(&mut logits, mask);
-                    log_softmax(&logits, &mut logp);
+                    if masking {
+                        let mask = &masks[e * na..(e + 1) * na];
+                        self.buffers[g].mask_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(mask);
+                        logits.copy_from_slice(&row[1..]);
+                        mask_logits(&mut logits, mask);
+                        log_softmax(&logits, &mut logp);
+                    } else {
+                        log_softmax(&row[1..], &mut logp);
+                    }
                     self.buffers[g].policy_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(&logp);
                     let a = sample(&logp, &mut rng);
                     self.actions[e] = a;

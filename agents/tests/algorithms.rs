@@ -7,29 +7,9 @@ use auditrl_agents::algorithm::ALGORITHMS;
 use auditrl_agents::buffer::{GaeConfig, RolloutBuffer};
 use auditrl_agents::checkpoint;
 use auditrl_agents::trainer::{TrainConfig, Trainer};
-use auditrl_agents::NetworkConfig;
 
-fn tiny_config(algo: &str, seed: u64, total_steps: u64) -> TrainConfig {
-    let dir = std::env::temp_dir().join(format!("auditrl-algos-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(format!("tiny-{algo}-{seed}.map"));
-    std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
-    let mut c = TrainConfig::with_algorithm(algo).unwrap();
-    c.seed = seed;
-    c.maps = vec![p.display().to_string()];
-    c.total_steps = total_steps;
-    c.num_envs = 8;
-    if algo != "a2c" {
-        c.num_steps = 32;
-    }
-    c.network = NetworkConfig {
-        hidden: vec![64, 64],
-    };
-    c.checkpoint_every = 0;
-    c.env.episode.max_reward = 6.0;
-    c.env.episode.max_steps = 20;
-    c
-}
+mod common;
+use common::tiny_config;
 
 #[test]
 fn every_algorithm_improves_on_a_tiny_map() {

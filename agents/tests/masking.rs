@@ -17,29 +17,14 @@ use auditrl_agents::NetworkConfig;
 use auditrl_env::GridMap;
 use rand::SeedableRng;
 
-const TINY: &str = "#####\n#S5.#\n#.#6#\n#4..#\n#####\n";
+mod common;
+use common::{tiny_config, TINY};
 
+/// The tiny config of `algo` with compass moves and masked actions.
 fn masked_config(algo: &str, seed: u64) -> TrainConfig {
-    let dir = std::env::temp_dir().join(format!("auditrl-masking-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(format!("tiny-{algo}-{seed}.map"));
-    std::fs::write(&p, TINY).unwrap();
-    let mut c = TrainConfig::with_algorithm(algo).unwrap();
-    c.seed = seed;
-    c.maps = vec![p.display().to_string()];
-    c.total_steps = 1024;
-    c.num_envs = 8;
-    if algo != "a2c" {
-        c.num_steps = 32;
-    }
-    c.network = NetworkConfig {
-        hidden: vec![64, 64],
-    };
-    c.checkpoint_every = 0;
+    let mut c = tiny_config(algo, seed, 1024);
     c.env.action_set = auditrl_env::ActionSet::Compass;
     c.env.mask_actions = true;
-    c.env.episode.max_reward = 6.0;
-    c.env.episode.max_steps = 20;
     c
 }
 

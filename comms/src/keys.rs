@@ -84,6 +84,12 @@ impl FleetKeys {
         format!("{}/alive/*", self.prefix)
     }
 
+    /// The kind chunk of a robot's key (`sample`, `pose`, `set` or
+    /// `alive`: the chunk before the robot id), whatever the fleet.
+    pub fn kind_of(key: &str) -> Option<&str> {
+        key.rsplit('/').nth(1)
+    }
+
     /// The robot id that ends a key of this fleet, if the key is one.
     pub fn robot_of(&self, key: &str) -> Option<RobotId> {
         let rest = key.strip_prefix(&self.prefix)?.strip_prefix('/')?;

@@ -88,8 +88,7 @@ const MAX_SAMPLE_BYTES: usize = 43;
 /// `set/<robot>`. A key of no fleet kind (in-process or test traffic)
 /// takes any body.
 fn kind_matches(key: &str, body: &Body) -> bool {
-    let kind = key.rsplit('/').nth(1);
-    match (kind, body) {
+    match (crate::keys::FleetKeys::kind_of(key), body) {
         (Some("sample"), Body::Sample(_)) => true,
         (Some("pose"), Body::Pose(_)) => true,
         (Some("set"), Body::SetChunk(_)) => true,

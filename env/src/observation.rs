@@ -169,11 +169,11 @@ impl ObservationEncoder {
     /// holds the cells with `row * R / rows = i` and `col * R / cols = j`.
     pub fn with_summary(mut self, map: &GridMap, regions: usize) -> Self {
         self.regions = regions;
-        self.region_cells = vec![Vec::new(); regions * regions];
-        self.region_of = vec![usize::MAX; map.len()];
         if regions == 0 {
             return self;
         }
+        self.region_cells = vec![Vec::new(); regions * regions];
+        self.region_of = vec![usize::MAX; map.len()];
         for c in map.free_cells() {
             let i = map.index(c);
             let r = (c.row as usize * regions / self.rows) * regions
