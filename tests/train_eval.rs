@@ -146,3 +146,81 @@ fn bad_train_config_names_the_field() {
     assert!(!ok && err.contains("not a checkpoint"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// metrics.csv without its timing columns (wall seconds, steps/s).
+fn untimed(p: &Path) -> Vec<String> {
+    rows(p)
+        .iter()
+        .map(|r| {
+            let c: Vec<&str> = r.split(',').collect();
+            [&c[..2], &c[4..]].concat().join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_run_on_one_thread_and_on_two() {
+    let d = scratch("threads");
+    let map = tiny_map(&d);
+    let mut runs = Vec::new();
+    for threads in ["1", "2"] {
+        let run = d.join(format!("run-{threads}"));
+        let run_s = run.display().to_string();
+        // Layers wider than one product block (128), so that the products
+        // are cut into blocks that two threads share.
+        let (ok, _, err) = auditrl(&[
+            "--threads",
+            threads,
+            "train",
+            "--maps",
+            &map,
+            "--steps",
+            "1024",
+            "--seed",
+            "5",
+            "--out",
+            &run_s,
+            "--set",
+            "network.hidden=[300, 200]",
+            "--set",
+            "num_envs=4",
+            "--set",
+            "num_steps=64",
+            "--quiet",
+        ]);
+        assert!(ok, "{err}");
+        let (ok, report, err) = auditrl(&[
+            "--threads",
+            threads,
+            "eval",
+            "--checkpoint",
+            &run_s,
+            "--episodes",
+            "3",
+        ]);
+        assert!(ok, "{err}");
+        runs.push((run, report));
+    }
+    let (one, two) = (&runs[0], &runs[1]);
+    assert_eq!(
+        untimed(&one.0.join("metrics.csv")),
+        untimed(&two.0.join("metrics.csv"))
+    );
+    let weights = |run: &Path| {
+        let latest = std::fs::read_to_string(run.join("checkpoints/latest")).unwrap();
+        std::fs::read(
+            run.join("checkpoints")
+                .join(latest.trim())
+                .join("model.safetensors"),
+        )
+        .unwrap()
+    };
+    assert!(weights(&one.0) == weights(&two.0), "weights differ");
+    // The reports differ only in the folder they name.
+    assert_eq!(
+        one.1,
+        two.1.replace("run-2", "run-1"),
+        "eval reports differ"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -59,19 +59,35 @@ pub fn fast_tanh(x: f32) -> f32 {
 }
 
 simd_fn! {
-    fn bias_tanh_rows(z: &mut [f32], b: &[f32]) {
-        for row in z.chunks_exact_mut(b.len()) {
-            for (v, &bi) in row.iter_mut().zip(b) {
-                *v = fast_tanh(*v + bi);
+    /// `z <- act(z + b)` on a `rows x b.len()` block of a row-major matrix
+    /// of row stride `stride` (`z` starts at the block's first element);
+    /// act is tanh or, for the head, the identity.
+    pub fn bias_act_block(z: &mut [f32], stride: usize, rows: usize, b: &[f32], tanh: bool) {
+        for r in 0..rows {
+            let row = &mut z[r * stride..r * stride + b.len()];
+            if tanh {
+                for (v, &bi) in row.iter_mut().zip(b) {
+                    *v = fast_tanh(*v + bi);
+                }
+            } else {
+                for (v, &bi) in row.iter_mut().zip(b) {
+                    *v += bi;
+                }
             }
         }
     }
 }
 
 simd_fn! {
-    fn tanh_backward_slice(d: &mut [f32], h: &[f32]) {
-        for (g, &y) in d.iter_mut().zip(h) {
-            *g *= 1.0 - y * y;
+    /// `dh <- dh * (1 - h^2)` (the gradient through `h = tanh(z)`) on a
+    /// `rows x cols` block of row stride `stride`; `d` and `h` start at
+    /// the block's first element.
+    pub fn tanh_backward_block(d: &mut [f32], h: &[f32], stride: usize, rows: usize, cols: usize) {
+        for r in 0..rows {
+            let at = r * stride;
+            for (g, &y) in d[at..at + cols].iter_mut().zip(&h[at..at + cols]) {
+                *g *= 1.0 - y * y;
+            }
         }
     }
 }
@@ -118,92 +134,6 @@ fn slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout, what: &str) -> Result<&'a mu
         CpuStorage::F32(v) => Ok(&mut v[start..end]),
         _ => candle_core::bail!("{what}: needs f32"),
     }
-}
-
-/// `z <- act(z + b)` row by row, `b` broadcast over rows.
-struct BiasAct {
-    tanh: bool,
-}
-
-impl InplaceOp2 for BiasAct {
-    fn name(&self) -> &'static str {
-        if self.tanh {
-            "bias-tanh"
-        } else {
-            "bias-add"
-        }
-    }
-    fn cpu_fwd(
-        &self,
-        dst: &mut CpuStorage,
-        dst_l: &Layout,
-        b: &CpuStorage,
-        b_l: &Layout,
-    ) -> Result<()> {
-        let b = slice(b, b_l, self.name())?;
-        let z = slice_mut(dst, dst_l, self.name())?;
-        if b.is_empty() || z.len() % b.len() != 0 {
-            candle_core::bail!(
-                "{}: {} values for a bias of {}",
-                self.name(),
-                z.len(),
-                b.len()
-            );
-        }
-        if self.tanh {
-            bias_tanh_rows(z, b);
-        } else {
-            for row in z.chunks_exact_mut(b.len()) {
-                for (v, &bi) in row.iter_mut().zip(b) {
-                    *v += bi;
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-/// In place: `z <- tanh(z + b)`.
-pub fn bias_tanh_(z: &Tensor, b: &Tensor) -> Result<()> {
-    z.inplace_op2(b, &BiasAct { tanh: true })
-}
-
-/// In place: `z <- z + b`.
-pub fn bias_add_(z: &Tensor, b: &Tensor) -> Result<()> {
-    z.inplace_op2(b, &BiasAct { tanh: false })
-}
-
-/// `dh <- dh * (1 - h^2)`: the gradient through `h = tanh(z)`.
-struct TanhBackward;
-
-impl InplaceOp2 for TanhBackward {
-    fn name(&self) -> &'static str {
-        "tanh-backward"
-    }
-    fn cpu_fwd(
-        &self,
-        dst: &mut CpuStorage,
-        dst_l: &Layout,
-        h: &CpuStorage,
-        h_l: &Layout,
-    ) -> Result<()> {
-        let h = slice(h, h_l, self.name())?;
-        let d = slice_mut(dst, dst_l, self.name())?;
-        if h.len() != d.len() {
-            candle_core::bail!(
-                "tanh-backward: {} gradients for {} activations",
-                d.len(),
-                h.len()
-            );
-        }
-        tanh_backward_slice(d, h);
-        Ok(())
-    }
-}
-
-/// In place: `dh <- dh * (1 - h^2)`.
-pub fn tanh_backward_(dh: &Tensor, h: &Tensor) -> Result<()> {
-    dh.inplace_op2(h, &TanhBackward)
 }
 
 /// Reads a contiguous f32 tensor without copying and hands it to `f`.

@@ -2,7 +2,9 @@
 //! Table 2; Algorithm 2) on candle, CPU.
 //!
 //! - [`network`]: the actor-critic of Fig. 3; [`init`]: orthogonal init;
-//!   [`kernels`]: fused CPU kernels; [`optim`]: Adam + gradient clipping.
+//!   [`kernels`]: fused CPU kernels; [`optim`]: Adam + gradient clipping;
+//!   [`parallel`]: the products on several threads, the same results at any
+//!   thread count, on the [`pool`].
 
 pub mod algorithm;
 pub mod algorithms;
@@ -18,7 +20,9 @@ pub mod learner;
 pub mod loss;
 pub mod network;
 pub mod optim;
+pub mod parallel;
 pub mod policy;
+pub mod pool;
 pub mod trainer;
 
 pub use error::{AgentError, Result};

@@ -16,7 +16,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::init::orthogonal;
-use crate::kernels::{bias_add_, bias_tanh_, column_sums, tanh_backward_, with_slice};
+use crate::kernels::{bias_act_block, column_sums, tanh_backward_block, with_slice};
+use crate::parallel::{matmul, Operand};
 
 /// The network's shape.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -214,20 +215,33 @@ impl ActorCritic {
     }
 
     /// The forward pass with fused kernels, keeping activations for
-    /// `backward`. Returns `B x (1 + |A|)`.
+    /// `backward`. Returns `B x (1 + |A|)`. Each product runs on
+    /// [`crate::parallel`]'s threads, its bias and tanh applied block by
+    /// block as it is made.
     pub fn forward_train(&self, x: &Tensor) -> Result<(Tensor, Activations)> {
+        let rows = x.dim(0)?;
         let mut hs = Vec::with_capacity(self.layers.len());
         let mut h = x.detach();
         let last = self.layers.len() - 1;
         for (i, l) in self.layers.iter().enumerate() {
-            let z = h.matmul(&l.w.as_tensor().detach().t()?)?;
-            if i < last {
-                bias_tanh_(&z, &l.b.as_tensor().detach())?;
-            } else {
-                bias_add_(&z, &l.b.as_tensor().detach())?;
-            }
+            let (out, inp) = l.w.dims2()?;
+            let z = with_slice(&h, |hv| {
+                with_slice(l.w.as_tensor(), |w| {
+                    with_slice(l.b.as_tensor(), |b| {
+                        let lhs = Operand::rows(hv, inp);
+                        matmul(
+                            rows,
+                            inp,
+                            out,
+                            lhs,
+                            Operand::transposed(w, inp),
+                            |z, r, c| bias_act_block(z, out, r.len(), &b[c], i < last),
+                        )
+                    })
+                })
+            })???;
             hs.push(h);
-            h = z;
+            h = Tensor::from_vec(z, (rows, out), &self.device)?;
         }
         Ok((h, Activations { hs }))
     }
@@ -237,18 +251,36 @@ impl ActorCritic {
     /// respect to the network's output.
     pub fn backward(&self, acts: &Activations, d_out: Tensor) -> Result<Vec<Tensor>> {
         let n = self.layers.len();
+        let rows = d_out.dim(0)?;
         let mut grads = vec![None; 2 * n];
         let mut d = d_out;
         for i in (0..n).rev() {
             let h_prev = &acts.hs[i];
-            grads[2 * i] = Some(d.t()?.matmul(h_prev)?);
-            let mut db = vec![0.0f32; d.dim(1)?];
-            with_slice(&d, |s| column_sums(s, &mut db))?;
-            grads[2 * i + 1] = Some(Tensor::from_vec(db, d.dim(1)?, &self.device)?);
-            if i > 0 {
-                let dh = d.matmul(&self.layers[i].w.as_tensor().detach())?;
-                tanh_backward_(&dh, h_prev)?;
-                d = dh;
+            let (out, inp) = self.layers[i].w.dims2()?;
+            let (dw, db, dh) = with_slice(&d, |dv| {
+                with_slice(h_prev, |hv| {
+                    // dW = d^T h_prev; db = column sums of d.
+                    let lhs = Operand::transposed(dv, out);
+                    let dw = matmul(out, rows, inp, lhs, Operand::rows(hv, inp), |_, _, _| {});
+                    let mut db = vec![0.0f32; out];
+                    column_sums(dv, &mut db);
+                    // dh = (d W) * (1 - h_prev^2), not needed below layer 0.
+                    let dh = (i > 0).then(|| {
+                        with_slice(self.layers[i].w.as_tensor(), |w| {
+                            let lhs = Operand::rows(dv, out);
+                            matmul(rows, out, inp, lhs, Operand::rows(w, inp), |g, r, c| {
+                                let at = r.start * inp + c.start;
+                                tanh_backward_block(g, &hv[at..], inp, r.len(), c.len())
+                            })
+                        })
+                    });
+                    (dw, db, dh)
+                })
+            })??;
+            grads[2 * i] = Some(Tensor::from_vec(dw, (out, inp), &self.device)?);
+            grads[2 * i + 1] = Some(Tensor::from_vec(db, out, &self.device)?);
+            if let Some(dh) = dh {
+                d = Tensor::from_vec(dh?, (rows, inp), &self.device)?;
             }
         }
         Ok(grads.into_iter().map(|g| g.expect("every layer")).collect())

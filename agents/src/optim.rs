@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::kernels::{simd_fn, sum_of_squares, with_slice, zip_mut};
+use crate::parallel::{chunked_sum, zip4_chunks};
 
 /// Adam's settings (Kingma & Ba 2015).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -48,7 +49,8 @@ pub struct Adam {
 pub fn global_norm(grads: &[Tensor]) -> Result<f64> {
     let mut sum = 0.0f64;
     for g in grads {
-        sum += with_slice(g, sum_of_squares)?;
+        // In fixed chunks summed in order: the same sum on any thread count.
+        sum += with_slice(g, |x| chunked_sum(x, sum_of_squares))?;
     }
     Ok(sum.sqrt())
 }
@@ -123,7 +125,7 @@ impl Adam {
             zip_mut("adam", p.as_tensor(), g, |w, g| {
                 let mut st = state.borrow_mut();
                 let (m, v) = &mut *st;
-                adam_kernel(&k, w, g, m, v);
+                zip4_chunks(w, g, m, v, |w, g, m, v| adam_kernel(&k, w, g, m, v));
             })?;
         }
         Ok(())

@@ -16,20 +16,33 @@ pub struct Cli {
     /// Log filter (tracing's env-filter syntax), e.g. `info` or `auditrl=debug`.
     #[arg(long, global = true, default_value = "info", env = "AUDITRL_LOG")]
     pub log: String,
-    /// CPU threads for candle's matrix products (sets RAYON_NUM_THREADS).
-    /// Default 1: on this network at minibatch 128, more threads were slower.
-    #[arg(long, global = true, env = "AUDITRL_THREADS", default_value_t = 1)]
-    pub threads: usize,
+    /// CPU threads for the network's products in training, evaluation and
+    /// missions; results do not depend on it. Default: every core this
+    /// process may use, or 1 where a command runs several jobs at once
+    /// (`--jobs` above 1).
+    #[arg(long, global = true, env = "AUDITRL_THREADS")]
+    pub threads: Option<usize>,
     #[command(subcommand)]
     pub command: Command,
 }
 
-/// The thread count candle will use (read back from RAYON_NUM_THREADS).
+/// The threads the network's products run on.
 pub fn threads() -> usize {
-    std::env::var("RAYON_NUM_THREADS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1)
+    auditrl_agents::parallel::threads()
+}
+
+/// `--threads` when not given: the cores this process may use, but one
+/// per job where jobs already share them.
+fn default_threads(command: &Command) -> usize {
+    let jobs = match command {
+        Command::Sweep(a) => a.run.jobs,
+        Command::Study(a) => a.jobs,
+        _ => 1,
+    };
+    if jobs > 1 {
+        return 1;
+    }
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 #[derive(Debug, Subcommand)]
@@ -70,9 +83,14 @@ pub enum Command {
 
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
-    // candle sizes its matmul parallelism from RAYON_NUM_THREADS, read at
-    // each call; set it before any tensor work, while single-threaded.
-    std::env::set_var("RAYON_NUM_THREADS", cli.threads.max(1).to_string());
+    // candle's own products (only the reference forward pass uses them)
+    // stay on one thread; the network's run on auditrl's pool.
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    let threads = cli.threads.unwrap_or_else(|| default_threads(&cli.command));
+    if let Err(e) = auditrl_agents::parallel::set_threads(threads) {
+        eprintln!("error: --threads: {e}");
+        return ExitCode::FAILURE;
+    }
     init_logging(&cli.log);
     let result = match cli.command {
         Command::Demo(a) => commands::demo::run(a),

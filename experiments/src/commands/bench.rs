@@ -129,55 +129,157 @@ pub fn steps_per_second(
 }
 
 fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
-    use auditrl_agents::algorithms::ppo::{ppo_loss, PpoBatch, PpoConfig};
-    use auditrl_agents::learner::Learner;
-    use auditrl_agents::trainer::{TrainConfig, Trainer};
-    use auditrl_agents::{ActorCritic, AdamConfig, NetworkConfig};
-    use candle_core::{Device, Tensor};
+    use auditrl_agents::parallel::set_threads;
+    use auditrl_agents::NetworkConfig;
 
     if cfg!(debug_assertions) {
         tracing::warn!("a debug build: figures mean nothing; use cargo run --release");
     }
-    let threads = crate::cli::threads();
+    let n = crate::cli::threads();
+    let counts = if n > 1 { vec![1, n] } else { vec![1] };
     println!(
-        "bench train: {threads} thread(s) (RAYON_NUM_THREADS), paper network 100-512-512-512-9"
+        "bench train: 1 thread and --threads {n}, paper network 100-512-512-512-9, minibatch {}",
+        a.minibatch
     );
+    let header = |what: &str| {
+        let cols: Vec<String> = counts.iter().map(|t| format!("{t} thread(s)")).collect();
+        println!(
+            "\n| {what} | {} |{}",
+            cols.join(" | "),
+            if n > 1 { " speed-up |" } else { "" }
+        );
+        println!(
+            "|---|{}{}",
+            "---|".repeat(counts.len()),
+            if n > 1 { "---|" } else { "" }
+        );
+    };
+    let row = |what: String, v: &[f64], digits: usize| {
+        let cells: Vec<String> = v.iter().map(|x| format!("{x:.digits$}")).collect();
+        let up = if v.len() > 1 {
+            format!(" {:.2}x |", v[1] / v[0])
+        } else {
+            String::new()
+        };
+        println!("| {what} | {} |{up}", cells.join(" | "));
+    };
+    let at_each = |f: &mut dyn FnMut() -> anyhow::Result<f64>| -> anyhow::Result<Vec<f64>> {
+        let mut out = Vec::new();
+        for &t in &counts {
+            set_threads(t)?;
+            out.push(f()?);
+        }
+        set_threads(n)?;
+        Ok(out)
+    };
     let net_cfg = NetworkConfig::default();
     let (obs_dim, na, mb) = (100usize, 8usize, a.minibatch);
-    // 1. GEMM rate through candle on the network's shapes.
-    let dev = Device::Cpu;
-    let shapes = [
+    // 1. The network's products (auditrl's blocked products, as training
+    //    runs them), best of three runs.
+    header("GEMM (m x k x n), GFLOP/s");
+    let mut rate_512 = 0.0;
+    for (m, k, nn) in [
         (mb, 100, 512),
         (mb, 512, 512),
         (mb, 512, 9),
         (512, mb, 512),
         (mb, 512, 100),
-    ];
-    println!("\n| GEMM (m x k x n) | GFLOP/s |");
-    println!("|---|---|");
-    let mut rate_512 = 0.0;
-    for &(m, k, n) in &shapes {
-        let x = Tensor::randn(0f32, 1.0, (m, k), &dev)?;
-        let w = Tensor::randn(0f32, 1.0, (n, k), &dev)?;
-        let wt = w.t()?;
-        let flops = 2.0 * (m * k * n) as f64;
-        // Best of three runs: the rate this machine can give, less noise
-        // from the other core. Includes candle's allocation of the output.
-        let mut gflops = 0.0f64;
-        for _ in 0..3 {
-            let (iters, took) = time_for(a.seconds / 10.0, || {
-                std::hint::black_box(x.matmul(&wt).map(|_| ()))
-            })?;
-            gflops = gflops.max(flops * iters as f64 / took / 1e9);
+    ] {
+        let v = at_each(&mut || gemm_rate(m, k, nn, a.seconds / 10.0))?;
+        if (m, k, nn) == (mb, 512, 512) {
+            rate_512 = v[0];
         }
-        if (m, k, n) == (mb, 512, 512) {
-            rate_512 = gflops;
-        }
-        println!("| {m} x {k} x {n} | {gflops:.1} |");
+        row(format!("{m} x {k} x {nn}"), &v, 1);
     }
-    // 2. PPO update throughput on random data.
+    // 2. The PPO update, and its share of the roofline: every core at the
+    //    one-thread 128x512x512 rate.
+    let flop_per_sample = update_flop_per_sample(&net_cfg, obs_dim, na);
+    header(&format!(
+        "PPO update (forward + backward + Adam), minibatch {mb}"
+    ));
+    let v = at_each(&mut || update_rate(&net_cfg, obs_dim, na, mb, a.seconds))?;
+    row("samples/s, median of 3 runs".into(), &v, 0);
+    let roofline: Vec<f64> = counts
+        .iter()
+        .map(|&t| t as f64 * rate_512 * 1e9 / flop_per_sample)
+        .collect();
+    row(
+        "roofline (threads x the 1-thread 128x512x512 rate), samples/s".into(),
+        &roofline,
+        0,
+    );
+    let share: Vec<f64> = v
+        .iter()
+        .zip(&roofline)
+        .map(|(s, r)| 100.0 * s / r)
+        .collect();
+    row("share of roofline, %".into(), &share, 0);
+    println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
+    // 3. Inference: a robot's decision (batch 1) and a rollout step of the
+    //    paper's 20 envs.
+    header("inference (forward pass), decisions/s");
+    for batch in [1usize, 20] {
+        let v = at_each(&mut || inference_rate(&net_cfg, obs_dim, na, batch, a.seconds / 3.0))?;
+        row(format!("batch of {batch}"), &v, 0);
+    }
+    // 4. End-to-end training with the paper's settings.
+    header("end-to-end training (paper profile: 20 envs, 64 steps per rollout, 16 epochs, minibatch 128), env steps/s");
+    let v = at_each(&mut || end_to_end(a.updates))?;
+    row(format!("{} updates", a.updates), &v, 0);
+    Ok(())
+}
+
+/// GFLOP/s of the network's product `m x k x n` (bias and tanh included).
+fn gemm_rate(m: usize, k: usize, n: usize, seconds: f64) -> anyhow::Result<f64> {
+    use auditrl_agents::parallel::{matmul, Operand};
+    let x: Vec<f32> = (0..m * k).map(|i| ((i * 31) % 17) as f32 / 17.0).collect();
+    let w: Vec<f32> = (0..n * k).map(|i| ((i * 13) % 19) as f32 / 19.0).collect();
+    let flops = 2.0 * (m * k * n) as f64;
+    let mut best = 0.0f64;
+    for _ in 0..3 {
+        let (iters, took) = time_for(seconds, || {
+            let out = matmul(
+                m,
+                k,
+                n,
+                Operand::rows(&x, k),
+                Operand::transposed(&w, k),
+                |_, _, _| {},
+            );
+            std::hint::black_box(out);
+            Ok::<_, anyhow::Error>(())
+        })?;
+        best = best.max(flops * iters as f64 / took / 1e9);
+    }
+    Ok(best)
+}
+
+/// Forward 2 * (in * out) per layer; backward 4 * (in * out), less the
+/// input gradient of the first layer.
+fn update_flop_per_sample(net: &auditrl_agents::NetworkConfig, obs_dim: usize, na: usize) -> f64 {
+    let mut macs = 0usize;
+    let mut prev = obs_dim;
+    for &w in net.hidden.iter().chain(std::iter::once(&(na + 1))) {
+        macs += prev * w;
+        prev = w;
+    }
+    (6 * macs - 2 * obs_dim * net.hidden[0]) as f64
+}
+
+/// PPO gradient steps on fixed data: samples/s, the median of three runs
+/// (this machine is a VM whose neighbours come and go).
+fn update_rate(
+    net_cfg: &auditrl_agents::NetworkConfig,
+    obs_dim: usize,
+    na: usize,
+    mb: usize,
+    seconds: f64,
+) -> anyhow::Result<f64> {
+    use auditrl_agents::algorithms::ppo::{ppo_loss, PpoBatch, PpoConfig};
+    use auditrl_agents::learner::Learner;
+    use auditrl_agents::{ActorCritic, AdamConfig};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let net = ActorCritic::new(&net_cfg, obs_dim, na, &mut rng)?;
+    let net = ActorCritic::new(net_cfg, obs_dim, na, &mut rng)?;
     let mut learner = Learner::new(net, AdamConfig::default(), Some(0.5));
     let obs: Vec<f32> = (0..mb * obs_dim)
         .map(|i| ((i * 7919) % 13) as f32 / 13.0)
@@ -194,11 +296,9 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         advantages: &adv,
         returns: &adv,
     };
-    // Three runs: this machine is a VM whose neighbours come and go, so the
-    // median and the best of three are both shown.
     let mut rates = Vec::new();
     for _ in 0..3 {
-        let (iters, took) = time_for(a.seconds / 3.0, || {
+        let (iters, took) = time_for(seconds / 3.0, || {
             learner
                 .gradient_step(&obs, &[], mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
                 .map(|_| ())
@@ -206,45 +306,43 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         rates.push((iters * mb) as f64 / took);
     }
     rates.sort_by(|x, y| x.total_cmp(y));
-    let (samples_per_s, best) = (rates[1], rates[2]);
-    // Forward 2 * (in * out) per layer; backward 4 * (in * out), less the
-    // input gradient of the first layer.
-    let mut macs = 0usize;
-    let mut prev = obs_dim;
-    for &w in net_cfg.hidden.iter().chain(std::iter::once(&(na + 1))) {
-        macs += prev * w;
-        prev = w;
-    }
-    let flop_per_sample = (6 * macs - 2 * obs_dim * net_cfg.hidden[0]) as f64;
-    let roofline = rate_512 * 1e9 / flop_per_sample;
-    println!("\n| PPO update (forward + backward + Adam), minibatch {mb} | value |");
-    println!("|---|---|");
-    println!("| samples/s, median of 3 runs | {samples_per_s:.0} |");
-    println!("| samples/s, best of 3 runs | {best:.0} |");
-    println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
-    println!("| roofline at the {mb}x512x512 GEMM rate | {roofline:.0} samples/s |");
-    println!(
-        "| share of roofline | {:.0} % |",
-        100.0 * samples_per_s / roofline
-    );
-    // 3. End-to-end training with the paper's settings.
+    Ok(rates[1])
+}
+
+/// Forward passes of `batch` observations: decisions (rows) per second.
+fn inference_rate(
+    net_cfg: &auditrl_agents::NetworkConfig,
+    obs_dim: usize,
+    na: usize,
+    batch: usize,
+    seconds: f64,
+) -> anyhow::Result<f64> {
+    use auditrl_agents::ActorCritic;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let net = ActorCritic::new(net_cfg, obs_dim, na, &mut rng)?;
+    let obs: Vec<f32> = (0..batch * obs_dim)
+        .map(|i| ((i * 7919) % 13) as f32 / 13.0)
+        .collect();
+    let (iters, took) = time_for(seconds, || {
+        let x = net.batch(&obs, batch)?;
+        std::hint::black_box(net.forward_train(&x)?);
+        Ok::<_, anyhow::Error>(())
+    })?;
+    Ok((iters * batch) as f64 / took)
+}
+
+/// Env steps/s of `updates` updates of the paper profile.
+fn end_to_end(updates: u64) -> anyhow::Result<f64> {
+    use auditrl_agents::trainer::{TrainConfig, Trainer};
     let mut cfg = TrainConfig::paper();
-    cfg.total_steps = a.updates * cfg.batch_size() as u64;
+    cfg.total_steps = updates * cfg.batch_size() as u64;
     cfg.checkpoint_every = 0;
-    let mut trainer = Trainer::new(cfg.clone())?;
+    let mut trainer = Trainer::new(cfg)?;
     let t0 = std::time::Instant::now();
     while !trainer.is_done() {
         trainer.run_update()?;
     }
-    let e2e = trainer.state.env_steps as f64 / t0.elapsed().as_secs_f64();
-    println!("\n| end-to-end training (paper profile: {} envs, {} steps per rollout, 16 epochs, minibatch 128) | value |", cfg.num_envs, cfg.num_steps);
-    println!("|---|---|");
-    println!("| env steps/s | {e2e:.0} |");
-    println!(
-        "| updates timed | {} ({} env steps) |",
-        a.updates, trainer.state.env_steps
-    );
-    Ok(())
+    Ok(trainer.state.env_steps as f64 / t0.elapsed().as_secs_f64())
 }
 
 /// Runs `f` repeatedly for about `seconds` (after one warm-up call); returns
