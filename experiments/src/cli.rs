@@ -19,7 +19,7 @@ pub struct Cli {
     /// CPU threads for the network's products in training, evaluation and
     /// missions; results do not depend on it. Default: every core this
     /// process may use, or 1 where a command runs several jobs at once
-    /// (`--jobs` above 1).
+    /// (`--jobs` above 1), and in a fleet member's process (`agent`).
     #[arg(long, global = true, env = "AUDITRL_THREADS")]
     pub threads: Option<usize>,
     #[command(subcommand)]
@@ -32,11 +32,13 @@ pub fn threads() -> usize {
 }
 
 /// `--threads` when not given: the cores this process may use, but one
-/// per job where jobs already share them.
+/// per job where jobs already share them, and one for a fleet member's
+/// process (`fleet --processes` starts one per robot, side by side).
 fn default_threads(command: &Command) -> usize {
     let jobs = match command {
         Command::Sweep(a) => a.run.jobs,
         Command::Study(a) => a.jobs,
+        Command::Agent(_) => usize::MAX,
         _ => 1,
     };
     if jobs > 1 {
