@@ -1,10 +1,9 @@
 //! PNG plots with plotters: learning curves and trial paths on the map.
 //!
-//! Text needs a TrueType font; plotters is built without its system font
-//! loader, so the first font found among `FONT_PATHS` (DejaVu Sans, from
-//! Debian's fonts-dejavu-core, or the file named by AUDITRL_FONT) is
-//! registered once. Without one, plots are drawn without text and a warning
-//! says so.
+//! Text is drawn in DejaVu Sans, carried in the binary
+//! (`experiments/assets/fonts/`, Bitstream Vera licence beside it), so
+//! plots look the same on a machine with no fonts installed; AUDITRL_FONT
+//! names another TrueType file to use instead.
 
 use std::path::Path;
 use std::sync::OnceLock;
@@ -13,33 +12,37 @@ use anyhow::Context as _;
 use auditrl_env::{Cell, Decision, GridMap, Outcome, Trial};
 use plotters::prelude::*;
 
-const FONT_PATHS: &[&str] = &[
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-];
+/// DejaVu Sans 2.37.
+const BUNDLED_FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
-/// Registers a font for plotters once; false if none was found.
+/// Registers the font for plotters once; false if it could not be (plots
+/// are then drawn without text, and a warning says why).
 fn font_ready() -> bool {
     static READY: OnceLock<bool> = OnceLock::new();
     *READY.get_or_init(|| {
-        let candidates = std::env::var("AUDITRL_FONT")
-            .ok()
-            .into_iter()
-            .chain(FONT_PATHS.iter().map(|s| s.to_string()));
-        for p in candidates {
-            if let Ok(bytes) = std::fs::read(&p) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                    return true;
+        if let Ok(p) = std::env::var("AUDITRL_FONT") {
+            match std::fs::read(&p) {
+                Ok(bytes) => {
+                    let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                    if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+                        .is_ok()
+                    {
+                        return true;
+                    }
+                    tracing::warn!(
+                        "AUDITRL_FONT={p} is not a TrueType font; using the bundled one"
+                    );
                 }
+                Err(e) => tracing::warn!("AUDITRL_FONT={p}: {e}; using the bundled one"),
             }
         }
-        tracing::warn!(
-            "no TrueType font found (looked for {}; set AUDITRL_FONT): plots have no text",
-            FONT_PATHS.join(", ")
-        );
-        false
+        match plotters::style::register_font("sans-serif", FontStyle::Normal, BUNDLED_FONT) {
+            Ok(()) => true,
+            Err(_) => {
+                tracing::warn!("the bundled font did not load: plots have no text");
+                false
+            }
+        }
     })
 }
 
@@ -345,4 +348,26 @@ pub fn hotspots(
     root.present()
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn text_is_drawn_with_the_bundled_font_on_any_machine() {
+        // No system font is read: what draws here is the font in the binary.
+        assert!(font_ready());
+        let (w, h) = (200u32, 60u32);
+        let mut buf = vec![255u8; (w * h * 3) as usize];
+        {
+            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+            root.fill(&WHITE).unwrap();
+            let style = ("sans-serif", 30).into_font().color(&BLACK);
+            root.draw(&Text::new("Recall", (10, 10), style)).unwrap();
+            root.present().unwrap();
+        }
+        let dark = buf.chunks(3).filter(|p| p[0] < 128).count();
+        assert!(dark > 100, "only {dark} dark pixels: no text drawn");
+    }
 }
