@@ -19,6 +19,7 @@ pub mod kernels;
 pub mod learner;
 pub mod loss;
 pub mod network;
+pub mod onnx;
 pub mod optim;
 pub mod parallel;
 pub mod policy;

@@ -71,6 +71,9 @@ pub enum Command {
     /// Drive one robot (real, bridged or `sim-robot`) with a trained
     /// policy over Zenoh: the paper's Algorithm 2 and its trial report.
     Deploy(commands::deploy::DeployArgs),
+    /// A trained policy as an ONNX model (observation in; logits and value
+    /// out), optionally with reference observations to check a runtime.
+    Export(commands::export::ExportArgs),
     /// An emulated audit robot behind the robot protocol (A*, 0.25 m/s,
     /// time per sample, sensor noise).
     SimRobot(commands::sim_robot::SimRobotArgs),
@@ -105,6 +108,7 @@ pub fn main() -> ExitCode {
         Command::Bench(c) => commands::bench::run(c),
         Command::Study(a) => commands::study::run(a),
         Command::Deploy(a) => commands::deploy::run(a),
+        Command::Export(a) => commands::export::run(a),
         Command::SimRobot(a) => commands::sim_robot::run(a),
     };
     match result {

@@ -7,6 +7,7 @@ pub mod demo;
 pub mod deploy;
 pub mod env;
 pub mod eval;
+pub mod export;
 pub mod fleet;
 pub mod sim_robot;
 pub mod study;
