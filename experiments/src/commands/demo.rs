@@ -77,6 +77,7 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
         set: Vec::new(),
         resume: None,
         quiet: false,
+        no_tensorboard: false,
     })?;
     // A random policy for context.
     let config = EnvConfig::default();
@@ -174,6 +175,7 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         set: Vec::new(),
         resume: None,
         quiet: false,
+        no_tensorboard: false,
     })?;
     let mut robots = vec![1];
     if a.robots > 1 {

@@ -142,6 +142,7 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
             set: Vec::new(),
             resume: None,
             quiet: true,
+            no_tensorboard: false,
         })
         .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
         .with_context(|| format!("--train {name}, seed {seed}"))

@@ -32,6 +32,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::set_dotted;
 use crate::report::plots::{line_chart, Series};
 use crate::report::stats;
+use crate::report::tensorboard::{hparams_of, update_scalars, EventWriter};
 
 #[derive(Debug, Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -310,13 +311,22 @@ fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
         config.validate()?;
         max_reward = config.env.episode.max_reward as f64;
         let mut trainer = Trainer::new(config)?;
+        // This run's TensorBoard events, in its own directory.
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        let mut tb = EventWriter::create(&dir)?;
+        tb.hparams(&hparams_of(&serde_json::json!({
+            "algorithm_name": algo, "seed": seed, "config": &trainer.config,
+        })))?;
         while !trainer.is_done() {
             let r = trainer.run_update()?;
+            tb.scalars(r.env_steps, &update_scalars(&r))?;
             // Updates in which no episode ended have no reward to show.
             if r.reward_mean.is_finite() {
                 curve.push((r.env_steps as f64, r.reward_mean));
             }
         }
+        tb.flush()?;
         env_steps = trainer.state.env_steps;
         checkpoint::save(&trainer, &dir)?;
         let policy = Policy::load(&dir)?;

@@ -18,6 +18,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::{merge, read_toml, set_dotted};
 use crate::report::plots::{line_chart, Series};
+use crate::report::tensorboard::{hparams_of, update_scalars, EventWriter};
 
 #[derive(Debug, Args, Clone)]
 pub struct TrainArgs {
@@ -60,6 +61,9 @@ pub struct TrainArgs {
     /// No progress bar (logs a line per checkpoint instead).
     #[arg(long)]
     pub quiet: bool,
+    /// No TensorBoard event file beside metrics.csv.
+    #[arg(long)]
+    pub no_tensorboard: bool,
 }
 
 /// The config the flags describe.
@@ -200,6 +204,11 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         "train"
     );
     let mut metrics = Metrics::open(&run_dir.join("metrics.csv"), trainer.state.update)?;
+    if !a.no_tensorboard {
+        let mut tb = EventWriter::create(&run_dir)?;
+        tb.hparams(&hparams_of(&serde_json::to_value(&trainer.config)?))?;
+        metrics.tensorboard = Some(tb);
+    }
     let total = trainer.config.num_updates() * trainer.config.batch_size() as u64;
     let bar = if a.quiet {
         ProgressBar::hidden()
@@ -286,6 +295,8 @@ struct Metrics {
     file: std::io::BufWriter<std::fs::File>,
     header_written: bool,
     curve: Vec<(f64, f64)>,
+    /// The same rows as TensorBoard scalars, at step = env steps.
+    tensorboard: Option<EventWriter>,
 }
 
 const BASE_COLUMNS: &str = "update,env_steps,wall_seconds,steps_per_second,learning_rate,episodes,reward_mean,reward_min,reward_max";
@@ -327,6 +338,7 @@ impl Metrics {
             file: std::io::BufWriter::new(file),
             header_written: !kept.is_empty(),
             curve,
+            tensorboard: None,
         })
     }
 
@@ -354,11 +366,17 @@ impl Metrics {
         }
         writeln!(self.file)?;
         self.curve.push((r.env_steps as f64, r.reward_mean));
+        if let Some(tb) = &mut self.tensorboard {
+            tb.scalars(r.env_steps, &update_scalars(r))?;
+        }
         Ok(())
     }
 
     fn flush(&mut self) -> anyhow::Result<()> {
         self.file.flush()?;
+        if let Some(tb) = &mut self.tensorboard {
+            tb.flush()?;
+        }
         Ok(())
     }
 }

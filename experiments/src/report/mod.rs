@@ -3,3 +3,4 @@
 pub mod kde;
 pub mod plots;
 pub mod stats;
+pub mod tensorboard;
