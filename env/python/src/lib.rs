@@ -488,9 +488,93 @@ fn view1<'py, T: numpy::Element>(
     unsafe { PyArray1::borrow_from_array(&view, owner) }
 }
 
+/// A map with its dirt and its metric frame (as `deploy` and `sim-robot`
+/// read it): what a robot bridge in Python needs to emulate a robot.
+#[pyclass(module = "auditrl._auditrl")]
+struct Map {
+    map: auditrl_env::GridMap,
+    frame: auditrl_env::ros_map::MapFrame,
+}
+
+#[pymethods]
+impl Map {
+    #[new]
+    fn new(spec: &str) -> PyResult<Self> {
+        let (map, frame) = auditrl_env::load_map_framed(spec, None).map_err(value_error)?;
+        Ok(Self { map, frame })
+    }
+    #[getter]
+    fn rows(&self) -> usize {
+        self.map.rows()
+    }
+    #[getter]
+    fn cols(&self) -> usize {
+        self.map.cols()
+    }
+    #[getter]
+    fn cell_size(&self) -> f64 {
+        self.frame.cell_size
+    }
+    /// Refuses a cell off the map, by name.
+    fn check(&self, row: u16, col: u16) -> PyResult<(u16, u16)> {
+        if self.map.contains(auditrl_env::Cell::new(row, col)) {
+            Ok((row, col))
+        } else {
+            Err(value_error(format!(
+                "cell (row {row}, col {col}) is off the {} x {} map",
+                self.map.rows(),
+                self.map.cols()
+            )))
+        }
+    }
+    /// The cell's dirt level in [0, 1] (0 for a clean cell).
+    fn dirt(&self, row: u16, col: u16) -> PyResult<f32> {
+        Ok(self.map.dirt(on(self.check(row, col)?)))
+    }
+    fn is_obstacle(&self, row: u16, col: u16) -> PyResult<bool> {
+        Ok(self.map.is_obstacle(on(self.check(row, col)?)))
+    }
+    /// The cell (row, col) under a map-frame position (metres), or None
+    /// off the grid.
+    fn cell_of(&self, x: f64, y: f64) -> Option<(u16, u16)> {
+        let pose = nalgebra::Isometry2::new(nalgebra::Vector2::new(x, y), 0.0);
+        self.frame.cell_of(&pose).map(|c| (c.row, c.col))
+    }
+    /// A cell's centre in the map frame, (x, y) in metres.
+    fn centre(&self, row: u16, col: u16) -> PyResult<(f64, f64)> {
+        let p = self.frame.pose_of(on(self.check(row, col)?), 0.0);
+        Ok((p.translation.x, p.translation.y))
+    }
+    /// The start cell, (row, col).
+    fn start(&self) -> (u16, u16) {
+        (self.map.start().row, self.map.start().col)
+    }
+    /// A* from `start` to `goal` (cells), 8-connected when `diagonal`: the
+    /// cells of the path, both ends included, or None if unreachable.
+    #[pyo3(signature = (start, goal, diagonal=true))]
+    fn path(
+        &self,
+        start: (u16, u16),
+        goal: (u16, u16),
+        diagonal: bool,
+    ) -> PyResult<Option<Vec<(u16, u16)>>> {
+        let (a, b) = (
+            on(self.check(start.0, start.1)?),
+            on(self.check(goal.0, goal.1)?),
+        );
+        Ok(auditrl_env::path::astar(&self.map, a, b, diagonal)
+            .map(|p| p.into_iter().map(|c| (c.row, c.col)).collect()))
+    }
+}
+
+fn on((row, col): (u16, u16)) -> auditrl_env::Cell {
+    auditrl_env::Cell::new(row, col)
+}
+
 #[pymodule]
 fn _auditrl(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
+    m.add_class::<Map>()?;
     m.add_class::<VecCore>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

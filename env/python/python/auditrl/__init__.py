@@ -28,8 +28,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from auditrl import _auditrl
 
-__all__ = ["AuditEnv", "AuditVectorEnv", "__version__"]
+__all__ = ["AuditEnv", "AuditVectorEnv", "Map", "__version__"]
 __version__ = _auditrl.__version__
+
+#: A map with its dirt and metric frame (``Map("paper-1").dirt(row, col)``,
+#: ``cell_of(x, y)``, ``centre(row, col)``, ``path(start, goal)``: A*).
+Map = _auditrl.Map
 
 
 def _config_args(config: dict | None, config_file: str | None, action_set, observation):
