@@ -24,6 +24,7 @@ pub mod optim;
 pub mod parallel;
 pub mod policy;
 pub mod pool;
+pub mod protobuf;
 pub mod trainer;
 
 pub use error::{AgentError, Result};

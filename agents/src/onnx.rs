@@ -7,13 +7,13 @@
 //! metadata records what a caller needs to build the observation and read
 //! the action (observation layout, action set, map size, masking).
 //!
-//! Written with a small protobuf encoder over `onnx.proto`'s field numbers
-//! (ModelProto, GraphProto, NodeProto, TensorProto, ValueInfoProto), not a
-//! generated crate: the model needs a dozen fields.
+//! Written with [`crate::protobuf`] over `onnx.proto`'s field numbers
+//! (ModelProto, GraphProto, NodeProto, TensorProto, ValueInfoProto).
 
 use crate::error::Result;
 use crate::kernels::with_slice;
 use crate::network::ActorCritic;
+use crate::protobuf::Msg;
 
 /// The ONNX IR version written (ONNX 1.8+ readers).
 const IR_VERSION: u64 = 7;
@@ -22,40 +22,6 @@ const OPSET: u64 = 13;
 /// TensorProto.DataType.
 const FLOAT: u64 = 1;
 const INT64: u64 = 7;
-
-/// Protobuf wire encoding of one message, field by field.
-#[derive(Default)]
-struct Msg(Vec<u8>);
-
-impl Msg {
-    fn varint(&mut self, mut v: u64) {
-        while v >= 0x80 {
-            self.0.push((v as u8) | 0x80);
-            v >>= 7;
-        }
-        self.0.push(v as u8);
-    }
-    fn key(&mut self, field: u32, wire: u8) {
-        self.varint(((field as u64) << 3) | wire as u64);
-    }
-    fn int(mut self, field: u32, v: u64) -> Self {
-        self.key(field, 0);
-        self.varint(v);
-        self
-    }
-    fn bytes(mut self, field: u32, b: &[u8]) -> Self {
-        self.key(field, 2);
-        self.varint(b.len() as u64);
-        self.0.extend_from_slice(b);
-        self
-    }
-    fn str(self, field: u32, s: &str) -> Self {
-        self.bytes(field, s.as_bytes())
-    }
-    fn msg(self, field: u32, m: Msg) -> Self {
-        self.bytes(field, &m.0)
-    }
-}
 
 /// A float tensor initializer (TensorProto: dims 1, data_type 2, name 8,
 /// raw_data 9, little-endian).
@@ -180,23 +146,6 @@ pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8
         model = model.msg(14, Msg::default().str(1, k).str(2, v));
     }
     Ok(model.0)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn varints_are_protobufs() {
-        let mut m = Msg::default();
-        m.varint(1);
-        m.varint(300);
-        m.varint(u64::MAX);
-        assert_eq!(&m.0[..3], &[0x01, 0xac, 0x02]);
-        assert_eq!(m.0.len(), 3 + 10);
-        // Field 2, length-delimited "hi".
-        assert_eq!(Msg::default().str(2, "hi").0, vec![0x12, 2, b'h', b'i']);
-    }
 }
 
 /// Observations of real episodes with what candle computes of them: the

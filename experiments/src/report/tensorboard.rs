@@ -1,6 +1,6 @@
 //! TensorBoard event files, written directly (no maintained Rust crate
 //! writes them; the format is small): a TFRecord stream of `Event`
-//! protobufs.
+//! protobufs (`auditrl_agents::protobuf`).
 //!
 //! - TFRecord: per record, `u64` length (little-endian), its masked CRC-32C
 //!   (`u32`), the data, the data's masked CRC-32C; masked =
@@ -16,50 +16,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-
-/// Protobuf wire encoding of one message.
-#[derive(Default)]
-struct Msg(Vec<u8>);
-
-impl Msg {
-    fn varint(&mut self, mut v: u64) {
-        while v >= 0x80 {
-            self.0.push((v as u8) | 0x80);
-            v >>= 7;
-        }
-        self.0.push(v as u8);
-    }
-    fn key(&mut self, field: u32, wire: u8) {
-        self.varint(((field as u64) << 3) | wire as u64);
-    }
-    fn int(mut self, field: u32, v: u64) -> Self {
-        self.key(field, 0);
-        self.varint(v);
-        self
-    }
-    fn double(mut self, field: u32, v: f64) -> Self {
-        self.key(field, 1);
-        self.0.extend_from_slice(&v.to_le_bytes());
-        self
-    }
-    fn float(mut self, field: u32, v: f32) -> Self {
-        self.key(field, 5);
-        self.0.extend_from_slice(&v.to_le_bytes());
-        self
-    }
-    fn bytes(mut self, field: u32, b: &[u8]) -> Self {
-        self.key(field, 2);
-        self.varint(b.len() as u64);
-        self.0.extend_from_slice(b);
-        self
-    }
-    fn str(self, field: u32, s: &str) -> Self {
-        self.bytes(field, s.as_bytes())
-    }
-    fn msg(self, field: u32, m: Msg) -> Self {
-        self.bytes(field, &m.0)
-    }
-}
+use auditrl_agents::protobuf::Msg;
 
 /// CRC-32C (Castagnoli), bitwise: event files are small.
 fn crc32c(data: &[u8]) -> u32 {
