@@ -123,3 +123,46 @@ fn sweep_summarises_resumes_and_shards_merge_to_the_same_results() {
     assert!(!ok && err.contains("dqn"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn a_resume_or_merge_of_runs_made_with_other_settings_is_refused() {
+    let d = scratch("settings");
+    let maps = tiny_maps(&d);
+    let small = |out: &str, steps: &'static str| {
+        let mut a = sweep_args(&maps, out);
+        a.retain(|x| *x != "ppo,a2c,coverage");
+        a.insert(2, "coverage,ppo");
+        let i = a.iter().position(|x| *x == "--steps").unwrap();
+        a[i + 1] = steps;
+        a.iter().map(|s| s.to_string()).collect::<Vec<_>>()
+    };
+    let one = d.join("one").display().to_string();
+    let args: Vec<String> = small(&one, "256");
+    let (ok, _, err) = auditrl(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    // Resuming with other --steps would mix runs of two settings.
+    let mut other: Vec<String> = small(&one, "512");
+    other.push("--resume".into());
+    let (ok, _, err) = auditrl(&other.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok, "a resume with other --steps ran");
+    assert!(
+        err.contains("--steps") && err.contains("result.json"),
+        "{err}"
+    );
+    // The same flags resume.
+    let mut same = args.clone();
+    same.push("--resume".into());
+    let (ok, _, err) = auditrl(&same.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    // A merge of sweeps made with other settings is refused.
+    let two = d.join("two").display().to_string();
+    let args2: Vec<String> = small(&two, "512");
+    let (ok, _, err) = auditrl(&args2.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(ok, "{err}");
+    let merged = d.join("merged").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "sweep", "merge", &one, &two, "--out", &merged, "--reps", "50",
+    ]);
+    assert!(!ok && err.contains("different settings"), "{err}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

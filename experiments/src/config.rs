@@ -7,6 +7,19 @@ use anyhow::Context as _;
 use auditrl_env::{ActionSet, EnvConfig, ObservationLayout};
 use serde::de::DeserializeOwned;
 
+/// A short stable hash of a value's JSON (FNV-1a, 16 hex digits): what a
+/// study or a sweep records with every result, so that a resume or a merge
+/// never mixes results made with other settings.
+pub fn json_hash<T: serde::Serialize + ?Sized>(value: &T) -> String {
+    let json = serde_json::to_string(value).expect("a plan serialises");
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in json.bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    format!("{h:016x}")
+}
+
 /// Reads a TOML file into `T`, refusing unknown fields where `T` does.
 pub fn read_toml<T: DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
     let text = std::fs::read_to_string(path)

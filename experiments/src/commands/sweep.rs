@@ -105,6 +105,10 @@ pub struct SweepRunArgs {
 pub struct RunResult {
     pub algo: String,
     pub seed: u64,
+    /// The settings every run of the sweep shares ([`settings_hash`]); a
+    /// resume or merge refuses results of other settings.
+    #[serde(default)]
+    pub settings_hash: String,
     pub env_steps: u64,
     /// The reward cap of the env (to normalise returns).
     pub max_reward: f64,
@@ -171,6 +175,64 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
     }
 }
 
+/// What decides a run's numbers besides its algorithm and seed: maps,
+/// steps, evaluation episodes and `--set` (not shards, jobs or threads).
+fn settings(a: &SweepRunArgs) -> serde_json::Value {
+    serde_json::json!({
+        "maps": a.maps, "steps": a.steps, "episodes": a.episodes, "set": a.set,
+    })
+}
+
+fn settings_hash(a: &SweepRunArgs) -> String {
+    crate::config::json_hash(&settings(a))
+}
+
+/// Reads a finished run's result.json.
+fn read_result(p: &Path) -> anyhow::Result<RunResult> {
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: malformed result", p.display()))
+}
+
+/// Refuses a result made with other settings than `hash`, naming the file
+/// and, where the sweep's `sweep.json` says, the settings that differ.
+fn check_settings(
+    p: &Path,
+    r: &RunResult,
+    hash: &str,
+    now: &serde_json::Value,
+) -> anyhow::Result<()> {
+    if r.settings_hash == hash {
+        return Ok(());
+    }
+    let recorded = p
+        .ancestors()
+        .nth(3)
+        .map(|root| root.join("sweep.json"))
+        .and_then(|f| std::fs::read_to_string(f).ok())
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let differ: Vec<String> = ["maps", "steps", "episodes", "set"]
+        .iter()
+        .filter(|k| {
+            recorded
+                .as_ref()
+                .is_some_and(|r| r.get(**k) != now.get(**k))
+        })
+        .map(|k| format!("--{k}"))
+        .collect();
+    let what = if r.settings_hash.is_empty() {
+        "an older auditrl that recorded no settings".to_string()
+    } else if differ.is_empty() {
+        format!("other settings ({})", r.settings_hash)
+    } else {
+        format!("other {} ({})", differ.join(", "), r.settings_hash)
+    };
+    anyhow::bail!(
+        "{} was made with {what}; these settings are {hash}: runs of different settings are not mixed (use another --out, or the same flags)",
+        p.display()
+    )
+}
+
 fn run_dir(out: &Path, algo: &str, seed: u64) -> PathBuf {
     out.join("runs").join(format!("{algo}-seed{seed}"))
 }
@@ -218,19 +280,27 @@ fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(a.out.join("runs"))
         .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let hash = settings_hash(a);
+    let total = runs.len();
+    let mut todo = Vec::new();
+    for (algo, seed) in runs {
+        let p = run_dir(&a.out, &algo, seed).join("result.json");
+        if p.is_file() {
+            check_settings(&p, &read_result(&p)?, &hash, &settings(a))?;
+        } else {
+            todo.push((algo, seed));
+        }
+    }
     let args_json = serde_json::json!({
         "algos": a.algos, "seeds": a.seeds, "maps": a.maps, "steps": a.steps,
         "episodes": a.episodes, "shard": a.shard, "set": a.set, "threads": crate::cli::threads(),
+        "settings_hash": hash,
     });
     write_atomic(
         &a.out.join("sweep.json"),
         serde_json::to_string_pretty(&args_json)?.as_bytes(),
     )?;
-    tracing::info!(runs = runs.len(), jobs = a.jobs, out = %a.out.display(), args = %args_json, "sweep");
-    let todo: Vec<(String, u64)> = runs
-        .into_iter()
-        .filter(|(algo, seed)| !run_dir(&a.out, algo, *seed).join("result.json").is_file())
-        .collect();
+    tracing::info!(runs = total, jobs = a.jobs, out = %a.out.display(), args = %args_json, "sweep");
     let bar = ProgressBar::new(todo.len() as u64);
     bar.set_style(
         ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} runs {msg}")
@@ -357,6 +427,7 @@ fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
     let result = RunResult {
         algo: algo.into(),
         seed,
+        settings_hash: settings_hash(a),
         env_steps,
         max_reward,
         curve,
@@ -383,6 +454,7 @@ fn merge(dirs: &[PathBuf], out: &Path, reps: usize) -> anyhow::Result<()> {
 /// results.csv and the plots into `out`.
 fn summarise(out: &Path, dirs: &[PathBuf], reps: usize) -> anyhow::Result<()> {
     let mut results: BTreeMap<(String, u64), RunResult> = BTreeMap::new();
+    let mut first: Option<(PathBuf, String)> = None;
     for d in dirs {
         let runs = d.join("runs");
         let entries =
@@ -392,9 +464,18 @@ fn summarise(out: &Path, dirs: &[PathBuf], reps: usize) -> anyhow::Result<()> {
             if !p.is_file() {
                 continue;
             }
-            let text = std::fs::read_to_string(&p)?;
-            let r: RunResult = serde_json::from_str(&text)
-                .with_context(|| format!("{}: malformed result", p.display()))?;
+            let r = read_result(&p)?;
+            // Every result of one summary has the settings of the first.
+            let first = first.get_or_insert_with(|| (p.clone(), r.settings_hash.clone()));
+            if r.settings_hash != first.1 {
+                anyhow::bail!(
+                    "{} ({}) and {} ({}) were made with different settings: merge only shards of one sweep",
+                    first.0.display(),
+                    first.1,
+                    p.display(),
+                    r.settings_hash
+                );
+            }
             results.insert((r.algo.clone(), r.seed), r);
         }
     }

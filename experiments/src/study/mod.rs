@@ -62,13 +62,7 @@ pub struct StudyPlan {
 impl StudyPlan {
     /// A hash of the plan (FNV-1a of its JSON), recorded with every result.
     pub fn hash(&self) -> String {
-        let json = serde_json::to_string(self).expect("a plan serialises");
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in json.bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-        format!("{h:016x}")
+        crate::config::json_hash(self)
     }
 
     /// Every controller by name, learned first.
