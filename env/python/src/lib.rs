@@ -353,23 +353,13 @@ impl VecCore {
 
     /// `num_envs x obs_dim` view of the observations (updated in place).
     fn observations<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let (n, d) = {
-            let me = slf.borrow();
-            (me.env.num_envs(), me.env.obs_dim())
-        };
-        let ptr = slf.borrow().env.observations().as_ptr();
-        view2(slf.into_any(), ptr, n, d)
+        rows_view(slf, VecEnv::observations)
     }
 
     /// `num_envs x obs_dim` view of the observations each env ended its
     /// last episode on (the rows of envs that just ended are meaningful).
     fn final_observations<'py>(slf: Bound<'py, Self>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-        let (n, d) = {
-            let me = slf.borrow();
-            (me.env.num_envs(), me.env.obs_dim())
-        };
-        let ptr = slf.borrow().env.final_observations().as_ptr();
-        view2(slf.into_any(), ptr, n, d)
+        rows_view(slf, VecEnv::final_observations)
     }
 
     fn rewards<'py>(slf: Bound<'py, Self>) -> Bound<'py, PyArray1<f32>> {
@@ -462,6 +452,18 @@ impl VecCore {
     fn robots(&self) -> usize {
         self.env.robots()
     }
+}
+
+/// A `num_envs x obs_dim` view of the buffer `rows` picks of the VecEnv.
+fn rows_view<'py>(
+    slf: Bound<'py, VecCore>,
+    rows: fn(&VecEnv) -> &[f32],
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let (n, d, ptr) = {
+        let me = slf.borrow();
+        (me.env.num_envs(), me.env.obs_dim(), rows(&me.env).as_ptr())
+    };
+    view2(slf.into_any(), ptr, n, d)
 }
 
 /// A 2-d f32 view of `n x d` floats at `ptr`, owned by `owner`.

@@ -45,6 +45,16 @@ def _config_args(config: dict | None, config_file: str | None, action_set, obser
     )
 
 
+def _bind_views(env, core) -> None:
+    """The native buffers' numpy views, bound once: every step updates them
+    in place."""
+    env._obs = core.observations()
+    env._final_obs = core.final_observations()
+    env._rewards = core.rewards()
+    env._terminated = core.terminated()
+    env._truncated = core.truncated()
+
+
 def _observation_space(obs_dim: int) -> spaces.Box:
     # Every channel, summary and position value lies in [0, 1].
     return spaces.Box(0.0, 1.0, shape=(obs_dim,), dtype=np.float32)
@@ -157,11 +167,7 @@ class AuditVectorEnv(VectorEnv):
             self.single_observation_space, self.num_envs
         )
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
-        self._obs = self._core.observations()
-        self._final_obs = self._core.final_observations()
-        self._rewards = self._core.rewards()
-        self._terminated = self._core.terminated()
-        self._truncated = self._core.truncated()
+        _bind_views(self, self._core)
         self._ended = self._core.ended()
         self._infos = self._final_infos()
         self._seed = 0

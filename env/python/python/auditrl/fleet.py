@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from auditrl import _auditrl, _config_args, _one_action, _observation_space
+from auditrl import _auditrl, _bind_views, _config_args, _one_action, _observation_space
 
 __all__ = ["FleetParallelEnv"]
 
@@ -52,11 +52,7 @@ class FleetParallelEnv(ParallelEnv):
         self.action_spaces = {
             a: spaces.Discrete(self._core.num_actions) for a in self.possible_agents
         }
-        self._obs = self._core.observations()
-        self._final_obs = self._core.final_observations()
-        self._rewards = self._core.rewards()
-        self._terminated = self._core.terminated()
-        self._truncated = self._core.truncated()
+        _bind_views(self, self._core)
         self._actions = np.zeros(robots, dtype=np.int64)
         self._seed = 0
 
