@@ -77,6 +77,25 @@ fn train_writes_a_run_directory_and_resume_continues_it() {
     let m = rows(&run.join("metrics.csv"));
     assert_eq!(m.len(), 1 + 16, "{m:?}");
     assert!(m[16].starts_with("16,2048,"), "{}", m[16]);
+    // The extension's learning rate is the schedule of a 16-update run
+    // from update 8 on (README: what an extended resume does); the first
+    // 8 rows keep the 8-update run's.
+    let lr = |row: &str| -> f64 { row.split(',').nth(4).unwrap().parse().unwrap() };
+    let lr0 = lr(&m[1]);
+    for (k, row) in m.iter().enumerate().skip(1) {
+        let (u, total) = ((k - 1) as f64, if k <= 8 { 8.0 } else { 16.0 });
+        let want = lr0 * (1.0 - u / total);
+        assert!(
+            (lr(row) - want).abs() < 1e-12,
+            "update {k}: {row}, want {want}"
+        );
+    }
+    // A length below the steps done is refused by name.
+    let (ok, _, err) = auditrl(&["train", "--resume", &run_s, "--steps", "1000", "--quiet"]);
+    assert!(
+        !ok && err.contains("--steps") && err.contains("2048"),
+        "{err}"
+    );
     // Flags a resume would ignore are refused by name, and nothing is
     // written.
     let (ok, _, err) = auditrl(&[

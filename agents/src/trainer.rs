@@ -501,6 +501,28 @@ impl Trainer {
         self.state.wall_seconds + self.started.elapsed().as_secs_f64()
     }
 
+    /// Sets the run's length to `total_steps` (a resume's `--steps`). The
+    /// same length changes nothing, so the run ends as an unbroken one
+    /// would. Another length changes an annealed learning rate's schedule
+    /// from this update on: it is the schedule of a run planned to the new
+    /// length from the start (Stable-Baselines3's `reset_num_timesteps =
+    /// False`), so extending a run raises the rate where it resumes (a
+    /// finished run, annealed to 0, learns again) and shortening lowers
+    /// it. Below the steps already done is refused.
+    pub fn set_total_steps(&mut self, total_steps: u64) -> Result<()> {
+        if total_steps < self.state.env_steps {
+            return Err(AgentError::config(
+                "total_steps",
+                format!(
+                    "{total_steps} is below the {} env steps this run has done",
+                    self.state.env_steps
+                ),
+            ));
+        }
+        self.config.total_steps = total_steps;
+        Ok(())
+    }
+
     /// This update's learning rate (linear annealing to 0 if enabled).
     pub fn learning_rate(&self) -> f64 {
         let lr = self.config.learning_rate;

@@ -160,7 +160,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
             refuse_ignored_on_resume(&a)?;
             let mut t = checkpoint::resume(path)?;
             if let Some(s) = a.steps {
-                t.config.total_steps = s;
+                t.set_total_steps(s).context("--steps")?;
             }
             let ck = checkpoint::resolve(path)?;
             let run_dir = a.out.clone().unwrap_or_else(|| {
