@@ -166,6 +166,28 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
     let lost = assert_robot_1_lost_after_10_s(shared);
     let ended = shared["end_reason"].as_str().unwrap();
     assert!(ended.contains("robot 1's process was killed"), "{ended}");
+    // Its samples count as the survivors hold them: all it published but
+    // those that died with it (a sample still in the process at the kill).
+    let settled: Vec<u64> = ended
+        .split("the fleet holds ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no settlement in {ended}"))
+        .split(|c: char| !c.is_ascii_digit())
+        .filter(|w| !w.is_empty())
+        .take(2)
+        .map(|n| n.parse().unwrap())
+        .collect();
+    let (held, published) = (settled[0], settled[1]);
+    let lost_with_it = if held < published {
+        assert!(
+            ended.contains(&format!("({} lost with it)", published - held)),
+            "{ended}"
+        );
+        published - held
+    } else {
+        0
+    };
+    assert!(held <= published && lost_with_it <= 1, "{ended}");
     // It came back under the same id holding the fleet's set.
     let recovered: u64 = ended
         .split("it recovered ")

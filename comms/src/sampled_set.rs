@@ -116,6 +116,11 @@ impl SampledSet {
         self.sources.get(&source).map_or(0, |s| s.0)
     }
 
+    /// Every source known, with how many of its samples are known.
+    pub fn sources(&self) -> impl Iterator<Item = (Source, u64)> + '_ {
+        self.sources.iter().map(|(&s, &(count, _))| (s, count))
+    }
+
     /// Whether samples of `source` below its highest known seq are missing.
     pub fn has_gap(&self, source: Source) -> bool {
         self.sources

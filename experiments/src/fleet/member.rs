@@ -76,6 +76,9 @@ pub struct StepLine {
     pub members: Vec<RobotId>,
     pub messages: u64,
     pub bytes: u64,
+    /// The (epoch, seq) the link gave this step's sample, if it sampled.
+    #[serde(default)]
+    pub sample_id: Option<(u64, u64)>,
 }
 
 /// The last line of a robot that stopped by itself.
@@ -89,6 +92,10 @@ pub struct DoneLine {
     pub messages: u64,
     pub bytes: u64,
     pub drops: u64,
+    /// The fleet's set as this robot holds it when done: per source
+    /// (robot, epoch), how many of its samples.
+    #[serde(default)]
+    pub held: Vec<(RobotId, u64, u64)>,
 }
 
 /// Its line once it has joined and synced: what it recovered.
@@ -211,9 +218,13 @@ pub fn run(
         let done_at = started + step.seconds;
         let (x, y) = map.cell_centre(to);
         link.publish_pose(to, [x, y, 0.0], started)?;
-        if let Some(score) = step.info.score {
-            link.publish_sample(to, score, done_at)?;
-        }
+        let sample_id = match step.info.score {
+            Some(score) => {
+                let s = link.publish_sample(to, score, done_at)?;
+                Some((s.epoch, s.seq))
+            }
+            None => None,
+        };
         let traffic = link.traffic();
         print_json(&StepLine {
             event: "step".into(),
@@ -226,6 +237,7 @@ pub fn run(
             members: members.clone(),
             messages: traffic.messages,
             bytes: traffic.payload_bytes,
+            sample_id,
         })?;
         // Until the action is done, in wall time.
         let wall = Duration::from_secs_f64(((done_at - a.clock_offset) / a.speedup).max(0.0));
@@ -246,6 +258,11 @@ pub fn run(
         messages: traffic.messages,
         bytes: traffic.payload_bytes,
         drops: link.drops().values().sum(),
+        held: link
+            .sampled_set()
+            .sources()
+            .map(|((r, e), n)| (r, e, n))
+            .collect(),
     })?;
     // Stay a moment to serve the set to whoever joins late.
     let end = Instant::now() + Duration::from_secs_f64(linger.max(0.0));

@@ -39,8 +39,8 @@ pub struct ProcessOptions {
     pub time_budget: Option<f64>,
     pub seed: u64,
     pub sample_actions: bool,
-    /// Kill this robot's process (SIGKILL) in the first step it starts at T
-    /// seconds or later (that step is lost with it).
+    /// Kill this robot's process (SIGKILL) as the first step it starts at
+    /// T seconds or later ends (after it published that step).
     pub kill: Option<(RobotId, f64)>,
     /// Restart the killed robot this many mission seconds later.
     pub restart_after: Option<f64>,
@@ -63,6 +63,48 @@ struct Seen {
     /// Traffic of incarnations that are over.
     traffic_before: (u64, u64),
     lost_at: Option<f64>,
+}
+
+/// The killed robot's samples as the fleet holds them: a sample published
+/// just before the kill may not have left the process. The survivors say,
+/// when done, how many samples of each (robot, epoch) they hold; samples of
+/// the killed incarnation no one holds are dropped from its steps (with
+/// their steps: the robot died in them), so the totals count what the
+/// fleet has. Returns the note for the write-up.
+fn settle_killed(seen: &mut [Seen], k: RobotId, killed_steps: usize) -> String {
+    let ki = k as usize;
+    let epoch = seen[ki].steps[..killed_steps]
+        .iter()
+        .find_map(|s| s.sample_id.map(|(e, _)| e));
+    let published = seen[ki].steps[..killed_steps]
+        .iter()
+        .filter(|s| s.sample_id.is_some())
+        .count();
+    let Some(epoch) = epoch else {
+        return format!("robot {k} had published no sample when it was killed");
+    };
+    let held = seen
+        .iter()
+        .filter_map(|s| s.done.as_ref())
+        .flat_map(|d| d.held.iter())
+        .filter(|&&(r, e, _)| r == k && e == epoch)
+        .map(|&(_, _, n)| n)
+        .max()
+        .unwrap_or(0);
+    let unheld = |s: &StepLine| s.sample_id.is_some_and(|(_, seq)| seq >= held);
+    let before = seen[ki].steps.len();
+    let mut i = 0;
+    seen[ki].steps.retain(|s| {
+        i += 1;
+        !(i <= killed_steps && unheld(s))
+    });
+    format!(
+        "the fleet holds {held} of the {published} samples robot {k} published before it was killed{}",
+        match before - seen[ki].steps.len() {
+            0 => String::new(),
+            n => format!(" ({n} lost with it)"),
+        }
+    )
 }
 
 struct Spawned {
@@ -202,6 +244,8 @@ pub fn run_processes(
     // and the members it saw.
     let mut seen_leaving: Option<(RobotId, Duration, Vec<RobotId>)> = None;
     let mut killed_wall: Option<Instant> = None;
+    // Steps the killed robot had reported when it was killed.
+    let mut killed_steps = 0;
     let began = Instant::now();
     // The latest mission time any robot reported.
     let mut now = 0.0f64;
@@ -237,16 +281,16 @@ pub fn run_processes(
                             let _ = p.child.kill(); // SIGKILL, as a crash would
                             let _ = p.child.wait();
                         }
-                        // It died in the step it had just started (the line's
-                        // time is when that step would have ended): that step,
-                        // and its sample, never happened.
-                        let died_in = seen[ri].steps.pop();
-                        if let Some(d) = &died_in {
-                            seen[ri].traffic_before.0 += d.messages;
-                            seen[ri].traffic_before.1 += d.bytes;
-                        }
-                        let t = started;
+                        // Its line comes after it published the step's pose
+                        // and sample, so it dies as that step ends; whether
+                        // the sample reached the fleet is settled with the
+                        // survivors' sets at the end (`settle_killed`).
+                        let last = seen[ri].steps.last().expect("pushed above");
+                        let (t, messages, bytes) = (last.time, last.messages, last.bytes);
+                        seen[ri].traffic_before.0 += messages;
+                        seen[ri].traffic_before.1 += bytes;
                         seen[ri].lost_at = Some(t);
+                        killed_steps = seen[ri].steps.len();
                         killed = Some((r, t));
                         killed_wall = Some(Instant::now());
                         tracing::warn!(robot = r, at = t, "robot process killed");
@@ -327,6 +371,9 @@ pub fn run_processes(
     }
     for p in procs.iter_mut().flatten() {
         let _ = p.child.wait();
+    }
+    if let (Some((k, _)), true) = (killed, share) {
+        notes.push(settle_killed(&mut seen, k, killed_steps));
     }
     if let Some((k, at)) = killed {
         match seen_leaving {
