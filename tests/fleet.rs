@@ -150,17 +150,14 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
     let fast = ["--processes", "--speedup", "200", "--seed", "4"];
     let runs = fleet(&mission_args(&run, &map, &out, &fast));
     let (shared, alone) = (&runs[0], &runs[1]);
-    assert_eq!(shared["duplicates"], 0, "{shared}");
-    assert!(shared["samples"].as_u64().unwrap() > 0);
-    assert!(alone["duplicates"].as_u64().unwrap() > 0, "{alone}");
+    assert_few_wall_clock_duplicates(shared, alone);
     for r in shared["per_robot"].as_array().unwrap() {
         assert!(r["steps"].as_u64().unwrap() > 0, "{r}");
     }
 
     // Kill robot 1's process at 10 s of its clock; restart it 20 s later.
     let mut args = fast.to_vec();
-    args.extend(["--kill", "1@10", "--restart-after", "20", "--no-share"]);
-    args.retain(|a| *a != "--no-share"); // both runs
+    args.extend(["--kill", "1@10", "--restart-after", "20"]);
     let runs = fleet(&mission_args(&run, &map, &out, &args));
     let shared = &runs[0];
     let lost = assert_robot_1_lost_after_10_s(shared);
@@ -212,8 +209,26 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
         "{}",
         robots[1]
     );
-    assert_eq!(shared["duplicates"], 0, "{shared}");
+    assert_few_wall_clock_duplicates(shared, &runs[1]);
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// Robot processes run on the wall clock, so two of them can step onto
+/// one cell before either hears the other's sample: with sharing, a
+/// duplicate is possible but rare (at most one in 20 samples, and far
+/// fewer than without sharing). Zero is asserted only for the in-process
+/// missions, which are deterministic.
+fn assert_few_wall_clock_duplicates(shared: &Value, alone: &Value) {
+    let n = |v: &Value, k: &str| v[k].as_u64().unwrap();
+    assert!(n(shared, "samples") > 0, "{shared}");
+    assert!(
+        n(shared, "duplicates") <= (n(shared, "samples") / 20).max(1),
+        "{shared}"
+    );
+    assert!(
+        n(shared, "duplicates") < n(alone, "duplicates"),
+        "shared {shared} alone {alone}"
+    );
 }
 
 #[test]
@@ -321,14 +336,7 @@ fn heuristic_robot_processes_share_their_samples() {
     assert_eq!(alone[0]["controller"], "coverage");
     assert!(alone[0]["duplicates"].as_u64().unwrap() > 0, "{}", alone[0]);
     let shared = fleet(&heuristic_args("coverage", &map, &out, &fast[..3]));
-    // Wall-clock robots can step onto one cell before hearing each other:
-    // few duplicates, not necessarily none.
-    let (s, a) = (&shared[0], &alone[0]);
-    assert!(s["samples"].as_u64().unwrap() > 0);
-    assert!(
-        s["duplicates"].as_u64().unwrap() < a["duplicates"].as_u64().unwrap(),
-        "shared {s} alone {a}"
-    );
+    assert_few_wall_clock_duplicates(&shared[0], &alone[0]);
     std::fs::remove_dir_all(&d).unwrap();
 }
 

@@ -269,6 +269,7 @@ impl MemberState {
     }
 
     fn merge(&mut self, robot: RobotId, sample: Sample) {
+        // A replaced sample is heard too: its cell is news.
         if self.set.insert(robot, sample) != Inserted::Known {
             self.heard.push(Heard::Sample { robot, sample });
         }

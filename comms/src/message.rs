@@ -286,18 +286,7 @@ mod tests {
             decode(&encode(&sample(Cell::new(1, 1), 1.5)), &v),
             Err(DropReason::BadScore)
         );
-        // Random garbage never panics.
-        let mut x = 12345u64;
-        for n in 0..2000 {
-            let bytes: Vec<u8> = (0..(n % 64))
-                .map(|_| {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    x as u8
-                })
-                .collect();
-            let _ = decode(&bytes, &v);
-        }
+        // Generated and hostile payloads, 100,000 of them through decode
+        // and merge: comms/tests/protocol_properties.rs.
     }
 }

@@ -32,6 +32,11 @@ pub enum Inserted {
     Duplicate,
     /// This (robot, epoch, seq) was known: nothing changed.
     Known,
+    /// Another sample was known under this (robot, epoch, seq) (a forged
+    /// or corrupt one: an honest robot never reuses a key) and this one
+    /// replaced it, by the rule every replica applies alike
+    /// ([`SampledSet::insert`]).
+    Replaced,
 }
 
 /// A sample's identity: its robot, that robot's epoch and sequence number.
@@ -44,6 +49,9 @@ pub type Source = (RobotId, u64);
 pub struct SampledSet {
     samples: BTreeMap<SampleKey, Sample>,
     first: BTreeMap<Cell, FirstSample>,
+    /// The keys of every sample of each cell, to find a cell's first sample
+    /// again when a replaced sample held it.
+    by_cell: BTreeMap<Cell, BTreeSet<SampleKey>>,
     /// Per source: how many samples are known and the highest seq.
     sources: BTreeMap<Source, (u64, u64)>,
 }
@@ -60,22 +68,52 @@ fn earlier(a: &FirstSample, b: &FirstSample) -> bool {
         .is_lt()
 }
 
+/// Whether `new` replaces `held` under one key: the lesser by time (total
+/// order), cell, then score bits.
+fn conflict_winner(new: &Sample, held: &Sample) -> bool {
+    let rest = |s: &Sample| (s.cell, s.score.to_bits());
+    new.time
+        .total_cmp(&held.time)
+        .then(rest(new).cmp(&rest(held)))
+        .is_lt()
+}
+
 impl SampledSet {
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// Adds one sample of `robot`.
+    /// Adds one sample of `robot`. Two different samples under one key
+    /// (robot, epoch, seq) can only come from a forger or a corrupt peer;
+    /// every replica keeps the same one of them, the lesser by time (total
+    /// order), cell, then score bits, whatever order they arrive in, so
+    /// replicas still converge.
     pub fn insert(&mut self, robot: RobotId, sample: Sample) -> Inserted {
         let key = (robot, sample.epoch, sample.seq);
-        if self.samples.contains_key(&key) {
-            return Inserted::Known;
+        if let Some(&held) = self.samples.get(&key) {
+            if !conflict_winner(&sample, &held) {
+                return Inserted::Known;
+            }
+            self.samples.insert(key, sample);
+            self.forget_cell_of(key, held.cell);
+            self.place(key, sample);
+            return Inserted::Replaced;
         }
         self.samples.insert(key, sample);
         let source = self.sources.entry((robot, sample.epoch)).or_insert((0, 0));
         source.0 += 1;
         source.1 = source.1.max(sample.seq);
-        let candidate = FirstSample { robot, sample };
+        self.place(key, sample)
+    }
+
+    /// Files `sample` (under `key`, already in `samples`) under its cell
+    /// and updates the cell's first sample.
+    fn place(&mut self, key: SampleKey, sample: Sample) -> Inserted {
+        self.by_cell.entry(sample.cell).or_default().insert(key);
+        let candidate = FirstSample {
+            robot: key.0,
+            sample,
+        };
         match self.first.get_mut(&sample.cell) {
             None => {
                 self.first.insert(sample.cell, candidate);
@@ -86,6 +124,31 @@ impl SampledSet {
                     *f = candidate;
                 }
                 Inserted::Duplicate
+            }
+        }
+    }
+
+    /// Takes `key` off `cell` (its sample there was replaced) and finds
+    /// the cell's first sample among the others left.
+    fn forget_cell_of(&mut self, key: SampleKey, cell: Cell) {
+        let Some(keys) = self.by_cell.get_mut(&cell) else {
+            return;
+        };
+        keys.remove(&key);
+        let first = keys
+            .iter()
+            .map(|k| FirstSample {
+                robot: k.0,
+                sample: self.samples[k],
+            })
+            .reduce(|a, b| if earlier(&b, &a) { b } else { a });
+        match first {
+            Some(f) => {
+                self.first.insert(cell, f);
+            }
+            None => {
+                self.by_cell.remove(&cell);
+                self.first.remove(&cell);
             }
         }
     }

@@ -55,6 +55,36 @@ fn wait_for_count(l: &ZenohLink, n: usize) -> bool {
     l.wait_until(T, |v| v.set.sample_count() >= n)
 }
 
+/// Waits until `session` has a link to each of `robots` (members of
+/// `fleet`) and sees their liveliness tokens. A member declares its token
+/// after its subscribers, on the same link, so from then on a put of the
+/// session reaches every one of them: a condition, not a sleep.
+fn wait_for_routes(session: &zenoh::Session, fleet: &str, robots: &[RobotId]) -> bool {
+    let keys = auditrl_comms::FleetKeys::new(fleet);
+    let end = Instant::now() + T;
+    while Instant::now() < end {
+        let peers = session.info().peers_zid().wait().count();
+        let seen: BTreeSet<RobotId> = session
+            .liveliness()
+            .get(keys.alives())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map(|replies| {
+                replies
+                    .iter()
+                    .filter_map(|r| r.into_result().ok())
+                    .filter_map(|s| keys.robot_of(s.key_expr().as_str()))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if peers >= robots.len() && robots.iter().all(|r| seen.contains(r)) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
 /// A raw Zenoh session (not a fleet member) connected to `port`.
 fn raw_session(port: u16, options: Option<ZenohOptions>) -> zenoh::Result<zenoh::Session> {
     let mut o = options.unwrap_or_default();
@@ -214,8 +244,10 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
             }),
         })
     };
-    // Wait until the rogue's puts can reach both members.
-    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        wait_for_routes(&rogue, "mine", &[0, 1]),
+        "the rogue's puts can reach both members"
+    );
     put("auditrl/mine/sample/9", b"\x01\x00 not postcard".to_vec());
     put("auditrl/mine/sample/9", vec![0; DEFAULT_MAX_PAYLOAD + 1]);
     put("auditrl/mine/sample/9", sample("theirs", 9, cell(1), 0.5));
@@ -387,7 +419,9 @@ fn a_closed_fleet_keeps_outsiders_out() {
             seq: 0,
         }),
     });
-    std::thread::sleep(Duration::from_millis(300));
+    // `zenoh::open` returns after its connect attempt, which the members
+    // refused: neither session has a link (asserted below), so nothing it
+    // puts can reach a member, now or later.
     for s in [&outsider, &guesser] {
         s.put("auditrl/closed/sample/7", forged.clone())
             .wait()
@@ -403,7 +437,6 @@ fn a_closed_fleet_keeps_outsiders_out() {
     // Members go on working, and never saw robot 7.
     links[1].publish_sample(cell(5), 0.2, 1.0).unwrap();
     assert!(wait_for_count(&links[0], 1));
-    std::thread::sleep(Duration::from_millis(200));
     for l in links.iter_mut() {
         let set: SampledSet = l.sampled_set();
         assert_eq!(set.sample_count(), 1);
@@ -431,14 +464,16 @@ fn a_closed_fleet_keeps_outsiders_out() {
         .declare_subscriber("elsewhere/**")
         .wait()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    assert!(wait_for_routes(&insider, "closed", &[0]));
     insider.put("elsewhere/x", vec![1u8]).wait().unwrap();
     insider
         .put("auditrl/closed/sample/7", forged.clone())
         .wait()
         .unwrap();
     assert!(wait_for_count(&links[0], 2), "the fleet's key goes through");
-    std::thread::sleep(Duration::from_millis(100));
+    // Both puts went down one link in order, and one task hands a link's
+    // messages to the subscribers in order: had the first got through, it
+    // would be queued by now.
     assert!(elsewhere.try_recv().unwrap().is_none(), "other keys do not");
     let _ = std::fs::remove_dir_all(dir);
 }
