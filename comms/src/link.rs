@@ -57,6 +57,9 @@ pub struct Traffic {
     pub messages: u64,
     /// Their payload bytes (Zenoh's own framing not included).
     pub payload_bytes: u64,
+    /// `set` queries answered (an answer may be no reply at all, when the
+    /// asker holds everything this member does).
+    pub queries_answered: u64,
 }
 
 pub trait FleetLink: Send {
@@ -175,7 +178,12 @@ impl MemberState {
 
     /// Our whole set as `SetChunk` payloads.
     pub fn set_chunks(&mut self) -> Vec<Vec<u8>> {
-        let all: Vec<(RobotId, Sample)> = self.set.samples().map(|(r, s)| (r, *s)).collect();
+        self.set_chunks_for(&[])
+    }
+
+    /// What an asker holding `prefixes` may lack, as `SetChunk` payloads.
+    pub fn set_chunks_for(&mut self, prefixes: &[(RobotId, u64, u64)]) -> Vec<Vec<u8>> {
+        let all = self.set.missing_from(prefixes);
         // Fit each chunk under the receivers' payload limit (same config as
         // ours): header = version, fleet, robot, tag, length.
         let header = self.validator.fleet.len() + 16;

@@ -71,6 +71,34 @@ pub enum Body {
 /// lower), so that a chunk stays below the default limit.
 pub const SET_CHUNK: usize = 64;
 
+/// Most entries of a set query's summary (one per robot incarnation the
+/// asker holds samples of): far above a real fleet's, low enough that a
+/// hostile query costs little.
+pub const MAX_QUERY_SOURCES: usize = 4096;
+
+/// A set query's payload: what the asker holds, per source (robot, epoch,
+/// n: seqs 0..n held). Empty: the asker holds nothing (the whole set).
+pub fn encode_held(prefixes: &[(RobotId, u64, u64)]) -> Vec<u8> {
+    postcard::to_allocvec(prefixes).expect("a summary always serialises")
+}
+
+/// Reads a set query's payload, refusing one over the limits.
+pub fn decode_held(bytes: &[u8]) -> Result<Vec<(RobotId, u64, u64)>, DropReason> {
+    if bytes.is_empty() {
+        return Ok(Vec::new());
+    }
+    // Each entry takes at least 3 bytes: cap the bytes before decoding.
+    if bytes.len() > 3 * 10 * MAX_QUERY_SOURCES {
+        return Err(DropReason::Oversized);
+    }
+    let held: Vec<(RobotId, u64, u64)> =
+        postcard::from_bytes(bytes).map_err(|_| DropReason::Malformed)?;
+    if held.len() > MAX_QUERY_SOURCES {
+        return Err(DropReason::Oversized);
+    }
+    Ok(held)
+}
+
 /// What goes on the wire.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope {

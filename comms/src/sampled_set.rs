@@ -184,6 +184,51 @@ impl SampledSet {
         self.sources.iter().map(|(&s, &(count, _))| (s, count))
     }
 
+    /// What this replica holds, per source: (robot, epoch, n) where seqs
+    /// 0..n are all held. A set query carries it, so that the answer is
+    /// what the asker lacks (a rejoin costs what was missed).
+    pub fn held_prefixes(&self) -> Vec<(RobotId, u64, u64)> {
+        self.sources
+            .iter()
+            .map(|(&(r, e), &(count, max))| {
+                if count == max + 1 {
+                    // Seqs are unique per source: 0..=max are all here.
+                    return (r, e, count);
+                }
+                let mut next = 0;
+                for &(_, _, seq) in self
+                    .samples
+                    .range((r, e, 0)..=(r, e, u64::MAX))
+                    .map(|x| x.0)
+                {
+                    if seq != next {
+                        break;
+                    }
+                    next += 1;
+                }
+                (r, e, next)
+            })
+            .collect()
+    }
+
+    /// Every sample an asker holding `prefixes` (as [`held_prefixes`]
+    /// gives them) may lack: per source, those from its prefix on.
+    ///
+    /// [`held_prefixes`]: Self::held_prefixes
+    pub fn missing_from(&self, prefixes: &[(RobotId, u64, u64)]) -> Vec<(RobotId, Sample)> {
+        let from: BTreeMap<Source, u64> = prefixes.iter().map(|&(r, e, n)| ((r, e), n)).collect();
+        let mut out = Vec::new();
+        for &(r, e) in self.sources.keys() {
+            let n = from.get(&(r, e)).copied().unwrap_or(0);
+            out.extend(
+                self.samples
+                    .range((r, e, n)..=(r, e, u64::MAX))
+                    .map(|(_, s)| (r, *s)),
+            );
+        }
+        out
+    }
+
     /// Whether samples of `source` below its highest known seq are missing.
     pub fn has_gap(&self, source: Source) -> bool {
         self.sources
@@ -298,6 +343,35 @@ mod tests {
         assert_eq!(a.insert(3, s(1, 1, 4.0, 0)), Inserted::Duplicate);
         assert_eq!(a.first(Cell::new(1, 1)).unwrap().robot, 3);
         assert_eq!((a.len(), a.duplicates()), (1, 2));
+    }
+
+    #[test]
+    fn a_query_summary_asks_for_what_is_missing_and_nothing_else() {
+        let mut full = SampledSet::new();
+        for seq in 0..6 {
+            full.insert(1, s(0, seq as u16, 1.0, seq));
+            full.insert(2, s(1, seq as u16, 1.0, seq));
+        }
+        // The asker holds robot 1's seqs 0-1 and 3 (2 is lost), none of 2.
+        let mut asker = SampledSet::new();
+        for seq in [0, 1, 3] {
+            asker.insert(1, s(0, seq as u16, 1.0, seq));
+        }
+        assert_eq!(asker.held_prefixes(), vec![(1, 0, 2)]);
+        let sent = full.missing_from(&asker.held_prefixes());
+        let keys: Vec<(RobotId, u64)> = sent.iter().map(|(r, s)| (*r, s.seq)).collect();
+        assert_eq!(
+            keys,
+            [(1, 2), (1, 3), (1, 4), (1, 5)]
+                .into_iter()
+                .chain((0..6).map(|q| (2, q)))
+                .collect::<Vec<_>>()
+        );
+        for (r, x) in sent {
+            asker.insert(r, x);
+        }
+        assert_eq!(asker.held_prefixes(), vec![(1, 0, 6), (2, 0, 6)]);
+        assert!(full.missing_from(&asker.held_prefixes()).is_empty());
     }
 
     #[test]

@@ -3,8 +3,10 @@
 //! One member = one Zenoh session with, in the order declared:
 //! - subscribers on `sample/*` and `pose/*` (remote origin only) whose
 //!   callbacks validate, merge into the member's set and wake waiters;
-//! - a queryable `set/<robot>` that answers with the whole set it holds,
-//!   in `SetChunk` replies;
+//! - a queryable `set/<robot>` that answers, in `SetChunk` replies, with
+//!   what the asker lacks: a query carries what the asker holds (per robot
+//!   incarnation, the seqs 0..n it has), and the answer is every sample
+//!   from there on, so a rejoin costs what was missed, not the whole set;
 //! - a liveliness subscriber on `alive/*` (with history) for membership;
 //! - a liveliness token `alive/<robot>`, declared last, so that whoever sees
 //!   the token can already query the set.
@@ -39,7 +41,7 @@ use zenoh::{Config, Session, Wait};
 
 use crate::keys::FleetKeys;
 use crate::link::{FleetLink, Heard, LinkError, MemberState, Traffic};
-use crate::message::{Body, DropReason, RobotId, Sample, Validator};
+use crate::message::{decode_held, encode_held, Body, DropReason, RobotId, Sample, Validator};
 use crate::sampled_set::SampledSet;
 
 /// Zenoh's session mode.
@@ -359,6 +361,18 @@ impl ZenohLink {
         validator: Validator,
         options: &ZenohOptions,
     ) -> Result<Self, LinkError> {
+        Self::open_holding(robot, validator, options, SampledSet::new())
+    }
+
+    /// [`open`](Self::open) for a member that rejoins holding `set` (what
+    /// it kept while away, e.g. across a network partition): its join
+    /// queries ask only for what it lacks. It publishes in a new epoch.
+    pub fn open_holding(
+        robot: RobotId,
+        validator: Validator,
+        options: &ZenohOptions,
+        set: SampledSet,
+    ) -> Result<Self, LinkError> {
         crate::keys::check_fleet_name(&validator.fleet).map_err(LinkError::Config)?;
         let keys = FleetKeys::new(&validator.fleet);
         let session = zenoh::open(options.config(&[keys.all()])?)
@@ -368,9 +382,11 @@ impl ZenohLink {
         let epoch = SystemTime::now()
             .duration_since(UNIX_EPOCH)
             .map_or(0, |d| d.as_micros() as u64);
+        let mut member = MemberState::new(robot, epoch, validator);
+        member.set = set;
         let shared = Arc::new(Shared {
             inner: Mutex::new(Inner {
-                member: MemberState::new(robot, epoch, validator),
+                member,
                 members: BTreeSet::from([robot]),
                 pending: BTreeSet::new(),
                 syncing: 0,
@@ -414,7 +430,20 @@ impl ZenohLink {
             session
                 .declare_queryable(&set_key)
                 .callback(move |query| {
-                    let chunks = shared.lock().member.set_chunks();
+                    // The asker says what it holds; answer what it lacks.
+                    let held = query
+                        .payload()
+                        .map_or(Ok(Vec::new()), |p| decode_held(&p.to_bytes()));
+                    let mut inner = shared.lock();
+                    inner.member.traffic.queries_answered += 1;
+                    let chunks = match held {
+                        Ok(held) => inner.member.set_chunks_for(&held),
+                        Err(reason) => {
+                            inner.member.drop_payload(reason, query.key_expr().as_str());
+                            return;
+                        }
+                    };
+                    drop(inner);
                     tracing::debug!(chunks = chunks.len(), "answering a set query");
                     for chunk in chunks {
                         if let Err(e) = query.reply(&reply_key, chunk).wait() {
@@ -583,9 +612,14 @@ fn repair_worker(
         tracing::debug!(robot, "asking for a set");
         // Clear `pending` before asking, so a gap seen during the query asks
         // again rather than being lost.
-        shared.lock().pending.remove(&robot);
+        let held = {
+            let mut inner = shared.lock();
+            inner.pending.remove(&robot);
+            encode_held(&inner.member.set.held_prefixes())
+        };
         let replies = match session
             .get(&key)
+            .payload(held)
             .target(QueryTarget::All)
             // Every chunk is a reply on the same key: keep them all.
             .consolidation(ConsolidationMode::None)

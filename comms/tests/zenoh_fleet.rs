@@ -166,6 +166,59 @@ fn leave_is_seen_and_a_late_joiner_recovers_the_whole_set() {
 }
 
 #[test]
+fn a_member_rejoining_with_its_set_is_sent_only_what_it_missed() {
+    // Robot 2 leaves holding 200 samples, misses 10, and rejoins with its
+    // set: its set queries say what it holds, so the two members answer
+    // with the 10 (one chunk), not 2 x 210 samples (8 chunks).
+    let (mut links, ports) = fleet("rejoin", 3);
+    for k in 0..200u64 {
+        links[k as usize % 3]
+            .publish_sample(cell(k), 0.5, k as f64)
+            .unwrap();
+    }
+    for l in &links {
+        assert!(wait_for_count(l, 200));
+    }
+    let away = links.pop().unwrap();
+    let kept = away.sampled_set();
+    drop(away);
+    for l in &links {
+        assert!(l.wait_for_members(&[0, 1], T));
+    }
+    for k in 0..10u64 {
+        links[0].publish_sample(cell(k), 0.5, 300.0).unwrap();
+    }
+    assert!(wait_for_count(&links[1], 210));
+    let sent = |links: &[ZenohLink]| links.iter().map(|l| l.traffic().messages).sum::<u64>();
+    let before = sent(&links);
+    let back = ZenohLink::open_holding(
+        2,
+        validator("rejoin"),
+        &peer(free_port().unwrap(), &ports[..2]),
+        kept,
+    )
+    .unwrap();
+    assert!(back.wait_for_members(&[0, 1, 2], T));
+    assert!(back.wait_until(T, |v| v.set.sample_count() >= 210 && v.syncing == 0));
+    assert_eq!(back.sampled_set(), links[0].sampled_set());
+    let replies = sent(&links) - before;
+    assert!(replies <= 2, "{replies} set replies for 10 missed samples");
+
+    // A query whose summary does not decode is dropped and counted, and
+    // gets no answer.
+    let rogue = raw_session(ports[0], None).unwrap();
+    assert!(wait_for_routes(&rogue, "rejoin", &[0]));
+    let answers = rogue
+        .get("auditrl/rejoin/set/0")
+        .payload(vec![0xff; 64])
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap();
+    assert!(answers.recv().is_err(), "a malformed query got an answer");
+    assert_eq!(links[0].drops().get(&DropReason::Malformed), Some(&1));
+}
+
+#[test]
 fn lost_samples_are_recovered_from_the_sender() {
     let (mut links, _) = fleet("lossy", 2);
     // Three samples are lost, then one arrives: a gap.
@@ -516,7 +569,7 @@ fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
     // A rogue session repeats robot 1's pose announcing 1000 samples (it
     // holds one): every such pose asks robot 1 for its set. Queries to one
     // robot are at least MIN_REPAIR_INTERVAL apart, so a flood of 40 poses
-    // over about 0.4 s costs a handful of set replies, not 40.
+    // over about 0.4 s costs a handful of set queries, not 40.
     let (mut links, ports) = fleet("amp", 2);
     links[1].publish_sample(cell(3), 0.5, 0.0).unwrap();
     assert!(wait_for_count(&links[0], 1));
@@ -544,7 +597,7 @@ fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
     while !publisher.matching_status().wait().unwrap().matching() && Instant::now() < end {
         std::thread::sleep(Duration::from_millis(5));
     }
-    let before = links[1].traffic().messages;
+    let before = links[1].traffic().queries_answered;
     let started = Instant::now();
     for _ in 0..40 {
         publisher.put(pose.clone()).wait().unwrap();
@@ -554,14 +607,14 @@ fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
     assert!(links[0].wait_until(T, |v| v.syncing == 0));
     std::thread::sleep(auditrl_comms::zenoh_link::MIN_REPAIR_INTERVAL * 2);
     assert!(links[0].wait_until(T, |v| v.syncing == 0));
-    let replies = links[1].traffic().messages - before;
+    let queries = links[1].traffic().queries_answered - before;
     let allowed = 2 + (started.elapsed().as_millis() / 250) as u64;
     assert!(
-        replies <= allowed,
-        "{replies} set replies for 40 poses in {:?} (allowed {allowed})",
+        queries <= allowed,
+        "{queries} set queries for 40 poses in {:?} (allowed {allowed})",
         started.elapsed()
     );
-    assert!(replies >= 1, "the announced loss was asked about");
+    assert!(queries >= 1, "the announced loss was asked about");
 }
 
 #[test]

@@ -91,6 +91,8 @@ struct Row {
     samples_per_s: f64,
     join_ms: f64,
     leave_ms: f64,
+    rejoin: Sync,
+    fresh: Sync,
 }
 
 fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
@@ -154,6 +156,7 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
         }
     }
     let samples_per_s = a.burst as f64 / t0.elapsed().as_secs_f64();
+    let (rejoin, fresh) = rejoin_and_fresh_join(&mut links, &ports)?;
 
     Ok(Row {
         members: n,
@@ -163,7 +166,84 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
         samples_per_s,
         join_ms,
         leave_ms,
+        rejoin,
+        fresh,
     })
+}
+
+/// How long a member takes to hold the whole set, and the set replies the
+/// fleet sent it.
+struct Sync {
+    ms: f64,
+    replies: u64,
+}
+
+/// Samples published while the last member is away.
+const MISSED: usize = 500;
+
+/// The last member leaves, keeping its set, misses [`MISSED`] samples and
+/// rejoins holding what it kept; then a fresh member joins holding
+/// nothing. Set queries carry what the asker holds, so the rejoin costs
+/// what was missed and the fresh join the whole set (once, not once per
+/// member).
+fn rejoin_and_fresh_join(
+    links: &mut Vec<ZenohLink>,
+    ports: &[u16],
+) -> anyhow::Result<(Sync, Sync)> {
+    let away = links.pop().context("a member to leave")?;
+    let (id, kept) = (away.robot(), away.sampled_set());
+    drop(away);
+    for l in links.iter() {
+        if !l.wait_until(WAIT, |v| !v.members.contains(&id)) {
+            bail!("robot {} never saw robot {id} leave", l.robot());
+        }
+    }
+    let base = links[0].sampled_set().sample_count();
+    for i in 0..MISSED {
+        links[0].publish_sample(cell(i), 0.5, i as f64)?;
+    }
+    for l in links.iter() {
+        if !l.wait_until(WAIT, |v| v.set.sample_count() >= base + MISSED) {
+            bail!("robot {} did not get the samples", l.robot());
+        }
+    }
+    let total = base + MISSED;
+    let sync = |links: &[ZenohLink], open: &dyn Fn() -> anyhow::Result<ZenohLink>| {
+        let before: u64 = links.iter().map(|l| l.traffic().messages).sum();
+        let t0 = Instant::now();
+        let member = open()?;
+        if !member.wait_until(Duration::from_secs(120), |v| {
+            v.set.sample_count() >= total && v.syncing == 0
+        }) {
+            bail!("robot {} did not sync", member.robot());
+        }
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let after: u64 = links.iter().map(|l| l.traffic().messages).sum();
+        anyhow::Ok((
+            member,
+            Sync {
+                ms,
+                replies: after - before,
+            },
+        ))
+    };
+    let (back, rejoin) = sync(links, &|| {
+        Ok(ZenohLink::open_holding(
+            id,
+            validator(),
+            &peer(free_port()?, ports),
+            kept.clone(),
+        )?)
+    })?;
+    let (fresh_member, fresh) = sync(links, &|| {
+        Ok(ZenohLink::open(
+            2000,
+            validator(),
+            &peer(free_port()?, ports),
+        )?)
+    })?;
+    drop((back, fresh_member));
+    Ok((rejoin, fresh))
 }
 
 /// A TCP relay to `target` that counts the bytes through it.
@@ -246,17 +326,40 @@ pub fn run(a: CommsBenchArgs) -> anyhow::Result<()> {
         a.latency_samples, a.burst
     );
     println!(
-        "{:>7}  {:>9}  {:>9}  {:>9}  {:>12}  {:>8}  {:>8}",
-        "members", "p50 us", "p99 us", "max us", "samples/s", "join ms", "leave ms"
+        "rejoin = the last member leaves holding its set, misses {MISSED} samples, rejoins; \
+         fresh = a member holding nothing joins (both at the fleet's whole set, about {} samples): \
+         ms until it holds everything, set replies the fleet sent it\n",
+        a.burst + 2200 + MISSED
+    );
+    println!(
+        "{:>7}  {:>9}  {:>9}  {:>9}  {:>12}  {:>8}  {:>8}  {:>16}  {:>16}",
+        "members",
+        "p50 us",
+        "p99 us",
+        "max us",
+        "samples/s",
+        "join ms",
+        "leave ms",
+        "rejoin ms/replies",
+        "fresh ms/replies"
     );
     for &n in &a.members {
         if n < 2 {
             bail!("--members: a fleet to measure has at least 2 members, got {n}");
         }
         let r = measure(n, &a).with_context(|| format!("measuring {n} members"))?;
+        let sync = |s: &Sync| format!("{:.1} / {}", s.ms, s.replies);
         println!(
-            "{:>7}  {:>9.1}  {:>9.1}  {:>9.1}  {:>12.0}  {:>8.1}  {:>8.1}",
-            r.members, r.p50_us, r.p99_us, r.max_us, r.samples_per_s, r.join_ms, r.leave_ms
+            "{:>7}  {:>9.1}  {:>9.1}  {:>9.1}  {:>12.0}  {:>8.1}  {:>8.1}  {:>16}  {:>16}",
+            r.members,
+            r.p50_us,
+            r.p99_us,
+            r.max_us,
+            r.samples_per_s,
+            r.join_ms,
+            r.leave_ms,
+            sync(&r.rejoin),
+            sync(&r.fresh)
         );
     }
     let (paced, burst, payload) = wire_bytes_per_sample(5000)?;
