@@ -12,6 +12,7 @@
 //!   semantics: [`local_link`] (in-process, for training) and
 //!   [`zenoh_link`] (Zenoh sessions, for fleet experiments and robots).
 
+pub mod identity;
 pub mod keys;
 pub mod link;
 pub mod local_link;

@@ -215,7 +215,7 @@ impl ZenohOptions {
         }
         if let Some(closed) = &self.closed {
             // Check the dictionary here, for an error that names its line.
-            check_dictionary(&closed.dictionary_file)?;
+            crate::identity::dictionary_users(&closed.dictionary_file)?;
             set(
                 &mut config,
                 "transport/auth/usrpwd",
@@ -260,34 +260,6 @@ fn set(config: &mut Config, key: &str, value: &str) -> Result<(), LinkError> {
     config
         .insert_json5(key, value)
         .map_err(|e| LinkError::Config(format!("{key} = {value}: {e}")))
-}
-
-fn check_dictionary(path: &PathBuf) -> Result<(), LinkError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?;
-    let mut users = 0;
-    for (i, line) in text.lines().enumerate() {
-        if line.trim().is_empty() {
-            continue;
-        }
-        match line.split_once(':') {
-            Some((user, pw)) if !user.is_empty() && !pw.is_empty() => users += 1,
-            _ => {
-                return Err(LinkError::Config(format!(
-                    "{}:{}: expected user:password",
-                    path.display(),
-                    i + 1
-                )))
-            }
-        }
-    }
-    if users == 0 {
-        return Err(LinkError::Config(format!(
-            "{}: no user:password line",
-            path.display()
-        )));
-    }
-    Ok(())
 }
 
 struct Inner {
@@ -375,9 +347,18 @@ impl ZenohLink {
     ) -> Result<Self, LinkError> {
         crate::keys::check_fleet_name(&validator.fleet).map_err(LinkError::Config)?;
         let keys = FleetKeys::new(&validator.fleet);
-        let session = zenoh::open(options.config(&[keys.all()])?)
-            .wait()
-            .map_err(zerr)?;
+        let mut config = options.config(&[keys.all()])?;
+        if let Some(closed) = &options.closed {
+            crate::identity::check_own_user(&closed.user, &validator.fleet, robot)?;
+            if options.mode == Some(ZenohMode::Router) {
+                // A router accepts every client's link, so it knows who is
+                // on each: each robot may write only its own keys.
+                let users = crate::identity::dictionary_users(&closed.dictionary_file)?;
+                let acl = crate::identity::per_robot_acl(&validator.fleet, &keys, &users);
+                self::set(&mut config, "access_control", &json(acl))?;
+            }
+        }
+        let session = zenoh::open(config).wait().map_err(zerr)?;
         // A new epoch per incarnation: wall-clock microseconds.
         let epoch = SystemTime::now()
             .duration_since(UNIX_EPOCH)

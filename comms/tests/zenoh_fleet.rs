@@ -63,7 +63,8 @@ fn wait_for_routes(session: &zenoh::Session, fleet: &str, robots: &[RobotId]) ->
     let keys = auditrl_comms::FleetKeys::new(fleet);
     let end = Instant::now() + T;
     while Instant::now() < end {
-        let peers = session.info().peers_zid().wait().count();
+        let info = session.info();
+        let peers = info.peers_zid().wait().count() + info.routers_zid().wait().count();
         let seen: BTreeSet<RobotId> = session
             .liveliness()
             .get(keys.alives())
@@ -528,6 +529,110 @@ fn a_closed_fleet_keeps_outsiders_out() {
     // messages to the subscribers in order: had the first got through, it
     // would be queued by now.
     assert!(elsewhere.try_recv().unwrap().is_none(), "other keys do not");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn through_a_closed_router_each_robot_writes_only_its_own_keys() {
+    // The dictionary binds user `idf/R` to robot R of fleet idf. The router
+    // accepts every client's link, so it knows who is on each, and lets a
+    // robot's user put, reply and declare tokens only on that robot's keys.
+    let dir = std::env::temp_dir().join(format!("auditrl-identity-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dictionary = dir.join("fleet.users");
+    std::fs::write(&dictionary, "idf/0:p0\nidf/1:p1\nidf/7:p7\nidf/99:p99\n").unwrap();
+    let closed = |user: &str, password: &str| ClosedFleet {
+        user: user.into(),
+        password: password.into(),
+        dictionary_file: dictionary.clone(),
+    };
+    let port = free_port().unwrap();
+    let router = ZenohOptions {
+        mode: Some(ZenohMode::Router),
+        listen: vec![loopback_endpoint(port)],
+        closed: Some(closed("idf/99", "p99")),
+        ..ZenohOptions::default()
+    };
+    let router = ZenohLink::open(99, validator("idf"), &router).unwrap();
+    let client = |r: RobotId| ZenohOptions {
+        mode: Some(ZenohMode::Client),
+        connect: vec![loopback_endpoint(port)],
+        closed: Some(closed(&format!("idf/{r}"), &format!("p{r}"))),
+        ..ZenohOptions::default()
+    };
+    let links: Vec<ZenohLink> = (0..2)
+        .map(|r| ZenohLink::open(r, validator("idf"), &client(r)).unwrap())
+        .collect();
+    for l in links.iter().chain([&router]) {
+        assert!(l.wait_for_members(&[0, 1, 99], T), "{:?}", l.members());
+    }
+    // Credentials bound to robot 1 cannot open robot 2.
+    let e = ZenohLink::open(2, validator("idf"), &client(1))
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("robot 1 of fleet idf"), "{e}");
+
+    // Robot 7's user (a member with credentials, no access control of its
+    // own) forges a sample of robot 1 and robot 5's token, then puts one
+    // of its own.
+    let mut config = ZenohOptions {
+        mode: Some(ZenohMode::Client),
+        connect: vec![loopback_endpoint(port)],
+        ..ZenohOptions::default()
+    }
+    .config(&[auditrl_comms::FleetKeys::new("idf").all()])
+    .unwrap();
+    config
+        .insert_json5(
+            "transport/auth/usrpwd",
+            r#"{ user: "idf/7", password: "p7" }"#,
+        )
+        .unwrap();
+    let insider = zenoh::open(config).wait().unwrap();
+    assert!(wait_for_routes(&insider, "idf", &[99]));
+    let sample = |robot: RobotId, cell: Cell| {
+        encode(&Envelope {
+            version: PROTOCOL_VERSION,
+            fleet: "idf".into(),
+            robot,
+            body: Body::Sample(Sample {
+                cell,
+                score: 1.0,
+                time: 0.0,
+                epoch: 1,
+                seq: 0,
+            }),
+        })
+    };
+    let _forged_token = insider
+        .liveliness()
+        .declare_token("auditrl/idf/alive/5")
+        .wait();
+    insider
+        .put("auditrl/idf/sample/1", sample(1, cell(4)))
+        .wait()
+        .unwrap();
+    insider
+        .put("auditrl/idf/sample/7", sample(7, cell(5)))
+        .wait()
+        .unwrap();
+    // Its own key goes through; what came before it on the same link, in
+    // order, would have too had the router let it.
+    for l in links.iter().chain([&router]) {
+        assert!(wait_for_count(l, 1), "robot {}", l.robot());
+        let set = l.sampled_set();
+        assert!(
+            set.samples().all(|(r, _)| r == 7),
+            "robot {}: {set:?}",
+            l.robot()
+        );
+        assert!(
+            !l.members().contains(&5),
+            "robot {}: {:?}",
+            l.robot(),
+            l.members()
+        );
+    }
     let _ = std::fs::remove_dir_all(dir);
 }
 

@@ -1,0 +1,162 @@
+//! A closed fleet's identities: the fleet dictionary binds each username
+//! to one robot of one fleet by its name, `<fleet>/<robot>` (e.g. `lab/3`
+//! is robot 3 of fleet `lab`; any other name, such as a router's or an
+//! observer's, is bound to no robot). A member refuses to start with
+//! credentials bound to another robot or fleet, and a router builds its
+//! access-control list from the dictionary: each robot's user may put, reply
+//! and declare a queryable and a liveliness token only on its own robot's
+//! keys; every user may subscribe, query and watch liveliness in the fleet.
+//!
+//! Zenoh checks user/password one way (the side that accepts a link learns
+//! who opened it), so the list can tell robots apart only on links it
+//! accepted: a router, which accepts every client's link, enforces it; a
+//! peer mesh keeps the fleet-wide list (README, "A closed fleet").
+
+use std::path::Path;
+
+use serde_json::{json, Value};
+
+use crate::keys::FleetKeys;
+use crate::link::LinkError;
+use crate::message::RobotId;
+
+/// The username bound to robot `robot` of `fleet`.
+pub fn robot_user(fleet: &str, robot: RobotId) -> String {
+    format!("{fleet}/{robot}")
+}
+
+/// The fleet and robot a username is bound to, if any.
+pub fn bound_robot(user: &str) -> Option<(&str, RobotId)> {
+    let (fleet, robot) = user.rsplit_once('/')?;
+    let robot: RobotId = robot.parse().ok()?;
+    (robot_user(fleet, robot) == user).then_some((fleet, robot))
+}
+
+/// The usernames of a `user:password` dictionary file, refusing a
+/// malformed line by number.
+pub fn dictionary_users(path: &Path) -> Result<Vec<String>, LinkError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| LinkError::Config(format!("{}: {e}", path.display())))?;
+    let mut users = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        match line.split_once(':') {
+            Some((user, pw)) if !user.trim().is_empty() && !pw.trim().is_empty() => {
+                users.push(user.trim().to_string())
+            }
+            _ => {
+                return Err(LinkError::Config(format!(
+                    "{}:{}: expected user:password",
+                    path.display(),
+                    i + 1
+                )))
+            }
+        }
+    }
+    if users.is_empty() {
+        return Err(LinkError::Config(format!(
+            "{}: no user:password line",
+            path.display()
+        )));
+    }
+    Ok(users)
+}
+
+/// Refuses credentials bound to another robot or fleet than the member's.
+pub fn check_own_user(user: &str, fleet: &str, robot: RobotId) -> Result<(), LinkError> {
+    match bound_robot(user) {
+        Some((f, r)) if (f, r) != (fleet, robot) => Err(LinkError::Config(format!(
+            "the credentials of user {user} are robot {r} of fleet {f}'s: they cannot open robot {robot} of fleet {fleet}"
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// A router's access-control list for `keys`'s fleet (named `fleet`):
+/// each of `users` bound to one of its robots may write only that robot's
+/// keys; everyone may read.
+pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, users: &[String]) -> Value {
+    let read = json!({
+        "id": "read",
+        "messages": ["declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber"],
+        "flows": ["egress", "ingress"],
+        "permission": "allow",
+        "key_exprs": [keys.all()],
+    });
+    // What the router sends on: everything of the fleet, to every link.
+    let relay = json!({
+        "id": "relay",
+        "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+        "flows": ["egress"],
+        "permission": "allow",
+        "key_exprs": [keys.all()],
+    });
+    let mut rules = vec![read, relay];
+    let mut subjects = vec![json!({ "id": "every-link" })];
+    let mut policies = vec![json!({ "rules": ["read", "relay"], "subjects": ["every-link"] })];
+    for user in users {
+        let Some((f, r)) = bound_robot(user) else {
+            continue;
+        };
+        if f != fleet {
+            continue;
+        }
+        rules.push(json!({
+            "id": format!("own-{r}"),
+            "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+            "flows": ["ingress"],
+            "permission": "allow",
+            "key_exprs": [keys.sample(r), keys.pose(r), keys.set(r), keys.alive(r)],
+        }));
+        subjects.push(json!({ "id": format!("robot-{r}"), "usernames": [user] }));
+        policies.push(json!({ "rules": [format!("own-{r}")], "subjects": [format!("robot-{r}")] }));
+    }
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn usernames_bind_to_one_robot_of_one_fleet() {
+        assert_eq!(bound_robot("lab/3"), Some(("lab", 3)));
+        assert_eq!(bound_robot("lab/03"), None); // one spelling per robot
+        assert_eq!(bound_robot("lab/x"), None);
+        assert_eq!(bound_robot("router"), None);
+        assert!(check_own_user("lab/3", "lab", 3).is_ok());
+        assert!(check_own_user("router", "lab", 3).is_ok());
+        let e = check_own_user("lab/3", "lab", 4).unwrap_err().to_string();
+        assert!(e.contains("robot 3 of fleet lab"), "{e}");
+        assert!(check_own_user("other/3", "lab", 3).is_err());
+        let acl = per_robot_acl(
+            "lab",
+            &FleetKeys::new("lab"),
+            &["lab/1".into(), "other/2".into(), "router".into()],
+        );
+        let subjects: Vec<&str> = acl["subjects"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s["id"].as_str().unwrap())
+            .collect();
+        assert_eq!(subjects, ["every-link", "robot-1"]);
+        assert_eq!(
+            acl["rules"][2]["key_exprs"],
+            json!([
+                "auditrl/lab/sample/1",
+                "auditrl/lab/pose/1",
+                "auditrl/lab/set/1",
+                "auditrl/lab/alive/1"
+            ])
+        );
+    }
+}
