@@ -108,7 +108,7 @@ pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, users: &[String]) -> Value {
             "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
             "flows": ["ingress"],
             "permission": "allow",
-            "key_exprs": [keys.sample(r), keys.pose(r), keys.set(r), keys.alive(r)],
+            "key_exprs": [keys.sample(r), keys.pose(r), keys.set(r), keys.alive_any(r)],
         }));
         subjects.push(json!({ "id": format!("robot-{r}"), "usernames": [user] }));
         policies.push(json!({ "rules": [format!("own-{r}")], "subjects": [format!("robot-{r}")] }));
@@ -155,7 +155,7 @@ mod tests {
                 "auditrl/lab/sample/1",
                 "auditrl/lab/pose/1",
                 "auditrl/lab/set/1",
-                "auditrl/lab/alive/1"
+                "auditrl/lab/alive/1/*"
             ])
         );
     }

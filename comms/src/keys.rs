@@ -76,16 +76,30 @@ impl FleetKeys {
         format!("{}/set/*", self.prefix)
     }
 
-    pub fn alive(&self, robot: RobotId) -> String {
-        format!("{}/alive/{robot}", self.prefix)
+    /// The liveliness token of one incarnation (epoch) of a robot: two
+    /// live sessions under one robot id show as two tokens, never as one.
+    pub fn alive(&self, robot: RobotId, epoch: u64) -> String {
+        format!("{}/alive/{robot}/{epoch}", self.prefix)
+    }
+
+    /// Every token of one robot, whatever the incarnation.
+    pub fn alive_any(&self, robot: RobotId) -> String {
+        format!("{}/alive/{robot}/*", self.prefix)
     }
 
     pub fn alives(&self) -> String {
-        format!("{}/alive/*", self.prefix)
+        format!("{}/alive/*/*", self.prefix)
     }
 
-    /// The kind chunk of a robot's key (`sample`, `pose`, `set` or
-    /// `alive`: the chunk before the robot id), whatever the fleet.
+    /// The robot and epoch of a liveliness token's key of this fleet.
+    pub fn token_of(&self, key: &str) -> Option<(RobotId, u64)> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/alive/")?;
+        let (robot, epoch) = rest.split_once('/')?;
+        Some((robot.parse().ok()?, epoch.parse().ok()?))
+    }
+
+    /// The kind chunk of a robot's key (`sample`, `pose` or `set`: the
+    /// chunk before the robot id), whatever the fleet.
     pub fn kind_of(key: &str) -> Option<&str> {
         key.rsplit('/').nth(1)
     }
@@ -125,7 +139,11 @@ mod tests {
     fn keys_and_their_robot() {
         let k = FleetKeys::new("lab");
         assert_eq!(k.sample(3), "auditrl/lab/sample/3");
-        assert_eq!(k.alives(), "auditrl/lab/alive/*");
+        assert_eq!(k.alives(), "auditrl/lab/alive/*/*");
+        assert_eq!(k.alive(3, 17), "auditrl/lab/alive/3/17");
+        assert_eq!(k.token_of("auditrl/lab/alive/3/17"), Some((3, 17)));
+        assert_eq!(k.token_of("auditrl/lab/alive/3"), None);
+        assert_eq!(k.token_of("auditrl/lab/pose/3/17"), None);
         assert_eq!(k.robot_of("auditrl/lab/pose/12"), Some(12));
         assert_eq!(k.robot_of("auditrl/lab/pose/x"), None);
         assert_eq!(k.robot_of("auditrl/lab2/pose/1"), None);

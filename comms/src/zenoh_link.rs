@@ -7,9 +7,11 @@
 //!   what the asker lacks: a query carries what the asker holds (per robot
 //!   incarnation, the seqs 0..n it has), and the answer is every sample
 //!   from there on, so a rejoin costs what was missed, not the whole set;
-//! - a liveliness subscriber on `alive/*` (with history) for membership;
-//! - a liveliness token `alive/<robot>`, declared last, so that whoever sees
-//!   the token can already query the set.
+//! - a liveliness subscriber on `alive/*/*` (with history) for membership;
+//! - a liveliness token `alive/<robot>/<epoch>`, declared last, so that
+//!   whoever sees the token can already query the set; one per
+//!   incarnation, so that a second live session under one robot id shows
+//!   as a second token (the later is refused, the earlier reports it).
 //!
 //! Recovery: whenever a member appears (at our start we see every present
 //! member this way) or a payload reveals lost samples (a sequence gap, or a
@@ -265,6 +267,9 @@ fn set(config: &mut Config, key: &str, value: &str) -> Result<(), LinkError> {
 struct Inner {
     member: MemberState,
     members: BTreeSet<RobotId>,
+    /// The live tokens (epochs) of each other member: it is a member while
+    /// it has one.
+    tokens: BTreeMap<RobotId, BTreeSet<u64>>,
     /// Robots whose set we are about to query (so that a burst of gaps asks
     /// once).
     pending: BTreeSet<RobotId>,
@@ -288,6 +293,27 @@ enum Job {
     Stop,
 }
 
+/// A live token of another session under our robot id, epoch `theirs`.
+/// The later incarnation is the duplicate: if that is us, we stop
+/// publishing (`LinkError::DuplicateId`, before the first step of a robot
+/// that waits to join); either way the first counts and logs it.
+fn another_session_with_our_id(inner: &mut Inner, theirs: u64, key: &str) {
+    let (robot, ours) = (inner.member.robot, inner.member.epoch);
+    if theirs < ours {
+        tracing::error!(
+            robot,
+            "another session has used robot id {robot} since before this one: this one is the duplicate and will not publish"
+        );
+        inner.member.duplicate_of = Some(theirs);
+    } else {
+        tracing::error!(
+            robot,
+            "a second session started with robot id {robot}: it is refused"
+        );
+        inner.member.drop_payload(DropReason::DuplicateId, key);
+    }
+}
+
 /// Asks for `robot`'s set unless that is already pending.
 fn request_repair(inner: &mut Inner, jobs: &Mutex<Sender<Job>>, robot: RobotId) {
     if robot != inner.member.robot && inner.pending.insert(robot) {
@@ -303,6 +329,8 @@ pub struct MemberView<'a> {
     pub drops: &'a BTreeMap<DropReason, u64>,
     /// Set queries (join syncs, repairs) queued or running.
     pub syncing: usize,
+    /// Another session held this robot id first: this one must not publish.
+    pub duplicate: bool,
 }
 
 /// One fleet member on a Zenoh session.
@@ -369,6 +397,7 @@ impl ZenohLink {
             inner: Mutex::new(Inner {
                 member,
                 members: BTreeSet::from([robot]),
+                tokens: BTreeMap::new(),
                 pending: BTreeSet::new(),
                 syncing: 0,
             }),
@@ -446,19 +475,28 @@ impl ZenohLink {
                 .callback(move |sample| {
                     let key = sample.key_expr().as_str();
                     let mut inner = shared.lock();
-                    match (k.robot_of(key), sample.kind()) {
+                    match (k.token_of(key), sample.kind()) {
                         (None, _) => inner.member.drop_payload(DropReason::BadKey, key),
-                        (Some(r), SampleKind::Put) => {
+                        (Some((r, epoch)), kind) if r == inner.member.robot => {
+                            if kind == SampleKind::Put && epoch != inner.member.epoch {
+                                another_session_with_our_id(&mut inner, epoch, key);
+                            }
+                        }
+                        (Some((r, epoch)), SampleKind::Put) => {
                             // Sync with every member we see arrive (a token
                             // seen twice, by history and live, syncs once).
-                            if r != inner.member.robot && inner.members.insert(r) {
+                            inner.tokens.entry(r).or_default().insert(epoch);
+                            if inner.members.insert(r) {
                                 tracing::debug!(robot = r, "member joined");
                                 request_repair(&mut inner, &jobs, r);
                             }
                         }
-                        (Some(r), SampleKind::Delete) => {
-                            if r != inner.member.robot {
+                        (Some((r, epoch)), SampleKind::Delete) => {
+                            let tokens = inner.tokens.entry(r).or_default();
+                            tokens.remove(&epoch);
+                            if tokens.is_empty() {
                                 tracing::debug!(robot = r, "member left");
+                                inner.tokens.remove(&r);
                                 inner.members.remove(&r);
                             }
                         }
@@ -486,7 +524,7 @@ impl ZenohLink {
             .map_err(zerr)?;
         let token = session
             .liveliness()
-            .declare_token(keys.alive(robot))
+            .declare_token(keys.alive(robot, epoch))
             .wait()
             .map_err(zerr)?;
 
@@ -542,6 +580,7 @@ impl ZenohLink {
                 members: &inner.members,
                 drops: &inner.member.drops,
                 syncing: inner.syncing,
+                duplicate: inner.member.duplicate_of.is_some(),
             };
             if done(&view) {
                 return true;
@@ -557,6 +596,12 @@ impl ZenohLink {
                 .unwrap_or_else(|e| e.into_inner())
                 .0;
         }
+    }
+
+    /// Fails once another session is known to have held this robot id
+    /// first (this one is the duplicate and must not work).
+    pub fn check_unique(&self) -> Result<(), LinkError> {
+        self.shared.lock().member.check_unique()
     }
 
     /// Waits until the members are exactly `expected` (sorted).

@@ -74,7 +74,7 @@ fn wait_for_routes(session: &zenoh::Session, fleet: &str, robots: &[RobotId]) ->
                 replies
                     .iter()
                     .filter_map(|r| r.into_result().ok())
-                    .filter_map(|s| keys.robot_of(s.key_expr().as_str()))
+                    .filter_map(|s| keys.token_of(s.key_expr().as_str()).map(|t| t.0))
                     .collect()
             })
             .unwrap_or_default();
@@ -482,7 +482,7 @@ fn a_closed_fleet_keeps_outsiders_out() {
             .unwrap();
         let _token = s
             .liveliness()
-            .declare_token("auditrl/closed/alive/7")
+            .declare_token("auditrl/closed/alive/7/1")
             .wait();
     }
     assert!(outsider.info().peers_zid().wait().next().is_none());
@@ -724,54 +724,38 @@ fn poses_that_announce_samples_never_sent_cannot_flood_set_queries() {
 
 #[test]
 fn a_second_session_with_a_robots_id_is_refused_and_reported() {
-    // Robot 0 and 1 form a fleet; a second robot 0 starts later. On the
-    // first thing either robot 0 publishes, the later one learns it is the
-    // duplicate (its publishes fail with DuplicateId) and the first counts
-    // the intruder; neither merges the other's samples as its own.
+    // Robot 0 and 1 form a fleet; a second robot 0 starts later. Tokens
+    // are per incarnation, so both robot 0s see two live tokens for id 0
+    // before either publishes anything: the later one is refused (its
+    // publishes fail with DuplicateId) and the first counts the intruder.
+    // Neither merges the other's samples as its own; robot 0 stays a member.
     let (mut links, ports) = fleet("dup", 2);
+    let before: Vec<u64> = links.iter().map(|l| l.traffic().messages).collect();
     let mut second =
         ZenohLink::open(0, validator("dup"), &peer(free_port().unwrap(), &ports)).unwrap();
-    assert!(second.wait_for_members(&[0, 1], T));
-    // Publish poses until each robot 0 has heard the other (the first
-    // puts may go before the subscriptions match).
-    let end = Instant::now() + T;
-    let mut second_refused = false;
-    while Instant::now() < end {
-        links[0]
-            .publish_pose(cell(1), [1.5, 5.5, 0.0], 1.0)
-            .unwrap();
-        match second.publish_pose(cell(2), [2.5, 5.5, 0.0], 1.0) {
-            Err(auditrl_comms::LinkError::DuplicateId(0)) => second_refused = true,
-            Err(e) => panic!("{e}"),
-            Ok(()) => {}
-        }
-        let first_saw = links[0]
-            .drops()
-            .get(&DropReason::DuplicateId)
-            .copied()
-            .unwrap_or(0)
-            > 0;
-        if second_refused && first_saw {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    assert!(second_refused, "the later robot 0 is refused");
     assert!(
-        links[0]
-            .drops()
-            .get(&DropReason::DuplicateId)
-            .copied()
-            .unwrap_or(0)
-            > 0,
+        second.wait_until(T, |v| v.duplicate),
+        "the later robot 0 knows"
+    );
+    assert!(
+        links[0].wait_until(T, |v| v.drops.get(&DropReason::DuplicateId) == Some(&1)),
         "the first robot 0 counts the duplicate: {:?}",
         links[0].drops()
     );
+    let after: Vec<u64> = links.iter().map(|l| l.traffic().messages).collect();
+    assert_eq!(before, after, "detected before anyone published");
+    assert!(links[0].check_unique().is_ok());
+    assert!(matches!(
+        second.check_unique(),
+        Err(auditrl_comms::LinkError::DuplicateId(0))
+    ));
     assert!(matches!(
         second.publish_sample(cell(3), 0.5, 2.0),
         Err(auditrl_comms::LinkError::DuplicateId(0))
     ));
-    // The first goes on working.
+    // The duplicate leaving does not make robot 0 leave.
+    drop(second);
     links[0].publish_sample(cell(4), 0.5, 2.0).unwrap();
     assert!(wait_for_count(&links[1], 1));
+    assert_eq!(links[1].members(), vec![0, 1]);
 }

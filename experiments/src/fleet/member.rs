@@ -138,6 +138,9 @@ fn join(link: &ZenohLink, fleet_size: usize) -> anyhow::Result<()> {
     if !link.wait_until(Duration::from_secs(10), |v| v.syncing == 0) {
         tracing::warn!("robot {id}: the join sync did not finish in 10 s");
     }
+    // A second session under a live robot's id stops before its first step.
+    link.check_unique()
+        .with_context(|| format!("robot {id} is already in the fleet"))?;
     let set = link.sampled_set();
     print_json(&SyncedLine {
         event: "synced".into(),
