@@ -348,6 +348,8 @@ pub struct ZenohLink {
     _subscribers: Vec<Subscriber<()>>,
     _queryable: Queryable<()>,
     token: Option<LivelinessToken>,
+    /// Left and waited the settle time already (`close_all`).
+    settled: bool,
 }
 
 fn zerr(e: impl std::fmt::Display) -> LinkError {
@@ -549,6 +551,7 @@ impl ZenohLink {
             _subscribers: subscribers,
             _queryable: queryable,
             token: Some(token),
+            settled: false,
         })
     }
 
@@ -735,9 +738,17 @@ impl FleetLink for ZenohLink {
     }
 }
 
-impl Drop for ZenohLink {
-    fn drop(&mut self) {
-        // Leave first, so that the others see it at once, then shut down.
+/// How long a leaving member waits between undeclaring its token and
+/// closing its session, for what is in flight to it or from it to arrive:
+/// closing at once made Zenoh log "Received Data for unknown key_expr"
+/// errors for data that raced the close (2-3 per 24 missions of 4 and 8
+/// robots; none with the wait, three runs). Results were not affected.
+const SETTLE: Duration = Duration::from_millis(20);
+
+impl ZenohLink {
+    /// Leaves the fleet: the token is undeclared (the others see it go at
+    /// once) and the repair worker stopped; the session closes on drop.
+    fn leave(&mut self) {
         if let Some(token) = self.token.take() {
             let _ = token.undeclare().wait();
         }
@@ -746,6 +757,26 @@ impl Drop for ZenohLink {
         }
         if let Some(w) = self.worker.take() {
             let _ = w.join();
+        }
+    }
+
+    /// Closes several members at once (a mission's end), waiting the
+    /// settle time once for all of them rather than once each.
+    pub fn close_all(links: impl IntoIterator<Item = ZenohLink>) {
+        let mut links: Vec<ZenohLink> = links.into_iter().collect();
+        links.iter_mut().for_each(Self::leave);
+        std::thread::sleep(SETTLE);
+        for l in &mut links {
+            l.settled = true;
+        }
+    }
+}
+
+impl Drop for ZenohLink {
+    fn drop(&mut self) {
+        self.leave();
+        if !self.settled {
+            std::thread::sleep(SETTLE);
         }
         if let Err(e) = self.session.close().wait() {
             tracing::warn!("closing the zenoh session: {e}");

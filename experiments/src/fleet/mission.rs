@@ -383,7 +383,9 @@ pub fn run_mission(
         }
     }
 
-    let per_robot: Vec<RobotReport> = robots.into_iter().map(robot_report).collect();
+    let per_robot: Vec<RobotReport> = robots.iter().map(robot_report).collect();
+    // Every session at once, with one settle time (not one per robot).
+    ZenohLink::close_all(robots.into_iter().filter_map(|r| r.link));
     Ok(assemble(
         Outcomes {
             map: map.name.clone(),
@@ -402,7 +404,7 @@ pub fn run_mission(
     ))
 }
 
-fn robot_report(r: MissionRobot) -> RobotReport {
+fn robot_report(r: &MissionRobot) -> RobotReport {
     let (messages, bytes, drops) = match &r.link {
         Some(l) => (
             l.traffic().messages,
@@ -421,7 +423,7 @@ fn robot_report(r: MissionRobot) -> RobotReport {
         messages_sent: messages,
         bytes_sent: bytes,
         payloads_dropped: drops,
-        trial: r.robot.trial,
+        trial: r.robot.trial.clone(),
     }
 }
 
