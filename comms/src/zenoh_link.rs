@@ -644,7 +644,10 @@ fn repair_worker(
         let held = {
             let mut inner = shared.lock();
             inner.pending.remove(&robot);
-            encode_held(&inner.member.set.held_prefixes())
+            // Within the answerers' limit: a source left out is sent whole.
+            let mut held = inner.member.set.held_prefixes();
+            held.truncate(crate::message::MAX_QUERY_SOURCES);
+            encode_held(&held)
         };
         let replies = match session
             .get(&key)

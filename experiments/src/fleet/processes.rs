@@ -83,9 +83,12 @@ fn settle_killed(seen: &mut [Seen], k: RobotId, killed_steps: usize) -> String {
     let Some(epoch) = epoch else {
         return format!("robot {k} had published no sample when it was killed");
     };
-    let held = seen
+    let done: Vec<&DoneLine> = seen.iter().filter_map(|s| s.done.as_ref()).collect();
+    if done.is_empty() {
+        return format!("no robot outlived robot {k} to say what the fleet holds");
+    }
+    let held = done
         .iter()
-        .filter_map(|s| s.done.as_ref())
         .flat_map(|d| d.held.iter())
         .filter(|&&(r, e, _)| r == k && e == epoch)
         .map(|&(_, _, n)| n)
