@@ -51,6 +51,17 @@ fn cell(k: u64) -> Cell {
     Cell::new((k % 7) as u16, ((k / 7) % 7) as u16)
 }
 
+/// `n` samples, published by the links in turn (sample k by link k mod
+/// the fleet's size, at time k).
+fn publish_round_robin(links: &mut [ZenohLink], n: u64, score: f32) {
+    let size = links.len() as u64;
+    for k in 0..n {
+        links[(k % size) as usize]
+            .publish_sample(cell(k), score, k as f64)
+            .unwrap();
+    }
+}
+
 fn wait_for_count(l: &ZenohLink, n: usize) -> bool {
     l.wait_until(T, |v| v.set.sample_count() >= n)
 }
@@ -126,11 +137,7 @@ fn eight_members_share_every_sample_and_converge() {
 #[test]
 fn leave_is_seen_and_a_late_joiner_recovers_the_whole_set() {
     let (mut links, ports) = fleet("late", 2);
-    for k in 0..40u64 {
-        links[k as usize % 2]
-            .publish_sample(cell(k), 0.8, k as f64)
-            .unwrap();
-    }
+    publish_round_robin(&mut links, 40, 0.8);
     assert!(wait_for_count(&links[0], 40) && wait_for_count(&links[1], 40));
     let reference = links[0].sampled_set();
 
@@ -172,11 +179,7 @@ fn a_member_rejoining_with_its_set_is_sent_only_what_it_missed() {
     // set: its set queries say what it holds, so the two members answer
     // with the 10 (one chunk), not 2 x 210 samples (8 chunks).
     let (mut links, ports) = fleet("rejoin", 3);
-    for k in 0..200u64 {
-        links[k as usize % 3]
-            .publish_sample(cell(k), 0.5, k as f64)
-            .unwrap();
-    }
+    publish_round_robin(&mut links, 200, 0.5);
     for l in &links {
         assert!(wait_for_count(l, 200));
     }
@@ -409,11 +412,7 @@ fn clients_reach_each_other_through_a_router() {
     for l in links.iter().chain([&router]) {
         assert!(l.wait_for_members(&[0, 1, 2, 99], T), "{:?}", l.members());
     }
-    for k in 0..30u64 {
-        links[k as usize % 3]
-            .publish_sample(cell(k), 0.6, k as f64)
-            .unwrap();
-    }
+    publish_round_robin(&mut links, 30, 0.6);
     for l in links.iter().chain([&router]) {
         assert!(wait_for_count(l, 30));
     }
