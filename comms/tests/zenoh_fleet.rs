@@ -97,6 +97,16 @@ fn wait_for_routes(session: &zenoh::Session, fleet: &str, robots: &[RobotId]) ->
     false
 }
 
+/// A closed fleet's `user:password` dictionary with `lines`, in a scratch
+/// directory of its own (returned, to remove after the test).
+fn dictionary_file(name: &str, lines: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let dir = std::env::temp_dir().join(format!("auditrl-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let dictionary = dir.join("fleet.users");
+    std::fs::write(&dictionary, lines).unwrap();
+    (dir, dictionary)
+}
+
 /// A raw Zenoh session (not a fleet member) connected to `port`.
 fn raw_session(port: u16, options: Option<ZenohOptions>) -> zenoh::Result<zenoh::Session> {
     let mut o = options.unwrap_or_default();
@@ -423,10 +433,7 @@ fn clients_reach_each_other_through_a_router() {
 
 #[test]
 fn a_closed_fleet_keeps_outsiders_out() {
-    let dir = std::env::temp_dir().join(format!("auditrl-closed-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dictionary = dir.join("fleet.users");
-    std::fs::write(&dictionary, "robot:s3cret\n").unwrap();
+    let (dir, dictionary) = dictionary_file("closed", "robot:s3cret\n");
     let closed = ClosedFleet {
         user: "robot".into(),
         password: "s3cret".into(),
@@ -536,10 +543,8 @@ fn through_a_closed_router_each_robot_writes_only_its_own_keys() {
     // The dictionary binds user `idf/R` to robot R of fleet idf. The router
     // accepts every client's link, so it knows who is on each, and lets a
     // robot's user put, reply and declare tokens only on that robot's keys.
-    let dir = std::env::temp_dir().join(format!("auditrl-identity-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let dictionary = dir.join("fleet.users");
-    std::fs::write(&dictionary, "idf/0:p0\nidf/1:p1\nidf/7:p7\nidf/99:p99\n").unwrap();
+    let (dir, dictionary) =
+        dictionary_file("identity", "idf/0:p0\nidf/1:p1\nidf/7:p7\nidf/99:p99\n");
     let closed = |user: &str, password: &str| ClosedFleet {
         user: user.into(),
         password: password.into(),

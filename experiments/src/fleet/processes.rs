@@ -96,11 +96,10 @@ fn settle_killed(seen: &mut [Seen], k: RobotId, killed_steps: usize) -> String {
         .unwrap_or(0);
     let unheld = |s: &StepLine| s.sample_id.is_some_and(|(_, seq)| seq >= held);
     let before = seen[ki].steps.len();
-    let mut i = 0;
-    seen[ki].steps.retain(|s| {
-        i += 1;
-        !(i <= killed_steps && unheld(s))
-    });
+    // Only the killed incarnation's steps; a restarted one's follow them.
+    let restarted = seen[ki].steps.split_off(killed_steps);
+    seen[ki].steps.retain(|s| !unheld(s));
+    seen[ki].steps.extend(restarted);
     format!(
         "the fleet holds {held} of the {published} samples robot {k} published before it was killed{}",
         match before - seen[ki].steps.len() {
