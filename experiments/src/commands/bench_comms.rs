@@ -91,8 +91,8 @@ struct Row {
     samples_per_s: f64,
     join_ms: f64,
     leave_ms: f64,
-    rejoin: Sync,
-    fresh: Sync,
+    rejoin: SyncCost,
+    fresh: SyncCost,
 }
 
 fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
@@ -173,7 +173,7 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
 
 /// How long a member takes to hold the whole set, and the set replies the
 /// fleet sent it.
-struct Sync {
+struct SyncCost {
     ms: f64,
     replies: u64,
 }
@@ -189,7 +189,7 @@ const MISSED: usize = 500;
 fn rejoin_and_fresh_join(
     links: &mut Vec<ZenohLink>,
     ports: &[u16],
-) -> anyhow::Result<(Sync, Sync)> {
+) -> anyhow::Result<(SyncCost, SyncCost)> {
     let away = links.pop().context("a member to leave")?;
     let (id, kept) = (away.robot(), away.sampled_set());
     drop(away);
@@ -221,7 +221,7 @@ fn rejoin_and_fresh_join(
         let after: u64 = links.iter().map(|l| l.traffic().messages).sum();
         anyhow::Ok((
             member,
-            Sync {
+            SyncCost {
                 ms,
                 replies: after - before,
             },
@@ -348,7 +348,7 @@ pub fn run(a: CommsBenchArgs) -> anyhow::Result<()> {
             bail!("--members: a fleet to measure has at least 2 members, got {n}");
         }
         let r = measure(n, &a).with_context(|| format!("measuring {n} members"))?;
-        let sync = |s: &Sync| format!("{:.1} / {}", s.ms, s.replies);
+        let sync = |s: &SyncCost| format!("{:.1} / {}", s.ms, s.replies);
         println!(
             "{:>7}  {:>9.1}  {:>9.1}  {:>9.1}  {:>12.0}  {:>8.1}  {:>8.1}  {:>16}  {:>16}",
             r.members,
