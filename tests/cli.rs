@@ -88,6 +88,10 @@ fn bad_input_is_a_clear_error_not_a_panic() {
             "dict.txt:2: expected user:password",
         ),
         (
+            agent(&["--fleet-tls", &dir.join("no-certs").display().to_string()]),
+            "no-certs/ca.pem: no such file",
+        ),
+        (
             vec!["env".into(), "show".into(), "paper-7".into()],
             "paper-7",
         ),

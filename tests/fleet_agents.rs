@@ -1,6 +1,7 @@
 //! Three `auditrl agent` processes share their samples over Zenoh on
 //! loopback; one is killed with SIGKILL and seen to leave; restarted under
-//! the same id, it recovers the fleet's whole set.
+//! the same id, it recovers the fleet's whole set. Two agents of a fleet
+//! closed by TLS (`auditrl fleet-certs`) share theirs.
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -15,8 +16,9 @@ fn free_port() -> u16 {
     auditrl_comms::zenoh_link::free_port().unwrap()
 }
 
-fn endpoint(port: u16) -> String {
-    format!("tcp/127.0.0.1:{port}")
+fn endpoint(port: u16, tls: Option<&Path>) -> String {
+    let scheme = if tls.is_some() { "tls" } else { "tcp" };
+    format!("{scheme}/127.0.0.1:{port}")
 }
 
 /// A running agent and the last status line it printed.
@@ -26,19 +28,30 @@ struct Agent {
 }
 
 impl Agent {
-    fn spawn(id: u32, port: u16, connect: &[u16], script: Option<&Path>) -> Agent {
+    /// Robot `id` listening on `port`, connecting to `connect`, replaying
+    /// `script`, in a fleet closed by the TLS directory `tls`.
+    fn spawn(
+        id: u32,
+        port: u16,
+        connect: &[u16],
+        script: Option<&Path>,
+        tls: Option<&Path>,
+    ) -> Agent {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_auditrl"));
         cmd.args([
             "agent", "--fleet", "procs", "--map", "paper-1", "--linger", "120",
         ])
-        .args(["--id", &id.to_string(), "--listen", &endpoint(port)])
+        .args(["--id", &id.to_string(), "--listen", &endpoint(port, tls)])
         .env("AUDITRL_LOG", "warn")
         .stdout(Stdio::piped());
         for &p in connect {
-            cmd.args(["--connect", &endpoint(p)]);
+            cmd.args(["--connect", &endpoint(p, tls)]);
         }
         if let Some(s) = script {
             cmd.arg("--script").arg(s);
+        }
+        if let Some(dir) = tls {
+            cmd.arg("--fleet-tls").arg(dir);
         }
         let mut child = cmd.spawn().expect("spawn auditrl agent");
         let stdout = child.stdout.take().unwrap();
@@ -113,9 +126,9 @@ fn three_agent_processes_share_survive_a_kill_and_recover() {
     assert!(total >= 10);
 
     let ports = [free_port(), free_port(), free_port()];
-    let a0 = Agent::spawn(0, ports[0], &[], Some(&scripts[0]));
-    let a1 = Agent::spawn(1, ports[1], &ports[..1], Some(&scripts[1]));
-    let mut a2 = Agent::spawn(2, ports[2], &ports[..2], Some(&scripts[2]));
+    let a0 = Agent::spawn(0, ports[0], &[], Some(&scripts[0]), None);
+    let a1 = Agent::spawn(1, ports[1], &ports[..1], Some(&scripts[1]), None);
+    let mut a2 = Agent::spawn(2, ports[2], &ports[..2], Some(&scripts[2]), None);
     let all = |v: &Value| v["samples"] == total && members(v) == [0, 1, 2];
     let digest = a0.wait("robot 0 holds every sample", all)["digest"].clone();
     for a in [&a1, &a2] {
@@ -135,11 +148,38 @@ fn three_agent_processes_share_survive_a_kill_and_recover() {
 
     // Restarted under the same id, without a script: it recovers the
     // fleet's whole set, its own old samples included.
-    let a2 = Agent::spawn(2, free_port(), &ports[..2], None);
+    let a2 = Agent::spawn(2, free_port(), &ports[..2], None, None);
     let v = a2.wait("restarted robot recovers the set", all);
     assert_eq!(v["digest"], digest);
     for a in [&a0, &a1] {
         a.wait("the others see it back", |v| members(v) == [0, 1, 2]);
     }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn two_agents_of_a_fleet_closed_by_tls_share_their_samples() {
+    let dir = std::env::temp_dir().join(format!("auditrl-agents-tls-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let certs = dir.join("certs");
+    let status = Command::new(env!("CARGO_BIN_EXE_auditrl"))
+        .args(["fleet-certs", "--fleet", "procs", "--members", "0,1"])
+        .arg("--out")
+        .arg(&certs)
+        .env("AUDITRL_LOG", "warn")
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let script = dir.join("robot1.csv");
+    std::fs::write(&script, "1,1,0.5\n1,2,0.25\n").unwrap();
+    let ports = [free_port(), free_port()];
+    let a0 = Agent::spawn(0, ports[0], &[], None, Some(&certs));
+    let a1 = Agent::spawn(1, ports[1], &ports[..1], Some(&script), Some(&certs));
+    let both = |v: &Value| v["samples"] == 2 && members(v) == [0, 1];
+    let digest = a1.wait("robot 1 holds its samples", both)["digest"].clone();
+    assert_eq!(
+        a0.wait("robot 0 hears them over TLS", both)["digest"],
+        digest
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -10,7 +10,10 @@
 //! Zenoh checks user/password one way (the side that accepts a link learns
 //! who opened it), so the list can tell robots apart only on links it
 //! accepted: a router, which accepts every client's link, enforces it; a
-//! peer mesh keeps the fleet-wide list (README, "A closed fleet").
+//! peer mesh with user/password keeps the fleet-wide list. A fleet closed
+//! by TLS names the same way by certificate common names, known on both
+//! ends of a link, so every member enforces the list (`fleet_tls`; README,
+//! "A closed fleet").
 
 use std::path::Path;
 
@@ -74,10 +77,30 @@ pub fn check_own_user(user: &str, fleet: &str, robot: RobotId) -> Result<(), Lin
     }
 }
 
-/// A router's access-control list for `keys`'s fleet (named `fleet`):
-/// each of `users` bound to one of its robots may write only that robot's
-/// keys; everyone may read.
-pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, users: &[String]) -> Value {
+/// How the links of a closed fleet say who is on them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkIdentity {
+    /// Zenoh's user/password: known only on links a member accepted (a
+    /// router's), so only a router can hold the per-robot list.
+    Username,
+    /// The common name of a TLS certificate: known on both ends of every
+    /// link, so every member holds the list.
+    CertCommonName,
+}
+
+/// The per-robot access-control list of `keys`'s fleet (named `fleet`):
+/// each of `names` bound to one of its robots may write only that robot's
+/// keys; with TLS, every other name of the fleet is a router, which may
+/// relay every write of the fleet (its clients hear everything on the one
+/// link to it); everyone may read.
+pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, names: &[String], by: LinkIdentity) -> Value {
+    let writes = [
+        "put",
+        "delete",
+        "reply",
+        "declare_queryable",
+        "liveliness_token",
+    ];
     let read = json!({
         "id": "read",
         "messages": ["declare_subscriber", "query", "liveliness_query", "declare_liveliness_subscriber"],
@@ -85,33 +108,43 @@ pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, users: &[String]) -> Value {
         "permission": "allow",
         "key_exprs": [keys.all()],
     });
-    // What the router sends on: everything of the fleet, to every link.
-    let relay = json!({
-        "id": "relay",
-        "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+    // What this member sends on: everything of the fleet, to every link.
+    let send = json!({
+        "id": "send",
+        "messages": writes,
         "flows": ["egress"],
         "permission": "allow",
         "key_exprs": [keys.all()],
     });
-    let mut rules = vec![read, relay];
+    let mut rules = vec![read, send];
     let mut subjects = vec![json!({ "id": "every-link" })];
-    let mut policies = vec![json!({ "rules": ["read", "relay"], "subjects": ["every-link"] })];
-    for user in users {
-        let Some((f, r)) = bound_robot(user) else {
-            continue;
+    let mut policies = vec![json!({ "rules": ["read", "send"], "subjects": ["every-link"] })];
+    let subject_field = match by {
+        LinkIdentity::Username => "usernames",
+        LinkIdentity::CertCommonName => "cert_common_names",
+    };
+    for (i, name) in names.iter().enumerate() {
+        let key_exprs = match bound_robot(name) {
+            Some((f, r)) if f == fleet => {
+                vec![keys.sample(r), keys.pose(r), keys.set(r), keys.alive_any(r)]
+            }
+            None if by == LinkIdentity::CertCommonName
+                && name.strip_prefix(fleet).is_some_and(|n| n.starts_with('/')) =>
+            {
+                vec![keys.all()]
+            }
+            _ => continue,
         };
-        if f != fleet {
-            continue;
-        }
         rules.push(json!({
-            "id": format!("own-{r}"),
-            "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+            "id": format!("write-{i}"),
+            "messages": writes,
             "flows": ["ingress"],
             "permission": "allow",
-            "key_exprs": [keys.sample(r), keys.pose(r), keys.set(r), keys.alive_any(r)],
+            "key_exprs": key_exprs,
         }));
-        subjects.push(json!({ "id": format!("robot-{r}"), "usernames": [user] }));
-        policies.push(json!({ "rules": [format!("own-{r}")], "subjects": [format!("robot-{r}")] }));
+        subjects.push(json!({ "id": format!("member-{i}"), subject_field: [name] }));
+        policies
+            .push(json!({ "rules": [format!("write-{i}")], "subjects": [format!("member-{i}")] }));
     }
     json!({
         "enabled": true,
@@ -137,10 +170,12 @@ mod tests {
         let e = check_own_user("lab/3", "lab", 4).unwrap_err().to_string();
         assert!(e.contains("robot 3 of fleet lab"), "{e}");
         assert!(check_own_user("other/3", "lab", 3).is_err());
+        let names = ["lab/1".into(), "other/2".into(), "lab/router".into()];
         let acl = per_robot_acl(
             "lab",
             &FleetKeys::new("lab"),
-            &["lab/1".into(), "other/2".into(), "router".into()],
+            &names,
+            LinkIdentity::Username,
         );
         let subjects: Vec<&str> = acl["subjects"]
             .as_array()
@@ -148,7 +183,8 @@ mod tests {
             .iter()
             .map(|s| s["id"].as_str().unwrap())
             .collect();
-        assert_eq!(subjects, ["every-link", "robot-1"]);
+        assert_eq!(subjects, ["every-link", "member-0"]);
+        assert_eq!(acl["subjects"][1]["usernames"], json!(["lab/1"]));
         assert_eq!(
             acl["rules"][2]["key_exprs"],
             json!([
@@ -158,5 +194,18 @@ mod tests {
                 "auditrl/lab/alive/1/*"
             ])
         );
+        // With TLS the router's name relays the whole fleet.
+        let acl = per_robot_acl(
+            "lab",
+            &FleetKeys::new("lab"),
+            &names,
+            LinkIdentity::CertCommonName,
+        );
+        assert_eq!(
+            acl["subjects"][2]["cert_common_names"],
+            json!(["lab/router"])
+        );
+        assert_eq!(acl["rules"][3]["key_exprs"], json!(["auditrl/lab/**"]));
+        assert_eq!(acl["subjects"].as_array().unwrap().len(), 3);
     }
 }

@@ -8,10 +8,14 @@
 //!   JSON payloads under `auditrl/robot/<name>/`), carried by
 //!   [`robot_link`];
 //! - [`ros2`]: ROS 2 messages in CDR, as zenoh-bridge-ros2dds carries them;
+//! - [`identity`] and [`fleet_tls`]: who a closed fleet's members are
+//!   (user/password or TLS certificates) and what each may write;
 //! - [`link`]: the `FleetLink` trait, with two transports of the same
 //!   semantics: [`local_link`] (in-process, for training) and
 //!   [`zenoh_link`] (Zenoh sessions, for fleet experiments and robots).
 
+#[cfg(feature = "zenoh")]
+pub mod fleet_tls;
 pub mod identity;
 pub mod keys;
 pub mod link;
@@ -25,6 +29,8 @@ pub mod sampled_set;
 #[cfg(feature = "zenoh")]
 pub mod zenoh_link;
 
+#[cfg(feature = "zenoh")]
+pub use fleet_tls::FleetTls;
 pub use keys::FleetKeys;
 pub use link::{FleetLink, Heard, LinkError, Traffic};
 pub use local_link::{LocalHub, LocalLink};

@@ -34,6 +34,8 @@ pub enum LinkError {
     Zenoh(String),
     #[error("zenoh configuration: {0}")]
     Config(String),
+    #[error("fleet certificates: {0}")]
+    Certificates(String),
 }
 
 /// Something a member heard from the fleet.

@@ -41,6 +41,8 @@ use zenoh::query::{ConsolidationMode, QueryTarget, Queryable};
 use zenoh::sample::{Locality, SampleKind};
 use zenoh::{Config, Session, Wait};
 
+use crate::fleet_tls::{self, FleetTls};
+use crate::identity::{self, LinkIdentity};
 use crate::keys::FleetKeys;
 use crate::link::{FleetLink, Heard, LinkError, MemberState, Traffic};
 use crate::message::{decode_held, encode_held, Body, DropReason, RobotId, Sample, Validator};
@@ -71,9 +73,9 @@ impl ZenohMode {
 /// authentication of every link a member accepts, and an access-control
 /// list that lets put, subscribe, query and liveliness through only under
 /// `auditrl/<fleet>/**`. Zenoh's check is one-way (the side that opens a link
-/// is checked, not the side that accepts): for links between machines that
-/// must not trust the network, add TLS (the `tls` feature, configured in a
-/// `--zenoh-config` file).
+/// is checked, not the side that accepts), so only a router can tell robots
+/// apart by it; [`FleetTls`] closes a fleet by certificates, known on both
+/// ends of every link.
 #[derive(Debug, Clone)]
 pub struct ClosedFleet {
     pub user: String,
@@ -95,6 +97,9 @@ pub struct ZenohOptions {
     /// Endpoints to connect to: other members or a router.
     pub connect: Vec<String>,
     pub closed: Option<ClosedFleet>,
+    /// Close the fleet by mutual TLS instead (or as well): every endpoint
+    /// `tls/...`, and every member holds the per-robot list.
+    pub tls: Option<FleetTls>,
     /// How long a `set` query waits for its replies.
     pub query_timeout: Duration,
 }
@@ -107,6 +112,7 @@ impl Default for ZenohOptions {
             listen: Vec::new(),
             connect: Vec::new(),
             closed: None,
+            tls: None,
             query_timeout: Duration::from_secs(2),
         }
     }
@@ -168,6 +174,11 @@ pub fn loopback_endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
+/// `tls/127.0.0.1:<port>`, for a fleet closed by TLS.
+pub fn loopback_tls_endpoint(port: u16) -> String {
+    format!("tls/127.0.0.1:{port}")
+}
+
 fn json(value: serde_json::Value) -> String {
     value.to_string()
 }
@@ -227,31 +238,22 @@ impl ZenohOptions {
                     "dictionary_file": closed.dictionary_file.display().to_string(),
                 })),
             )?;
-            // Who may connect is the authentication's job: a link we accept
-            // is authenticated, a link we open goes where we chose. Zenoh's
-            // user/password check is one-way (the side that opens is not
-            // checked), so the list applies to every link, and narrows
-            // what may flow on it to the fleet's keys.
+        }
+        if let Some(tls) = &self.tls {
+            tls.check_files()?;
+            let mut endpoints = self.listen.iter().chain(&self.connect);
+            if let Some(e) = endpoints.find(|e| !e.starts_with("tls/")) {
+                return Err(LinkError::Config(format!(
+                    "endpoint {e}: a fleet closed by TLS takes tls/<host>:<port> endpoints only (a plain link would carry no certificate)"
+                )));
+            }
+            set(&mut config, "transport/link/tls", &json(tls.zenoh_config()))?;
+        }
+        if self.closed.is_some() || self.tls.is_some() {
             set(
                 &mut config,
                 "access_control",
-                &json(serde_json::json!({
-                    "enabled": true,
-                    "default_permission": "deny",
-                    "rules": [{
-                        "id": "fleet",
-                        "messages": [
-                            "put", "delete", "declare_subscriber", "query", "reply",
-                            "declare_queryable", "liveliness_token", "liveliness_query",
-                            "declare_liveliness_subscriber",
-                        ],
-                        "flows": ["egress", "ingress"],
-                        "permission": "allow",
-                        "key_exprs": allowed,
-                    }],
-                    "subjects": [{ "id": "every-link" }],
-                    "policies": [{ "rules": ["fleet"], "subjects": ["every-link"] }],
-                })),
+                &json(fleet_wide_acl(allowed)),
             )?;
         }
         Ok(config)
@@ -352,6 +354,30 @@ pub struct ZenohLink {
     settled: bool,
 }
 
+/// The list of a closed fleet's member that cannot tell robots apart (a
+/// peer with user/password, a robot link): every link may carry only the
+/// key expressions `allowed`. Who may connect is the authentication's job:
+/// a link we accept is authenticated, a link we open goes where we chose.
+fn fleet_wide_acl(allowed: &[String]) -> serde_json::Value {
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": [{
+            "id": "fleet",
+            "messages": [
+                "put", "delete", "declare_subscriber", "query", "reply",
+                "declare_queryable", "liveliness_token", "liveliness_query",
+                "declare_liveliness_subscriber",
+            ],
+            "flows": ["egress", "ingress"],
+            "permission": "allow",
+            "key_exprs": allowed,
+        }],
+        "subjects": [{ "id": "every-link" }],
+        "policies": [{ "rules": ["fleet"], "subjects": ["every-link"] }],
+    })
+}
+
 fn zerr(e: impl std::fmt::Display) -> LinkError {
     LinkError::Zenoh(e.to_string())
 }
@@ -379,14 +405,22 @@ impl ZenohLink {
         let keys = FleetKeys::new(&validator.fleet);
         let mut config = options.config(&[keys.all()])?;
         if let Some(closed) = &options.closed {
-            crate::identity::check_own_user(&closed.user, &validator.fleet, robot)?;
-            if options.mode == Some(ZenohMode::Router) {
-                // A router accepts every client's link, so it knows who is
-                // on each: each robot may write only its own keys.
-                let users = crate::identity::dictionary_users(&closed.dictionary_file)?;
-                let acl = crate::identity::per_robot_acl(&validator.fleet, &keys, &users);
-                self::set(&mut config, "access_control", &json(acl))?;
-            }
+            identity::check_own_user(&closed.user, &validator.fleet, robot)?;
+        }
+        let fleet = &validator.fleet;
+        if let Some(tls) = &options.tls {
+            // Both ends of a TLS link know who is on it: every member lets
+            // each robot write only its own keys.
+            fleet_tls::check_own_certificate(tls, fleet, robot)?;
+            let names = fleet_tls::read_roster(&tls.roster_file, fleet)?;
+            let acl = identity::per_robot_acl(fleet, &keys, &names, LinkIdentity::CertCommonName);
+            self::set(&mut config, "access_control", &json(acl))?;
+        } else if let (Some(closed), Some(ZenohMode::Router)) = (&options.closed, options.mode) {
+            // A router accepts every client's link, so it knows who is on
+            // each: each robot may write only its own keys.
+            let users = identity::dictionary_users(&closed.dictionary_file)?;
+            let acl = identity::per_robot_acl(fleet, &keys, &users, LinkIdentity::Username);
+            self::set(&mut config, "access_control", &json(acl))?;
         }
         let session = zenoh::open(config).wait().map_err(zerr)?;
         // A new epoch per incarnation: wall-clock microseconds.

@@ -68,6 +68,9 @@ pub enum Command {
     /// One fleet member as its own process on its own Zenoh session
     /// (replays a scripted list of samples).
     Agent(commands::agent::AgentArgs),
+    /// Certificates of a fleet closed by mutual TLS (agent --fleet-tls):
+    /// each robot may write only its own keys, in a peer mesh too.
+    FleetCerts(commands::fleet_certs::FleetCertsArgs),
     /// Drive one robot (real, bridged or `sim-robot`) with a trained
     /// policy over Zenoh: the paper's Algorithm 2 and its trial report.
     Deploy(commands::deploy::DeployArgs),
@@ -105,6 +108,7 @@ pub fn main() -> ExitCode {
         Command::Env(c) => commands::env::run(c),
         Command::Agent(a) => commands::agent::run(a),
         Command::Fleet(a) => commands::fleet::run(a),
+        Command::FleetCerts(a) => commands::fleet_certs::run(a),
         Command::Bench(c) => commands::bench::run(c),
         Command::Study(a) => commands::study::run(a),
         Command::Deploy(a) => commands::deploy::run(a),

@@ -1,11 +1,12 @@
 //! The Zenoh options the commands on Zenoh share (`agent`, `deploy`,
-//! `sim-robot`).
+//! `sim-robot`); closing a fleet by TLS is a fleet member's (`agent`).
 
 use std::path::PathBuf;
 
+use anyhow::bail;
 use anyhow::Context;
-use auditrl_comms::zenoh_link::{free_port, loopback_endpoint};
-use auditrl_comms::{ClosedFleet, ZenohMode, ZenohOptions};
+use auditrl_comms::zenoh_link::{free_port, loopback_endpoint, loopback_tls_endpoint};
+use auditrl_comms::{ClosedFleet, FleetTls, RobotId, ZenohMode, ZenohOptions};
 use clap::{Args, ValueEnum};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -37,10 +38,32 @@ pub struct ZenohArgs {
     /// ...and the `user:password` lines of everyone allowed to connect.
     #[arg(long, requires = "fleet_credentials")]
     pub fleet_dictionary: Option<PathBuf>,
+    /// Close the fleet by mutual TLS (`agent` only): the directory
+    /// `auditrl fleet-certs` wrote, with ca.pem, roster.txt and this
+    /// member's <name>/cert.pem and key.pem; every endpoint tls/...
+    #[arg(long)]
+    pub fleet_tls: Option<PathBuf>,
+    /// This member's name in `--fleet-tls` (default: its robot id; a
+    /// router's, e.g. `router`).
+    #[arg(long, requires = "fleet_tls")]
+    pub tls_name: Option<String>,
 }
 
 impl ZenohArgs {
+    /// The options of a robot link (`deploy`, `sim-robot`).
     pub fn options(&self) -> anyhow::Result<ZenohOptions> {
+        if self.fleet_tls.is_some() {
+            bail!("--fleet-tls closes a fleet (agent); a robot link takes TLS in a --zenoh-config file");
+        }
+        self.member_options(0)
+    }
+
+    /// The options of fleet member `robot` (`agent`).
+    pub fn member_options(&self, robot: RobotId) -> anyhow::Result<ZenohOptions> {
+        let tls = self.fleet_tls.as_ref().map(|dir| {
+            let name = self.tls_name.clone().unwrap_or_else(|| robot.to_string());
+            FleetTls::in_dir(dir, &name)
+        });
         let mode = self.mode.map(|m| match m {
             ModeArg::Peer => ZenohMode::Peer,
             ModeArg::Client => ZenohMode::Client,
@@ -49,7 +72,11 @@ impl ZenohArgs {
         let mut listen = self.listen.clone();
         let is_client = mode == Some(ZenohMode::Client);
         if listen.is_empty() && self.zenoh_config.is_none() && !is_client {
-            listen.push(loopback_endpoint(free_port()?));
+            let port = free_port()?;
+            listen.push(match tls {
+                Some(_) => loopback_tls_endpoint(port),
+                None => loopback_endpoint(port),
+            });
         }
         let closed = match (&self.fleet_credentials, &self.fleet_dictionary) {
             (Some(cred), Some(dict)) => {
@@ -74,6 +101,7 @@ impl ZenohArgs {
             listen,
             connect: self.connect.clone(),
             closed,
+            tls,
             ..ZenohOptions::default()
         })
     }

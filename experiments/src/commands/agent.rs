@@ -158,7 +158,7 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
         Some(p) => read_script(p, &map)?,
         None => Vec::new(),
     };
-    let options = a.zenoh.options()?;
+    let options = a.zenoh.member_options(a.id)?;
     tracing::info!(
         fleet = a.fleet,
         robot = a.id,

@@ -9,6 +9,7 @@ pub mod env;
 pub mod eval;
 pub mod export;
 pub mod fleet;
+pub mod fleet_certs;
 pub mod sim_robot;
 pub mod study;
 pub mod sweep;
