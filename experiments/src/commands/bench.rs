@@ -177,7 +177,7 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
     // 1. The network's products (auditrl's blocked products, as training
     //    runs them), best of three runs.
     header("GEMM (m x k x n), GFLOP/s");
-    let mut rate_512 = 0.0;
+    let mut rate_512 = vec![0.0; counts.len()];
     for (m, k, nn) in [
         (mb, 100, 512),
         (mb, 512, 512),
@@ -187,33 +187,38 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
     ] {
         let v = at_each(&mut || gemm_rate(m, k, nn, a.seconds / 10.0))?;
         if (m, k, nn) == (mb, 512, 512) {
-            rate_512 = v[0];
+            rate_512 = v.clone();
         }
         row(format!("{m} x {k} x {nn}"), &v, 1);
     }
-    // 2. The PPO update, and its share of the roofline: every core at the
-    //    one-thread 128x512x512 rate.
+    // 2. The PPO update, and its share of two rooflines: every core at the
+    //    one-thread 128x512x512 rate (perfect scaling), and the rate that
+    //    product reaches on the threads themselves (the issue's "sgemm at
+    //    N threads" limit).
     let flop_per_sample = update_flop_per_sample(&net_cfg, obs_dim, na);
     header(&format!(
         "PPO update (forward + backward + Adam), minibatch {mb}"
     ));
     let v = at_each(&mut || update_rate(&net_cfg, obs_dim, na, mb, a.seconds))?;
     row("samples/s, median of 3 runs".into(), &v, 0);
-    let roofline: Vec<f64> = counts
+    let per_sample = |gflops: f64| gflops * 1e9 / flop_per_sample;
+    let ideal: Vec<f64> = counts
         .iter()
-        .map(|&t| t as f64 * rate_512 * 1e9 / flop_per_sample)
+        .map(|&t| t as f64 * per_sample(rate_512[0]))
         .collect();
-    row(
-        "roofline (threads x the 1-thread 128x512x512 rate), samples/s".into(),
-        &roofline,
-        0,
-    );
-    let share: Vec<f64> = v
-        .iter()
-        .zip(&roofline)
-        .map(|(s, r)| 100.0 * s / r)
-        .collect();
-    row("share of roofline, %".into(), &share, 0);
+    let measured: Vec<f64> = rate_512.iter().map(|&r| per_sample(r)).collect();
+    for (name, what, roofline) in [
+        ("ideal", "threads x the 1-thread 128x512x512 rate", &ideal),
+        (
+            "measured",
+            "the 128x512x512 rate at these threads",
+            &measured,
+        ),
+    ] {
+        row(format!("{name} roofline ({what}), samples/s"), roofline, 0);
+        let share: Vec<f64> = v.iter().zip(roofline).map(|(s, r)| 100.0 * s / r).collect();
+        row(format!("share of the {name} roofline, %"), &share, 0);
+    }
     println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
     // 3. Inference: a robot's decision (batch 1) and a rollout step of the
     //    paper's 20 envs.
