@@ -127,11 +127,7 @@ pub fn read_roster(path: &Path, fleet: &str) -> Result<Vec<String>, LinkError> {
 /// not all digits, one key chunk of letters, digits, `-` or `_` (it is a
 /// directory and part of a common name).
 fn check_member_name(name: &str) -> bool {
-    let chunk = !name.is_empty()
-        && name.len() <= 64
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    let chunk = crate::keys::is_safe_chunk(name, 64);
     let digits = name.bytes().all(|b| b.is_ascii_digit());
     chunk && (!digits || name.parse::<RobotId>().is_ok_and(|r| r.to_string() == name))
 }
@@ -176,27 +172,12 @@ pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(
         }
     }
     std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
-    let (ca_pem, ca_key) = (dir.join("ca.pem"), dir.join("ca.key"));
-    let issuer = if ca_pem.exists() {
-        let key = std::fs::read_to_string(&ca_key).map_err(|e| io(&ca_key, e))?;
-        let key = KeyPair::from_pem(&key).map_err(|e| tls(&ca_key, e))?;
-        let pem = std::fs::read_to_string(&ca_pem).map_err(|e| io(&ca_pem, e))?;
-        Issuer::from_ca_cert_pem(&pem, key).map_err(|e| tls(&ca_pem, e))?
-    } else {
-        let key = KeyPair::generate().map_err(|e| tls(&ca_key, e))?;
-        let mut params = validity(days);
-        params.distinguished_name.push(
-            DnType::CommonName,
-            format!("auditrl fleet {fleet} authority"),
-        );
-        params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
-        params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        let cert = params.self_signed(&key).map_err(|e| tls(&ca_pem, e))?;
-        write_secret(&ca_key, &key.serialize_pem())?;
-        std::fs::write(&ca_pem, cert.pem()).map_err(|e| io(&ca_pem, e))?;
-        Issuer::new(params, key)
-    };
     let roster = dir.join("roster.txt");
+    if roster.exists() {
+        // Names of another fleet would make every member refuse the roster.
+        read_roster(&roster, fleet).map_err(|e| LinkError::Certificates(e.to_string()))?;
+    }
+    let issuer = authority(dir, fleet, days)?;
     let mut names = match roster.exists() {
         true => std::fs::read_to_string(&roster).map_err(|e| io(&roster, e))?,
         false => format!("# fleet {fleet}: robots and routers (auditrl fleet-certs)\n"),
@@ -221,6 +202,31 @@ pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(
         names.push('\n');
     }
     std::fs::write(&roster, names).map_err(|e| io(&roster, e))
+}
+
+/// The fleet's authority in `dir`: the one there, or a new one.
+fn authority(dir: &Path, fleet: &str, days: u32) -> Result<Issuer<'static, KeyPair>, LinkError> {
+    let io = |p: &Path, e: std::io::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
+    let tls = |p: &Path, e: rcgen::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
+    let (ca_pem, ca_key) = (dir.join("ca.pem"), dir.join("ca.key"));
+    if ca_pem.exists() {
+        let key = std::fs::read_to_string(&ca_key).map_err(|e| io(&ca_key, e))?;
+        let key = KeyPair::from_pem(&key).map_err(|e| tls(&ca_key, e))?;
+        let pem = std::fs::read_to_string(&ca_pem).map_err(|e| io(&ca_pem, e))?;
+        return Issuer::from_ca_cert_pem(&pem, key).map_err(|e| tls(&ca_pem, e));
+    }
+    let key = KeyPair::generate().map_err(|e| tls(&ca_key, e))?;
+    let mut params = validity(days);
+    params.distinguished_name.push(
+        DnType::CommonName,
+        format!("auditrl fleet {fleet} authority"),
+    );
+    params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+    params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+    let cert = params.self_signed(&key).map_err(|e| tls(&ca_pem, e))?;
+    write_secret(&ca_key, &key.serialize_pem())?;
+    std::fs::write(&ca_pem, cert.pem()).map_err(|e| io(&ca_pem, e))?;
+    Ok(Issuer::new(params, key))
 }
 
 /// Certificate parameters valid from a day ago (clock skew between
@@ -307,6 +313,9 @@ mod tests {
             assert!(e.to_string().contains("bad.txt:2"), "{bad}: {e}");
         }
         assert!(issue(&dir, "lab", &["07".into()], 30).is_err());
+        // Another fleet's members do not go into this fleet's roster.
+        let e = issue(&dir, "other", &["5".into()], 30).unwrap_err();
+        assert!(e.to_string().contains("roster.txt:2"), "{e}");
         let e = common_name(&dir.join("roster.txt")).unwrap_err();
         assert!(e.to_string().contains("not a PEM certificate"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);

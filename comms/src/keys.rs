@@ -19,18 +19,23 @@ pub const MAX_FLEET_NAME: usize = 64;
 /// `/` adds chunks, `$` starts Zenoh's special chunks), in key expressions
 /// and in the access-control lists built from them.
 pub fn check_fleet_name(fleet: &str) -> Result<(), String> {
-    let ok = !fleet.is_empty()
-        && fleet.len() <= MAX_FLEET_NAME
-        && fleet
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
-    if ok {
+    if is_safe_chunk(fleet, MAX_FLEET_NAME) {
         Ok(())
     } else {
         Err(format!(
             "fleet name {fleet:?}: 1 to {MAX_FLEET_NAME} letters, digits, '-' or '_' (it becomes one chunk of every key)"
         ))
     }
+}
+
+/// Whether `name` is 1 to `max` ASCII letters, digits, `-` or `_`: one key
+/// chunk that no wildcard, separator or special chunk can hide in.
+pub fn is_safe_chunk(name: &str, max: usize) -> bool {
+    !name.is_empty()
+        && name.len() <= max
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
 }
 
 /// The keys of one fleet.
