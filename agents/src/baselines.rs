@@ -16,11 +16,18 @@
 //!
 //! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
 //! the robot's own territory: the r-th of n equal runs of the free cells in
-//! sweep order (bands of columns); once its territory is done it helps with
-//! what is left anywhere, nearest first. (Measured on training maps, 4
-//! coverage robots, time to 90 % recall against one robot, per map: bands
-//! 0.27x median, 0.40x worst; strips of 2-4 columns dealt in turn 0.29-0.31x,
-//! 0.36-0.47x; two or three bands per robot 0.29-0.31x, 0.45-0.62x.) A robot skips every cell it knows
+//! row order (bands of rows, across the sweep's columns); once its territory
+//! is done it helps with what is left anywhere, nearest first. Each robot
+//! sweeps its band column by column, so the fleet meets the map's columns in
+//! the order one robot does, n at a time, wherever the dirt lies. (Measured,
+//! 4 coverage robots against one, time to 90 % recall per map: row bands
+//! 0.25x median, 0.14-0.47x, 4 of 32 training maps above 0.30x, the worst
+//! three 10x10 corridor maps; 0.25x, 0.17-0.32x, 2 of 24 validation maps
+//! above 0.30x. Bands of columns, the earlier split: 0.28x, 0.17-0.39x, 13
+//! of 32; 0.28x, 0.19-0.39x, 9 of 24: a robot alone reaching the dirt early
+//! in its sweep left the fleet's robot of that band alone with it. Strips
+//! of 2-4 columns dealt in turn, and two or three column bands per robot,
+//! measured worse on training maps.) A robot skips every cell it knows
 //! to be sampled, so with a shared sampled set no robot samples a cell
 //! another has. Paths ignore the other robots; a robot in the way is waited
 //! for or, at random, stepped around (paths planned around moving robots
@@ -109,8 +116,8 @@ impl Heuristic {
     /// The heuristic of robot `robot` of `robots` on `map`.
     pub fn new(kind: Baseline, map: &GridMap, robot: usize, robots: usize) -> Self {
         let n = robots.max(1);
-        let mut free: Vec<Cell> = map.free_cells().collect();
-        free.sort_by_key(|&c| sweep_key(c));
+        // Bands of rows (module docs); free_cells() is in row order.
+        let free: Vec<Cell> = map.free_cells().collect();
         let (lo, hi) = (robot * free.len() / n, (robot + 1) * free.len() / n);
         let mut territory = vec![false; map.len()];
         for &c in &free[lo..hi] {
@@ -450,6 +457,10 @@ mod tests {
             let owners = parts.iter().filter(|h| h.territory[map.index(c)]).count();
             assert_eq!(owners, 1, "{c}");
         }
+        // Bands of rows: robot 0 holds the first free cells in row order,
+        // the last robot the last.
+        assert!(parts[0].territory[map.index(Cell::new(1, 2))]);
+        assert!(parts[2].territory[map.index(Cell::new(3, 1))]);
     }
 
     #[test]
