@@ -17,8 +17,11 @@ fn free_port() -> u16 {
 }
 
 fn endpoint(port: u16, tls: Option<&Path>) -> String {
-    let scheme = if tls.is_some() { "tls" } else { "tcp" };
-    format!("{scheme}/127.0.0.1:{port}")
+    use auditrl_comms::zenoh_link::{loopback_endpoint, loopback_tls_endpoint};
+    match tls {
+        Some(_) => loopback_tls_endpoint(port),
+        None => loopback_endpoint(port),
+    }
 }
 
 /// A running agent and the last status line it printed.

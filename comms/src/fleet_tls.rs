@@ -31,7 +31,7 @@ use rcgen::{
 };
 use serde_json::{json, Value};
 
-use crate::identity::{bound_robot, robot_user};
+use crate::identity::{bound_robot, check_member_name, member_of, robot_user};
 use crate::link::LinkError;
 use crate::message::RobotId;
 
@@ -109,8 +109,7 @@ pub fn read_roster(path: &Path, fleet: &str) -> Result<Vec<String>, LinkError> {
         if name.is_empty() || name.starts_with('#') {
             continue;
         }
-        let member = name.strip_prefix(fleet).and_then(|n| n.strip_prefix('/'));
-        if !member.is_some_and(check_member_name) || names.len() == MAX_ROSTER {
+        if member_of(name, fleet).is_none() || names.len() == MAX_ROSTER {
             return Err(LinkError::Config(format!(
                 "{}:{}: expected {fleet}/<robot id or router name> (at most {MAX_ROSTER} lines), got {name:?}",
                 path.display(),
@@ -120,16 +119,6 @@ pub fn read_roster(path: &Path, fleet: &str) -> Result<Vec<String>, LinkError> {
         names.push(name.to_string());
     }
     Ok(names)
-}
-
-/// A member name: a robot id in its one spelling (`3`, not `03`: a
-/// misspelt id would otherwise name a router) or a router's name that is
-/// not all digits, one key chunk of letters, digits, `-` or `_` (it is a
-/// directory and part of a common name).
-fn check_member_name(name: &str) -> bool {
-    let chunk = crate::keys::is_safe_chunk(name, 64);
-    let digits = name.bytes().all(|b| b.is_ascii_digit());
-    chunk && (!digits || name.parse::<RobotId>().is_ok_and(|r| r.to_string() == name))
 }
 
 /// The subject common name of a PEM certificate file.
@@ -147,13 +136,16 @@ pub fn common_name(cert_file: &Path) -> Result<String, LinkError> {
         .ok_or_else(|| bad("no common name".into()))
 }
 
+/// An error of issuing certificates, naming the file.
+fn cert_error(path: &Path, e: impl std::fmt::Display) -> LinkError {
+    LinkError::Certificates(format!("{}: {e}", path.display()))
+}
+
 /// Writes a fleet TLS directory (module docs) for `members` (robot ids or
 /// router names), valid for `days` days: a new authority if `dir` has none,
 /// else certificates from the one there. Refuses to overwrite a member's
 /// files, naming them; adds new members to the roster.
 pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(), LinkError> {
-    let io = |p: &Path, e: std::io::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
-    let tls = |p: &Path, e: rcgen::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
     crate::keys::check_fleet_name(fleet).map_err(LinkError::Certificates)?;
     for (i, m) in members.iter().enumerate() {
         if members[..i].contains(m) {
@@ -171,7 +163,7 @@ pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(
             )));
         }
     }
-    std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    std::fs::create_dir_all(dir).map_err(|e| cert_error(dir, e))?;
     let roster = dir.join("roster.txt");
     if roster.exists() {
         // Names of another fleet would make every member refuse the roster.
@@ -179,12 +171,12 @@ pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(
     }
     let issuer = authority(dir, fleet, days)?;
     let mut names = match roster.exists() {
-        true => std::fs::read_to_string(&roster).map_err(|e| io(&roster, e))?,
+        true => std::fs::read_to_string(&roster).map_err(|e| cert_error(&roster, e))?,
         false => format!("# fleet {fleet}: robots and routers (auditrl fleet-certs)\n"),
     };
     for m in members {
         let cn = format!("{fleet}/{m}");
-        let key = KeyPair::generate().map_err(|e| tls(dir, e))?;
+        let key = KeyPair::generate().map_err(|e| cert_error(dir, e))?;
         let mut params = validity(days);
         params.distinguished_name.push(DnType::CommonName, &cn);
         params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
@@ -192,30 +184,30 @@ pub fn issue(dir: &Path, fleet: &str, members: &[String], days: u32) -> Result<(
             ExtendedKeyUsagePurpose::ServerAuth,
             ExtendedKeyUsagePurpose::ClientAuth,
         ];
-        let cert = params.signed_by(&key, &issuer).map_err(|e| tls(dir, e))?;
+        let cert = params
+            .signed_by(&key, &issuer)
+            .map_err(|e| cert_error(dir, e))?;
         let member = dir.join(m);
-        std::fs::create_dir_all(&member).map_err(|e| io(&member, e))?;
+        std::fs::create_dir_all(&member).map_err(|e| cert_error(&member, e))?;
         write_secret(&member.join("key.pem"), &key.serialize_pem())?;
         let cert_file = member.join("cert.pem");
-        std::fs::write(&cert_file, cert.pem()).map_err(|e| io(&cert_file, e))?;
+        std::fs::write(&cert_file, cert.pem()).map_err(|e| cert_error(&cert_file, e))?;
         names.push_str(&cn);
         names.push('\n');
     }
-    std::fs::write(&roster, names).map_err(|e| io(&roster, e))
+    std::fs::write(&roster, names).map_err(|e| cert_error(&roster, e))
 }
 
 /// The fleet's authority in `dir`: the one there, or a new one.
 fn authority(dir: &Path, fleet: &str, days: u32) -> Result<Issuer<'static, KeyPair>, LinkError> {
-    let io = |p: &Path, e: std::io::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
-    let tls = |p: &Path, e: rcgen::Error| LinkError::Certificates(format!("{}: {e}", p.display()));
     let (ca_pem, ca_key) = (dir.join("ca.pem"), dir.join("ca.key"));
     if ca_pem.exists() {
-        let key = std::fs::read_to_string(&ca_key).map_err(|e| io(&ca_key, e))?;
-        let key = KeyPair::from_pem(&key).map_err(|e| tls(&ca_key, e))?;
-        let pem = std::fs::read_to_string(&ca_pem).map_err(|e| io(&ca_pem, e))?;
-        return Issuer::from_ca_cert_pem(&pem, key).map_err(|e| tls(&ca_pem, e));
+        let key = std::fs::read_to_string(&ca_key).map_err(|e| cert_error(&ca_key, e))?;
+        let key = KeyPair::from_pem(&key).map_err(|e| cert_error(&ca_key, e))?;
+        let pem = std::fs::read_to_string(&ca_pem).map_err(|e| cert_error(&ca_pem, e))?;
+        return Issuer::from_ca_cert_pem(&pem, key).map_err(|e| cert_error(&ca_pem, e));
     }
-    let key = KeyPair::generate().map_err(|e| tls(&ca_key, e))?;
+    let key = KeyPair::generate().map_err(|e| cert_error(&ca_key, e))?;
     let mut params = validity(days);
     params.distinguished_name.push(
         DnType::CommonName,
@@ -223,9 +215,11 @@ fn authority(dir: &Path, fleet: &str, days: u32) -> Result<Issuer<'static, KeyPa
     );
     params.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
     params.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-    let cert = params.self_signed(&key).map_err(|e| tls(&ca_pem, e))?;
+    let cert = params
+        .self_signed(&key)
+        .map_err(|e| cert_error(&ca_pem, e))?;
     write_secret(&ca_key, &key.serialize_pem())?;
-    std::fs::write(&ca_pem, cert.pem()).map_err(|e| io(&ca_pem, e))?;
+    std::fs::write(&ca_pem, cert.pem()).map_err(|e| cert_error(&ca_pem, e))?;
     Ok(Issuer::new(params, key))
 }
 
@@ -247,22 +241,15 @@ fn write_secret(path: &Path, pem: &str) -> Result<(), LinkError> {
     options.write(true).create_new(true);
     #[cfg(unix)]
     std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
-    let mut f = options
-        .open(path)
-        .map_err(|e| LinkError::Certificates(format!("{}: {e}", path.display())))?;
-    f.write_all(pem.as_bytes())
-        .map_err(|e| LinkError::Certificates(format!("{}: {e}", path.display())))
+    let mut f = options.open(path).map_err(|e| cert_error(path, e))?;
+    f.write_all(pem.as_bytes()).map_err(|e| cert_error(path, e))
 }
 
 /// Refuses a certificate whose common name is bound to another robot or
 /// fleet than the member's (its name: the robot id, or a router's).
 pub fn check_own_certificate(tls: &FleetTls, fleet: &str, robot: RobotId) -> Result<(), LinkError> {
     let cn = common_name(&tls.cert_file)?;
-    let ours = cn
-        .strip_prefix(fleet)
-        .and_then(|n| n.strip_prefix('/'))
-        .is_some_and(|n| bound_robot(&cn).is_none_or(|(_, r)| r == robot) && check_member_name(n));
-    if ours {
+    if member_of(&cn, fleet).is_some() && bound_robot(&cn).is_none_or(|(_, r)| r == robot) {
         return Ok(());
     }
     Err(LinkError::Config(format!(

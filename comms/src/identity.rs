@@ -35,6 +35,23 @@ pub fn bound_robot(user: &str) -> Option<(&str, RobotId)> {
     (robot_user(fleet, robot) == user).then_some((fleet, robot))
 }
 
+/// The member part of a common name `<fleet>/<member>`, if it is one of
+/// `fleet`'s and a valid member name.
+pub fn member_of<'a>(cn: &'a str, fleet: &str) -> Option<&'a str> {
+    let member = cn.strip_prefix(fleet)?.strip_prefix('/')?;
+    check_member_name(member).then_some(member)
+}
+
+/// A member name: a robot id in its one spelling (`3`, not `03`: a
+/// misspelt id would otherwise name a router) or a router's name that is
+/// not all digits, one key chunk of letters, digits, `-` or `_` (it is a
+/// directory and part of a common name).
+pub fn check_member_name(name: &str) -> bool {
+    let chunk = crate::keys::is_safe_chunk(name, 64);
+    let digits = name.bytes().all(|b| b.is_ascii_digit());
+    chunk && (!digits || name.parse::<RobotId>().is_ok_and(|r| r.to_string() == name))
+}
+
 /// The usernames of a `user:password` dictionary file, refusing a
 /// malformed line by number.
 pub fn dictionary_users(path: &Path) -> Result<Vec<String>, LinkError> {
@@ -128,9 +145,7 @@ pub fn per_robot_acl(fleet: &str, keys: &FleetKeys, names: &[String], by: LinkId
             Some((f, r)) if f == fleet => {
                 vec![keys.sample(r), keys.pose(r), keys.set(r), keys.alive_any(r)]
             }
-            None if by == LinkIdentity::CertCommonName
-                && name.strip_prefix(fleet).is_some_and(|n| n.starts_with('/')) =>
-            {
+            None if by == LinkIdentity::CertCommonName && member_of(name, fleet).is_some() => {
                 vec![keys.all()]
             }
             _ => continue,

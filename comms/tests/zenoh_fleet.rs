@@ -218,18 +218,7 @@ fn other_fleets_and_garbage_are_ignored_and_counted() {
     let rogue = raw_session(ports[0], None).unwrap();
     let put = |key: &str, bytes: Vec<u8>| rogue.put(key, bytes).wait().unwrap();
     let sample = |fleet: &str, robot: RobotId, cell: Cell, score: f32| {
-        encode(&Envelope {
-            version: PROTOCOL_VERSION,
-            fleet: fleet.into(),
-            robot,
-            body: Body::Sample(Sample {
-                cell,
-                score,
-                time: 0.0,
-                epoch: 0,
-                seq: 0,
-            }),
-        })
+        sample_payload(fleet, robot, cell, score, 0)
     };
     assert!(
         wait_for_routes(&rogue, "mine", &[0, 1]),
@@ -387,18 +376,7 @@ fn a_closed_fleet_keeps_outsiders_out() {
         }),
     )
     .unwrap();
-    let forged = encode(&Envelope {
-        version: PROTOCOL_VERSION,
-        fleet: "closed".into(),
-        robot: 7,
-        body: Body::Sample(Sample {
-            cell: cell(4),
-            score: 1.0,
-            time: 0.0,
-            epoch: 0,
-            seq: 0,
-        }),
-    });
+    let forged = sample_payload("closed", 7, cell(4), 1.0, 0);
     // `zenoh::open` returns after its connect attempt, which the members
     // refused: neither session has a link (asserted below), so nothing it
     // puts can reach a member, now or later.
@@ -514,20 +492,7 @@ fn through_a_closed_router_each_robot_writes_only_its_own_keys() {
         .unwrap();
     let insider = zenoh::open(config).wait().unwrap();
     assert!(wait_for_routes(&insider, "idf", &[99]));
-    let sample = |robot: RobotId, cell: Cell| {
-        encode(&Envelope {
-            version: PROTOCOL_VERSION,
-            fleet: "idf".into(),
-            robot,
-            body: Body::Sample(Sample {
-                cell,
-                score: 1.0,
-                time: 0.0,
-                epoch: 1,
-                seq: 0,
-            }),
-        })
-    };
+    let sample = |robot: RobotId, cell: Cell| sample_payload("idf", robot, cell, 1.0, 1);
     let _forged_token = insider
         .liveliness()
         .declare_token("auditrl/idf/alive/5")

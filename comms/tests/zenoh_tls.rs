@@ -6,11 +6,8 @@
 use std::path::{Path, PathBuf};
 
 use auditrl_comms::fleet_tls::{issue, FleetTls};
-use auditrl_comms::message::{encode, PROTOCOL_VERSION};
 use auditrl_comms::zenoh_link::{free_port, loopback_tls_endpoint};
-use auditrl_comms::{
-    Body, Envelope, FleetKeys, FleetLink, RobotId, Sample, ZenohLink, ZenohMode, ZenohOptions,
-};
+use auditrl_comms::{FleetKeys, FleetLink, RobotId, ZenohLink, ZenohMode, ZenohOptions};
 use zenoh::Wait;
 
 mod common;
@@ -34,21 +31,6 @@ fn member(dir: &Path, name: &str, port: Option<u16>, others: &[u16]) -> ZenohOpt
         tls: Some(FleetTls::in_dir(dir, name)),
         ..ZenohOptions::default()
     }
-}
-
-fn sample(fleet: &str, robot: RobotId, k: u64) -> Vec<u8> {
-    encode(&Envelope {
-        version: PROTOCOL_VERSION,
-        fleet: fleet.into(),
-        robot,
-        body: Body::Sample(Sample {
-            cell: cell(k),
-            score: 1.0,
-            time: 0.0,
-            epoch: 1,
-            seq: 0,
-        }),
-    })
 }
 
 /// A session of robot `insider`'s certificate with no list of its own
@@ -75,11 +57,14 @@ fn forgeries_reach_no_one(
     assert!(wait_for_routes(&rogue, fleet, routes));
     let _forged_token = rogue.liveliness().declare_token(keys.alive(5, 1)).wait();
     rogue
-        .put(keys.sample(1), sample(fleet, 1, 4))
+        .put(keys.sample(1), sample_payload(fleet, 1, cell(4), 1.0, 1))
         .wait()
         .unwrap();
     rogue
-        .put(keys.sample(insider), sample(fleet, insider, 5))
+        .put(
+            keys.sample(insider),
+            sample_payload(fleet, insider, cell(5), 1.0, 1),
+        )
         .wait()
         .unwrap();
     for l in links {

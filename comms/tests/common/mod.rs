@@ -6,9 +6,11 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use auditrl_comms::message::DEFAULT_MAX_PAYLOAD;
+use auditrl_comms::message::{encode, DEFAULT_MAX_PAYLOAD, PROTOCOL_VERSION};
 use auditrl_comms::zenoh_link::{free_port, loopback_endpoint};
-use auditrl_comms::{FleetLink, RobotId, Validator, ZenohLink, ZenohOptions};
+use auditrl_comms::{
+    Body, Envelope, FleetLink, RobotId, Sample, Validator, ZenohLink, ZenohOptions,
+};
 use auditrl_env::Cell;
 use zenoh::Wait;
 
@@ -93,4 +95,21 @@ pub fn wait_for_routes(session: &zenoh::Session, fleet: &str, robots: &[RobotId]
         std::thread::sleep(Duration::from_millis(20));
     }
     false
+}
+
+/// The payload of robot `robot`'s first sample (seq 0, time 0) of `cell`
+/// in `epoch`, as a member (or a forger) puts it.
+pub fn sample_payload(fleet: &str, robot: RobotId, cell: Cell, score: f32, epoch: u64) -> Vec<u8> {
+    encode(&Envelope {
+        version: PROTOCOL_VERSION,
+        fleet: fleet.into(),
+        robot,
+        body: Body::Sample(Sample {
+            cell,
+            score,
+            time: 0.0,
+            epoch,
+            seq: 0,
+        }),
+    })
 }
