@@ -2,36 +2,44 @@
 //! figure stands beside.
 //!
 //! - `random`: uniform over the actions;
-//! - `coverage`: the exhaustive audit, a boustrophedon sweep (column by
-//!   column, alternately south and north) that samples every free cell;
+//! - `coverage`: the exhaustive audit, a sweep that samples every free
+//!   cell: each time the nearest unsampled cell, of equally near ones the
+//!   first in boustrophedon order (column by column, alternately south and
+//!   north), so on an open floor it is the boustrophedon itself and in a
+//!   maze it walks corridor by corridor;
 //! - `wall-follow`: the same sweep over only the cells next to an obstacle
 //!   or the map's edge (where the paper's dirt gathers), sampling each;
 //! - `adaptive[:S]`: probe, then expand. It samples one probe cell per
-//!   S x S block of the map (the free cell nearest the block's centre), in
-//!   sweep order, and after every dirty find it first samples the unsampled
-//!   cells around it (8-neighbours, nearest first), so it follows a patch of
-//!   dirt to its edge; once every probe is taken it sweeps what is left.
-//!   S = [`ADAPTIVE_SPACING`] by default, chosen on training maps only (see
-//!   the README).
+//!   S x S block of the map (the free cell nearest the block's centre),
+//!   nearest first, and after every dirty find it first samples the
+//!   unsampled cells around it (8-neighbours, nearest first), so it follows
+//!   a patch of dirt to its edge; once every probe is taken it sweeps what
+//!   is left. S = [`ADAPTIVE_SPACING`] by default, chosen on training maps
+//!   only (see the README).
+//!
+//! Until session 9 the sweeps went to the first unsampled cell in
+//! boustrophedon order wherever it was, which in rooms and corridors sent
+//! the robot back and forth across walls for every column: one coverage
+//! robot took 2.4x the time it needs now to reach 90 % recall on 20x20
+//! room maps and 2.2x on 16x16 corridor maps (validation seeds 100-103;
+//! open floors 1.0-1.1x).
 //!
 //! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
-//! the robot's own territory: the r-th of n equal runs of the free cells in
-//! row order (bands of rows, across the sweep's columns); once its territory
-//! is done it helps with what is left anywhere, nearest first. Each robot
-//! sweeps its band column by column, so the fleet meets the map's columns in
-//! the order one robot does, n at a time, wherever the dirt lies. (Measured,
-//! 4 coverage robots against one, time to 90 % recall per map: row bands
-//! 0.25x median, 0.14-0.47x, 4 of 32 training maps above 0.30x, the worst
-//! three 10x10 corridor maps; 0.25x, 0.17-0.32x, 2 of 24 validation maps
-//! above 0.30x. Bands of columns, the earlier split: 0.28x, 0.17-0.39x, 13
-//! of 32; 0.28x, 0.19-0.39x, 9 of 24: a robot alone reaching the dirt early
-//! in its sweep left the fleet's robot of that band alone with it. Strips
-//! of 2-4 columns dealt in turn, and two or three column bands per robot,
-//! measured worse on training maps.) A robot skips every cell it knows
-//! to be sampled, so with a shared sampled set no robot samples a cell
-//! another has. Paths ignore the other robots; a robot in the way is waited
-//! for or, at random, stepped around (paths planned around moving robots
-//! made two robots dodge each other forever in corridors).
+//! the robot's own territory, region r of [`territories`]: connected
+//! regions grown by path distance, of about equal work counting the walk
+//! from the start; once its territory is done a robot helps with what is
+//! left anywhere, nearest first. (Measured, 4 coverage robots against one,
+//! time to 90 % recall per map, with the sweeps above: regions 0.28x
+//! median, 13 of 42 validation maps above 0.30x, 0.30x and 10 of 24 on
+//! training maps; bands of rows, the split before: 0.30x, 19 of 42; 0.31x,
+//! 13 of 24; territories that follow the robots (each cell to the robot
+//! nearest it now) kept the robots in a pack: 0.31x, 12 of 24 of the
+//! first validation maps against 10 of 24 with regions.) A robot skips
+//! every cell it knows to be sampled, so with a shared sampled set no
+//! robot samples a cell another has. Paths ignore the other robots; a robot
+//! in the way is waited for or, at random, stepped around (paths planned
+//! around moving robots made two robots dodge each other forever in
+//! corridors).
 //!
 //! The sweeps walk to their next target by a shortest path (BFS with the
 //! env's own moves), so they respect the paper action set's missing west;
@@ -43,6 +51,7 @@ use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
 
 use crate::error::{AgentError, Result};
+use crate::territory::territories;
 
 /// The heuristics by name (`adaptive` also as `adaptive:S`).
 pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow", "adaptive"];
@@ -115,14 +124,8 @@ pub struct Heuristic {
 impl Heuristic {
     /// The heuristic of robot `robot` of `robots` on `map`.
     pub fn new(kind: Baseline, map: &GridMap, robot: usize, robots: usize) -> Self {
-        let n = robots.max(1);
-        // Bands of rows (module docs); free_cells() is in row order.
-        let free: Vec<Cell> = map.free_cells().collect();
-        let (lo, hi) = (robot * free.len() / n, (robot + 1) * free.len() / n);
-        let mut territory = vec![false; map.len()];
-        for &c in &free[lo..hi] {
-            territory[map.index(c)] = true;
-        }
+        let owner = territories(map, robots.max(1));
+        let territory = owner.iter().map(|&o| o == robot).collect();
         let probes = match kind {
             Baseline::Adaptive { spacing } => probe_cells(map, spacing as usize),
             _ => Vec::new(),
@@ -154,12 +157,12 @@ impl Heuristic {
         let go = |t: Option<Cell>| t.map(|t| plan.action_to(t));
         let action = match self.kind {
             Baseline::Random => unreachable!("answered above"),
-            Baseline::Coverage => go(plan.first_in_sweep(|c| open(c) && mine(c)))
+            Baseline::Coverage => go(plan.nearest_in_sweep(|c| open(c) && mine(c)))
                 .or_else(|| go(plan.nearest(open)))
                 .unwrap_or_else(|| sidestep(core, others, open, rng)),
             Baseline::WallFollow => {
                 let wall = |c: Cell| open(c) && next_to_obstacle(map, c);
-                go(plan.first_in_sweep(|c| wall(c) && mine(c)))
+                go(plan.nearest_in_sweep(|c| wall(c) && mine(c)))
                     .or_else(|| go(plan.nearest(wall)))
                     .unwrap_or_else(|| sidestep(core, others, wall, rng))
             }
@@ -171,9 +174,9 @@ impl Heuristic {
                 let by_dirt = |c: Cell| open(c) && map_neighbours(map, c).any(dirty);
                 let probe = |c: Cell| open(c) && self.probes[map.index(c)];
                 go(plan.nearest(by_dirt))
-                    .or_else(|| go(plan.first_in_sweep(|c| probe(c) && mine(c))))
+                    .or_else(|| go(plan.nearest_in_sweep(|c| probe(c) && mine(c))))
                     .or_else(|| go(plan.nearest(probe)))
-                    .or_else(|| go(plan.first_in_sweep(|c| open(c) && mine(c))))
+                    .or_else(|| go(plan.nearest_in_sweep(|c| open(c) && mine(c))))
                     .or_else(|| go(plan.nearest(open)))
                     .unwrap_or_else(|| sidestep(core, others, open, rng))
             }
@@ -243,6 +246,8 @@ struct Bfs<'a> {
     pos: Cell,
     /// Cells in the order reached (nearest first), the robot's own first.
     order: Vec<Cell>,
+    /// Each reached cell's number of moves from the robot, as in `order`.
+    depth: Vec<u32>,
     /// The movement index of the first step towards each cell.
     first: Vec<usize>,
     deltas: &'static [(i32, i32)],
@@ -255,9 +260,10 @@ impl<'a> Bfs<'a> {
         let deltas = core.config().action_set.deltas();
         let mut first = vec![usize::MAX; map.len()];
         let mut order = vec![pos];
-        let mut queue = VecDeque::from([pos]);
+        let mut depth = vec![0];
+        let mut queue = VecDeque::from([(pos, 0)]);
         first[map.index(pos)] = 0;
-        while let Some(c) = queue.pop_front() {
+        while let Some((c, d)) = queue.pop_front() {
             for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
                 let Some(n) = map.offset(c, dr, dc) else {
                     continue;
@@ -268,13 +274,15 @@ impl<'a> Bfs<'a> {
                 }
                 first[i] = if c == pos { p } else { first[map.index(c)] };
                 order.push(n);
-                queue.push_back(n);
+                depth.push(d + 1);
+                queue.push_back((n, d + 1));
             }
         }
         Self {
             map,
             pos,
             order,
+            depth,
             first,
             deltas,
         }
@@ -285,11 +293,16 @@ impl<'a> Bfs<'a> {
         self.order.iter().copied().find(|&c| wanted(c))
     }
 
-    /// The first reachable cell in sweep order that `wanted`.
-    fn first_in_sweep(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
-        self.order
+    /// Of the nearest reachable cells that `wanted`, the first in sweep
+    /// order (module docs: why not the first in sweep order anywhere).
+    fn nearest_in_sweep(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
+        let at = self.order.iter().position(|&c| wanted(c))?;
+        let d = self.depth[at];
+        self.order[at..]
             .iter()
-            .copied()
+            .zip(&self.depth[at..])
+            .take_while(|&(_, &e)| e == d)
+            .map(|(&c, _)| c)
             .filter(|&c| wanted(c))
             .min_by_key(|&c| sweep_key(c))
     }
@@ -404,6 +417,18 @@ mod tests {
     }
 
     #[test]
+    fn coverage_walks_a_maze_corridor_by_corridor() {
+        // Three corridors joined at alternate ends. The first cell in sweep
+        // order anywhere (column by column) would send the robot from one
+        // corridor to the next and back for every column.
+        let text = "###########\n#S........#\n#########.#\n#.........#\n#.#########\n#.........#\n###########\n";
+        let (env, samples) = run(Baseline::Coverage, text, 40);
+        let free = env.map().free_cells().count();
+        assert_eq!(samples, free, "every cell within {} steps", 40);
+        assert!(env.map().free_cells().all(|c| env.core().is_sampled(c)));
+    }
+
+    #[test]
     fn wall_follow_samples_only_cells_next_to_obstacles() {
         let text = "#######\n#S....#\n#.....#\n#.....#\n#.....#\n#######\n";
         let (env, _) = run(Baseline::WallFollow, text, 80);
@@ -457,10 +482,8 @@ mod tests {
             let owners = parts.iter().filter(|h| h.territory[map.index(c)]).count();
             assert_eq!(owners, 1, "{c}");
         }
-        // Bands of rows: robot 0 holds the first free cells in row order,
-        // the last robot the last.
-        assert!(parts[0].territory[map.index(Cell::new(1, 2))]);
-        assert!(parts[2].territory[map.index(Cell::new(3, 1))]);
+        // Robot 0 holds the region nearest the start.
+        assert!(parts[0].territory[map.index(map.start())]);
     }
 
     #[test]

@@ -25,6 +25,7 @@ pub mod parallel;
 pub mod policy;
 pub mod pool;
 pub mod protobuf;
+pub mod territory;
 pub mod trainer;
 
 pub use error::{AgentError, Result};

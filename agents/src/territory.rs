@@ -1,0 +1,223 @@
+//! Territories for a fleet of heuristic robots: the free cells split into
+//! `n` connected regions of about equal work, by path distance.
+//!
+//! Regions are grown from `n` seeds by shortest paths around obstacles
+//! (a geodesic Voronoi split), with a per-region head start that is tuned
+//! until each region's cost (cells to sample plus the walk from the fleet's
+//! start to the region) is about the same. A region can end up empty (in a
+//! long corridor, a robot's walk to the far end would outlast the others'
+//! work): its robot then helps wherever cells are left. Bands of rows, the
+//! split before, cut a maze's corridors into pieces far apart by path, so
+//! a robot walked the whole maze between the pieces of its own band.
+
+use std::collections::VecDeque;
+
+use auditrl_env::{Cell, GridMap};
+
+/// The four compass moves the heuristics drive with.
+const MOVES: [(i32, i32); 4] = [(-1, 0), (0, 1), (1, 0), (0, -1)];
+
+/// Rounds of head-start tuning; regions settle within a few dozen.
+const BALANCE_ROUNDS: usize = 60;
+
+/// Seconds to sample a cell after arriving, against one move: the paper's
+/// 5 s per sample and a 1 m cell at 0.25 m/s (4 s).
+const SAMPLE_MOVES: f64 = 9.0 / 4.0;
+
+/// Moves from `from` to every cell (`u32::MAX` where it cannot go).
+fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
+    let mut dist = vec![u32::MAX; map.len()];
+    if map.is_obstacle(from) {
+        return dist;
+    }
+    dist[map.index(from)] = 0;
+    let mut queue = VecDeque::from([from]);
+    while let Some(c) = queue.pop_front() {
+        let d = dist[map.index(c)];
+        for (dr, dc) in MOVES {
+            let Some(n) = map.offset(c, dr, dc) else {
+                continue;
+            };
+            let i = map.index(n);
+            if !map.is_obstacle(n) && dist[i] == u32::MAX {
+                dist[i] = d + 1;
+                queue.push_back(n);
+            }
+        }
+    }
+    dist
+}
+
+/// The owner (0..n) of every free cell reachable from the map's start;
+/// `usize::MAX` elsewhere. Deterministic: every robot computes the same.
+pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
+    let mut owner = vec![usize::MAX; map.len()];
+    let from_start = distances(map, map.start());
+    let cells: Vec<usize> = (0..map.len())
+        .filter(|&i| from_start[i] != u32::MAX)
+        .collect();
+    if n <= 1 || cells.len() < n {
+        for &i in &cells {
+            owner[i] = 0;
+        }
+        return owner;
+    }
+    let seeds = spread_seeds(map, &cells, &from_start, n);
+    let dist: Vec<Vec<u32>> = seeds
+        .iter()
+        .map(|&s| distances(map, map.cell_at(s)))
+        .collect();
+    let mut head = vec![0.0f64; n];
+    for round in 0..BALANCE_ROUNDS {
+        assign(&cells, &dist, &head, &mut owner);
+        let cost = region_costs(&cells, &owner, &from_start, n);
+        let mean = cost.iter().sum::<f64>() / n as f64;
+        // A costly region starts later (its cells look farther), a cheap
+        // one earlier; the step shrinks so the split settles.
+        let step = 2.0 / (1.0 + round as f64 / 10.0);
+        for k in 0..n {
+            head[k] += step * (cost[k] - mean) / mean.max(1.0) * 10.0;
+        }
+    }
+    assign(&cells, &dist, &head, &mut owner);
+    order_by_walk(&cells, &mut owner, &from_start, n);
+    owner
+}
+
+/// Seeds far apart by path: the cell farthest from the start, then each
+/// next one farthest from every seed so far (ties: lowest index).
+fn spread_seeds(map: &GridMap, cells: &[usize], from_start: &[u32], n: usize) -> Vec<usize> {
+    let mut nearest: Vec<u32> = from_start.to_vec();
+    let mut seeds = Vec::with_capacity(n);
+    for _ in 0..n {
+        let &s = cells
+            .iter()
+            .max_by_key(|&&i| (nearest[i], std::cmp::Reverse(i)))
+            .expect("cells is not empty");
+        seeds.push(s);
+        let d = distances(map, map.cell_at(s));
+        for &i in cells {
+            nearest[i] = nearest[i].min(d[i]);
+        }
+    }
+    seeds
+}
+
+fn assign(cells: &[usize], dist: &[Vec<u32>], head: &[f64], owner: &mut [usize]) {
+    for &i in cells {
+        owner[i] = (0..dist.len())
+            .min_by(|&a, &b| {
+                let da = dist[a][i] as f64 + head[a];
+                let db = dist[b][i] as f64 + head[b];
+                da.total_cmp(&db)
+            })
+            .expect("n > 0");
+    }
+}
+
+/// Each region's work in moves: its cells' samples and moves, plus the walk
+/// from the start to its nearest cell.
+fn region_costs(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) -> Vec<f64> {
+    let mut size = vec![0usize; n];
+    let mut walk = vec![u32::MAX; n];
+    for &i in cells {
+        size[owner[i]] += 1;
+        walk[owner[i]] = walk[owner[i]].min(from_start[i]);
+    }
+    (0..n)
+        .map(|k| {
+            let w = if walk[k] == u32::MAX { 0 } else { walk[k] };
+            size[k] as f64 * SAMPLE_MOVES + w as f64
+        })
+        .collect()
+}
+
+/// Renumbers the regions by their walk from the start (region 0 nearest),
+/// so robot r's region does not depend on the order seeds were found in.
+fn order_by_walk(cells: &[usize], owner: &mut [usize], from_start: &[u32], n: usize) {
+    let mut walk: Vec<(u32, usize)> = (0..n).map(|k| (u32::MAX, k)).collect();
+    for &i in cells {
+        walk[owner[i]].0 = walk[owner[i]].0.min(from_start[i]);
+    }
+    walk.sort_unstable();
+    let mut rank = vec![0; n];
+    for (r, &(_, k)) in walk.iter().enumerate() {
+        rank[k] = r;
+    }
+    for &i in cells {
+        owner[i] = rank[owner[i]];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three corridors joined at alternate ends, like a maze's.
+    const COMB: &str = "###########\n#S........#\n#########.#\n#.........#\n#.#########\n#.........#\n###########\n";
+
+    fn connected(map: &GridMap, owner: &[usize], k: usize) -> bool {
+        let cells: Vec<usize> = (0..map.len()).filter(|&i| owner[i] == k).collect();
+        if cells.is_empty() {
+            return true;
+        }
+        let mut seen = vec![false; map.len()];
+        let mut queue = VecDeque::from([cells[0]]);
+        seen[cells[0]] = true;
+        let mut reached = 1;
+        while let Some(i) = queue.pop_front() {
+            for (dr, dc) in MOVES {
+                if let Some(n) = map.offset(map.cell_at(i), dr, dc) {
+                    let j = map.index(n);
+                    if owner[j] == k && !seen[j] {
+                        seen[j] = true;
+                        reached += 1;
+                        queue.push_back(j);
+                    }
+                }
+            }
+        }
+        reached == cells.len()
+    }
+
+    #[test]
+    fn every_free_cell_has_one_owner_and_regions_are_connected_in_a_maze() {
+        let map = GridMap::parse("comb", COMB).unwrap();
+        for n in 1..=4 {
+            let owner = territories(&map, n);
+            for c in map.cells() {
+                let o = owner[map.index(c)];
+                assert_eq!(o == usize::MAX, map.is_obstacle(c), "{c} with {n}");
+                assert!(o == usize::MAX || o < n);
+            }
+            // A region can be empty: in a long corridor the 4th robot's
+            // walk to the far end would outlast the others' work.
+            for k in 0..n {
+                assert!(connected(&map, &owner, k), "region {k} of {n} is cut");
+            }
+            assert!(
+                owner.contains(&(n - 1)) || n > 2,
+                "two robots share a corridor"
+            );
+            assert_eq!(owner, territories(&map, n), "deterministic");
+        }
+    }
+
+    #[test]
+    fn regions_of_an_open_room_share_the_work_and_the_nearest_is_robot_0s() {
+        let mut text = String::from("############\n#S.........#\n");
+        for _ in 0..9 {
+            text.push_str("#..........#\n");
+        }
+        text.push_str("############\n");
+        let map = GridMap::parse("room", &text).unwrap();
+        let owner = territories(&map, 4);
+        let size = |k| owner.iter().filter(|&&o| o == k).count();
+        let sizes: Vec<usize> = (0..4).map(size).collect();
+        assert_eq!(sizes.iter().sum::<usize>(), 100);
+        // A farther region is smaller by its walk from the start (a move is
+        // 4/9 of a sampled cell), never by more than a walk across the room.
+        assert!(sizes.iter().all(|&s| (15..=35).contains(&s)), "{sizes:?}");
+        assert_eq!(owner[map.index(map.start())], 0, "{sizes:?}");
+    }
+}
