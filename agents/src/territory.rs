@@ -49,7 +49,8 @@ fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
 }
 
 /// The owner (0..n) of every free cell reachable from the map's start;
-/// `usize::MAX` elsewhere. Deterministic: every robot computes the same.
+/// `usize::MAX` elsewhere (a lone robot owns every free cell).
+/// Deterministic: every robot computes the same.
 pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
     let mut owner = vec![usize::MAX; map.len()];
     let from_start = distances(map, map.start());
@@ -57,8 +58,9 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
         .filter(|&i| from_start[i] != u32::MAX)
         .collect();
     if n <= 1 || cells.len() < n {
-        for &i in &cells {
-            owner[i] = 0;
+        // A lone robot owns every free cell, wherever it starts.
+        for c in map.free_cells() {
+            owner[map.index(c)] = 0;
         }
         return owner;
     }
