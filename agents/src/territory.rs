@@ -20,8 +20,8 @@ const MOVES: [(i32, i32); 4] = [(-1, 0), (0, 1), (1, 0), (0, -1)];
 /// Rounds of head-start tuning; regions settle within a few dozen.
 const BALANCE_ROUNDS: usize = 60;
 
-/// Seconds to sample a cell after arriving, against one move: the paper's
-/// 5 s per sample and a 1 m cell at 0.25 m/s (4 s).
+/// A swept cell's time in moves: the move onto it (a 1 m cell at 0.25 m/s,
+/// 4 s) and its sample (5 s), over 4 s.
 const SAMPLE_MOVES: f64 = 9.0 / 4.0;
 
 /// Moves from `from` to every cell (`u32::MAX` where it cannot go).
@@ -75,10 +75,11 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
         let cost = region_costs(&cells, &owner, &from_start, n);
         let mean = cost.iter().sum::<f64>() / n as f64;
         // A costly region starts later (its cells look farther), a cheap
-        // one earlier; the step shrinks so the split settles.
-        let step = 2.0 / (1.0 + round as f64 / 10.0);
+        // one earlier: 20 moves per 100 % over the mean at first, shrinking
+        // so that the split settles.
+        let step = 20.0 / (1.0 + round as f64 / 10.0);
         for k in 0..n {
-            head[k] += step * (cost[k] - mean) / mean.max(1.0) * 10.0;
+            head[k] += step * (cost[k] - mean) / mean.max(1.0);
         }
     }
     assign(&cells, &dist, &head, &mut owner);
@@ -117,15 +118,24 @@ fn assign(cells: &[usize], dist: &[Vec<u32>], head: &[f64], owner: &mut [usize])
     }
 }
 
-/// Each region's work in moves: its cells' samples and moves, plus the walk
-/// from the start to its nearest cell.
-fn region_costs(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) -> Vec<f64> {
-    let mut size = vec![0usize; n];
+/// Each region's walk from the start: the moves to its nearest cell
+/// (`u32::MAX` for an empty region).
+fn region_walks(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) -> Vec<u32> {
     let mut walk = vec![u32::MAX; n];
     for &i in cells {
-        size[owner[i]] += 1;
         walk[owner[i]] = walk[owner[i]].min(from_start[i]);
     }
+    walk
+}
+
+/// Each region's work in moves: its cells' moves and samples, plus the walk
+/// from the start to it.
+fn region_costs(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) -> Vec<f64> {
+    let mut size = vec![0usize; n];
+    for &i in cells {
+        size[owner[i]] += 1;
+    }
+    let walk = region_walks(cells, owner, from_start, n);
     (0..n)
         .map(|k| {
             let w = if walk[k] == u32::MAX { 0 } else { walk[k] };
@@ -137,10 +147,10 @@ fn region_costs(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) 
 /// Renumbers the regions by their walk from the start (region 0 nearest),
 /// so robot r's region does not depend on the order seeds were found in.
 fn order_by_walk(cells: &[usize], owner: &mut [usize], from_start: &[u32], n: usize) {
-    let mut walk: Vec<(u32, usize)> = (0..n).map(|k| (u32::MAX, k)).collect();
-    for &i in cells {
-        walk[owner[i]].0 = walk[owner[i]].0.min(from_start[i]);
-    }
+    let mut walk: Vec<(u32, usize)> = region_walks(cells, owner, from_start, n)
+        .into_iter()
+        .zip(0..n)
+        .collect();
     walk.sort_unstable();
     let mut rank = vec![0; n];
     for (r, &(_, k)) in walk.iter().enumerate() {
