@@ -53,16 +53,23 @@ fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
 /// Deterministic: every robot computes the same.
 pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
     let mut owner = vec![usize::MAX; map.len()];
-    let from_start = distances(map, map.start());
-    let cells: Vec<usize> = (0..map.len())
-        .filter(|&i| from_start[i] != u32::MAX)
-        .collect();
-    if n <= 1 || cells.len() < n {
+    let lone = |mut owner: Vec<usize>| {
         // A lone robot owns every free cell, wherever it starts.
         for c in map.free_cells() {
             owner[map.index(c)] = 0;
         }
-        return owner;
+        owner
+    };
+    if n <= 1 {
+        // No search: `Baseline::act` asks for this at every step.
+        return lone(owner);
+    }
+    let from_start = distances(map, map.start());
+    let cells: Vec<usize> = (0..map.len())
+        .filter(|&i| from_start[i] != u32::MAX)
+        .collect();
+    if cells.len() < n {
+        return lone(owner);
     }
     let seeds = spread_seeds(map, &cells, &from_start, n);
     let dist: Vec<Vec<u32>> = seeds
