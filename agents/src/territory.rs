@@ -71,11 +71,7 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
     if cells.len() < n {
         return lone(owner);
     }
-    let seeds = spread_seeds(map, &cells, &from_start, n);
-    let dist: Vec<Vec<u32>> = seeds
-        .iter()
-        .map(|&s| distances(map, map.cell_at(s)))
-        .collect();
+    let dist = spread_seeds(map, &cells, &from_start, n);
     let mut head = vec![0.0f64; n];
     for round in 0..BALANCE_ROUNDS {
         assign(&cells, &dist, &head, &mut owner);
@@ -95,22 +91,23 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
 }
 
 /// Seeds far apart by path: the cell farthest from the start, then each
-/// next one farthest from every seed so far (ties: lowest index).
-fn spread_seeds(map: &GridMap, cells: &[usize], from_start: &[u32], n: usize) -> Vec<usize> {
+/// next one farthest from every seed so far (ties: lowest index). Returns
+/// each seed's moves to every cell, the regions' growth order.
+fn spread_seeds(map: &GridMap, cells: &[usize], from_start: &[u32], n: usize) -> Vec<Vec<u32>> {
     let mut nearest: Vec<u32> = from_start.to_vec();
-    let mut seeds = Vec::with_capacity(n);
+    let mut dist = Vec::with_capacity(n);
     for _ in 0..n {
         let &s = cells
             .iter()
             .max_by_key(|&&i| (nearest[i], std::cmp::Reverse(i)))
             .expect("cells is not empty");
-        seeds.push(s);
         let d = distances(map, map.cell_at(s));
         for &i in cells {
             nearest[i] = nearest[i].min(d[i]);
         }
+        dist.push(d);
     }
-    seeds
+    dist
 }
 
 fn assign(cells: &[usize], dist: &[Vec<u32>], head: &[f64], owner: &mut [usize]) {
