@@ -365,3 +365,67 @@ fn fleet_flags_that_make_no_sense_are_refused_by_name() {
     }
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
+    // A policy that chooses among target waypoints (every target action
+    // walks to an unsampled cell and samples it): trained for a few
+    // updates, it still samples one new cell per arrival, so a fleet of 3
+    // sharing its samples finds all the dirt of the corridor with no
+    // duplicate, each robot first in its own territory.
+    let d = scratch("targets");
+    let map = corridor(&d);
+    let run = d.join("run").display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "train",
+        "--maps",
+        &map,
+        "--steps",
+        "2048",
+        "--out",
+        &run,
+        "--quiet",
+        "--set",
+        "network.hidden=[32, 32]",
+        "--set",
+        "num_envs=4",
+        "--set",
+        "num_steps=32",
+        "--set",
+        "env.target_waypoints=true",
+        "--set",
+        "env.mask_actions=true",
+        "--set",
+        "env.action_set=\"compass\"",
+    ]);
+    assert!(ok, "{err}");
+    let out = d.join("missions").display().to_string();
+    let runs = fleet(&mission_args(&run, &map, &out, &["--seed", "2"]));
+    let shared = &runs[0];
+    assert_eq!(shared["duplicates"], 0, "{shared}");
+    assert_eq!(shared["recall"], 1.0, "{shared}");
+    // Each robot samples its own stretch of the corridor (territories by
+    // path distance): the robots' mean sampled columns lie apart.
+    let mut means: Vec<f64> = (0..3)
+        .map(|r| {
+            let csv = std::fs::read_to_string(d.join(format!(
+                "missions/corridor-robots3/trial-shared-robot{r}.csv"
+            )))
+            .unwrap();
+            let cols: Vec<f64> = csv
+                .lines()
+                .skip(1)
+                .map(|l| l.split(',').collect::<Vec<_>>())
+                .filter(|f| f[5] == "Sample")
+                .map(|f| f[2].parse().unwrap())
+                .collect();
+            cols.iter().sum::<f64>() / cols.len() as f64
+        })
+        .collect();
+    means.sort_by(f64::total_cmp);
+    assert!(
+        means[1] - means[0] >= 1.5 && means[2] - means[1] >= 1.5,
+        "mean sampled columns {means:?}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

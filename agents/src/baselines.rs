@@ -47,6 +47,7 @@
 
 use std::collections::VecDeque;
 
+use auditrl_env::targets::{neighbours8, probe_cells, sweep_key};
 use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
 
@@ -161,7 +162,7 @@ impl Heuristic {
                 .or_else(|| go(plan.nearest(open)))
                 .unwrap_or_else(|| sidestep(core, others, open, rng)),
             Baseline::WallFollow => {
-                let wall = |c: Cell| open(c) && next_to_obstacle(map, c);
+                let wall = |c: Cell| open(c) && map.walls_around(c) > 0;
                 go(plan.nearest_in_sweep(|c| wall(c) && mine(c)))
                     .or_else(|| go(plan.nearest(wall)))
                     .unwrap_or_else(|| sidestep(core, others, wall, rng))
@@ -171,7 +172,7 @@ impl Heuristic {
                     let v = core.sampled_channel()[map.index(c)];
                     v > 0.0 && core.config().sensor.is_dirty(2.0 * v - 1.0)
                 };
-                let by_dirt = |c: Cell| open(c) && map_neighbours(map, c).any(dirty);
+                let by_dirt = |c: Cell| open(c) && neighbours8(map, c).any(dirty);
                 let probe = |c: Cell| open(c) && self.probes[map.index(c)];
                 go(plan.nearest(by_dirt))
                     .or_else(|| go(plan.nearest_in_sweep(|c| probe(c) && mine(c))))
@@ -320,58 +321,6 @@ impl<'a> Bfs<'a> {
     }
 }
 
-/// The 8 neighbours of `c` on the map.
-fn map_neighbours(map: &GridMap, c: Cell) -> impl Iterator<Item = Cell> + '_ {
-    (-1..=1)
-        .flat_map(|dr| (-1..=1).map(move |dc| (dr, dc)))
-        .filter(|&d| d != (0, 0))
-        .filter_map(move |(dr, dc)| map.offset(c, dr, dc))
-}
-
-/// One probe per `s` x `s` block: the block's free cell nearest its centre
-/// (ties: the first in row-major order); blocks with no free cell have none.
-fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
-    let mut probes = vec![false; map.len()];
-    // Blocks start inside the outer wall (row and column 0 are a wall on
-    // every generated map).
-    for br in (1..map.rows()).step_by(s) {
-        for bc in (1..map.cols()).step_by(s) {
-            let centre = (
-                br as f32 + (s as f32 - 1.0) / 2.0,
-                bc as f32 + (s as f32 - 1.0) / 2.0,
-            );
-            let best = (br..(br + s).min(map.rows()))
-                .flat_map(|r| {
-                    (bc..(bc + s).min(map.cols())).map(move |c| Cell::new(r as u16, c as u16))
-                })
-                .filter(|&c| !map.is_obstacle(c))
-                .min_by(|a, b| {
-                    let d = |c: &Cell| {
-                        (c.row as f32 - centre.0).powi(2) + (c.col as f32 - centre.1).powi(2)
-                    };
-                    map.walls_around(*b)
-                        .cmp(&map.walls_around(*a))
-                        .then(d(a).total_cmp(&d(b)))
-                });
-            if let Some(c) = best {
-                probes[map.index(c)] = true;
-            }
-        }
-    }
-    probes
-}
-
-fn next_to_obstacle(map: &GridMap, c: Cell) -> bool {
-    map.walls_around(c) > 0
-}
-
-/// Sweep order: by column west to east, even columns north to south, odd
-/// columns south to north.
-fn sweep_key(c: Cell) -> (u16, i32) {
-    let row = c.row as i32;
-    (c.col, if c.col.is_multiple_of(2) { row } else { -row })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -434,7 +383,7 @@ mod tests {
         let (env, _) = run(Baseline::WallFollow, text, 80);
         let map = env.map().clone();
         for c in map.free_cells() {
-            assert_eq!(env.core().is_sampled(c), next_to_obstacle(&map, c), "{c}");
+            assert_eq!(env.core().is_sampled(c), map.walls_around(c) > 0, "{c}");
         }
     }
 

@@ -89,6 +89,13 @@ impl Policy {
                 env.robots_channel.to_string(),
             );
         }
+        if mine.target_waypoints != env.target_waypoints {
+            return mismatch(
+                "target_waypoints",
+                mine.target_waypoints.to_string(),
+                env.target_waypoints.to_string(),
+            );
+        }
         if mine.summary_regions != env.summary_regions {
             return mismatch(
                 "summary_regions",

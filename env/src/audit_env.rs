@@ -19,6 +19,7 @@ use crate::error::{EnvError, MapError};
 use crate::map::{Cell, GridMap};
 use crate::observation::{sampled_value, ObservationEncoder};
 use crate::reward::{RewardTerms, SampleOutcome};
+use crate::targets::{write_features, TargetFinder, Targets, TARGET_RULES};
 
 /// What happened in one step, beyond the reward: the waypoint reached, the
 /// sampling decision, the audit score and the reward terms that fired.
@@ -65,6 +66,10 @@ pub struct EnvCore {
     encoder: ObservationEncoder,
     deltas: &'static [(i32, i32)],
     num_actions: usize,
+    /// With target waypoints: their finder, and the targets of the state
+    /// the observation shows.
+    finder: Option<TargetFinder>,
+    targets: Targets,
     /// Ground truth per cell: dirt level above the dirty threshold.
     truly_dirty: Vec<bool>,
     // Episode state.
@@ -90,9 +95,12 @@ impl EnvCore {
                 &map,
                 config.robots_channel,
             )
-            .with_summary(&map, config.summary_regions),
+            .with_summary(&map, config.summary_regions)
+            .with_targets(config.targets_len()),
             deltas: config.action_set.deltas(),
-            num_actions: config.action_set.num_actions(),
+            num_actions: config.num_actions(),
+            finder: config.target_waypoints.then(|| TargetFinder::new(&map)),
+            targets: [None; TARGET_RULES],
             truly_dirty: map
                 .cells()
                 .map(|c| !map.is_obstacle(c) && map.dirt(c) > threshold)
@@ -150,7 +158,19 @@ impl EnvCore {
     /// out, and so is sampling a cell already sampled (where the move ends).
     /// Stay without sampling is always allowed, so at least one action is.
     /// Other robots are not obstacles here: they move.
+    ///
+    /// With target waypoints, while any target is left the moves are out
+    /// and the targets there are in: a masked policy chooses targets.
     pub fn action_mask(&self, out: &mut [bool]) {
+        let moves = 2 * self.deltas.len();
+        if self.targets.iter().any(Option::is_some) {
+            out[..moves].fill(false);
+            for (o, t) in out[moves..].iter_mut().zip(&self.targets) {
+                *o = t.is_some();
+            }
+            return;
+        }
+        out[moves..].fill(false);
         for (p, &(dr, dc)) in self.deltas.iter().enumerate() {
             let to = self
                 .map
@@ -181,6 +201,53 @@ impl EnvCore {
         self.episode_reward = 0.0;
         self.done = false;
         self.encoder.write_full(&self.sampled, self.pos, obs);
+        self.refresh_targets(obs);
+    }
+
+    /// Keeps the target waypoints' rules to `territory` (see
+    /// `TargetFinder::set_territory`) and rewrites their features in `obs`;
+    /// nothing without target waypoints.
+    pub fn set_territory(&mut self, territory: Option<Vec<bool>>, obs: &mut [f32]) {
+        if let Some(f) = self.finder.as_mut() {
+            f.set_territory(territory);
+            self.refresh_targets(obs);
+        }
+    }
+
+    /// The target waypoints of the current state (all none without them).
+    pub fn targets(&self) -> &Targets {
+        &self.targets
+    }
+
+    /// The move-and-sample action (`2 * p + S`) that `action` takes: itself
+    /// for a move, the first move towards its target for a target action
+    /// (a stay if that rule has no target). `action` must be in range.
+    pub fn resolve_action(&self, action: usize) -> usize {
+        let moves = 2 * self.deltas.len();
+        match action.checked_sub(moves) {
+            None => action,
+            Some(k) => self.targets[k].map_or(0, |t| t.action()),
+        }
+    }
+
+    /// Finds the target waypoints again and writes their features into
+    /// `obs` (nothing without target waypoints).
+    fn refresh_targets(&mut self, obs: &mut [f32]) {
+        let Some(finder) = self.finder.as_mut() else {
+            return;
+        };
+        let map = &self.map;
+        let sensor = &self.config.sensor;
+        self.targets = finder.find(map, self.pos, &self.sampled, sensor, self.deltas);
+        let range = self.encoder.targets_range();
+        write_features(
+            &self.targets,
+            map,
+            self.pos,
+            &self.sampled,
+            sensor,
+            &mut obs[range],
+        );
     }
 
     /// Takes one step and updates `obs`, which must hold the observation this
@@ -207,6 +274,7 @@ impl EnvCore {
         self.sampled[i] = sampled_value(score);
         self.encoder
             .write_sampled_cell(&self.sampled, self.pos, cell, obs);
+        self.refresh_targets(obs);
         true
     }
 
@@ -224,6 +292,7 @@ impl EnvCore {
         let from = self.pos;
         self.pos = cell;
         self.encoder.update(&self.sampled, from, cell, None, obs);
+        self.refresh_targets(obs);
         Ok(())
     }
 
@@ -246,6 +315,7 @@ impl EnvCore {
         if self.done {
             return Err(EnvError::EpisodeOver);
         }
+        let action = self.resolve_action(action);
         let act = Action {
             movement: action >> 1,
             sample: action & 1 == 1,
@@ -296,6 +366,7 @@ impl EnvCore {
         self.done = terminated || truncated;
         self.encoder
             .update(&self.sampled, from, to, unique.then_some(to), obs);
+        self.refresh_targets(obs);
         Ok(StepInfo {
             step: self.steps,
             from,
@@ -340,6 +411,7 @@ impl EnvCore {
     pub fn switch_map(&mut self, proto: &EnvCore) {
         self.map = proto.map.clone();
         self.encoder = proto.encoder.clone();
+        self.finder.clone_from(&proto.finder);
         self.truly_dirty.clone_from(&proto.truly_dirty);
         self.sampled.resize(proto.sampled.len(), 0.0);
         self.done = true;
@@ -393,6 +465,7 @@ impl EnvCore {
         self.rng = ChaCha8Rng::from_seed(s.rng_seed);
         self.rng.set_word_pos(s.rng_word_pos);
         self.encoder.write_full(&self.sampled, self.pos, obs);
+        self.refresh_targets(obs);
         Ok(())
     }
 }

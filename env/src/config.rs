@@ -7,6 +7,7 @@ use crate::error::EnvError;
 use crate::observation::ObservationLayout;
 use crate::reward::{EpisodeConfig, RewardConfig};
 use crate::sensor::SensorConfig;
+use crate::targets::{TARGET_FEATURES, TARGET_RULES};
 
 /// Everything about the MDP except the map. Unknown fields are refused, so a
 /// misspelt key in a config file is an error rather than a silent default.
@@ -32,6 +33,13 @@ pub struct EnvConfig {
     /// observation, R x R regions (see `observation`), 0 for none, at most
     /// 16. Default 0.
     pub summary_regions: usize,
+    /// Not in the paper: target waypoints (see `targets`). Rules propose
+    /// the next cell to sample (nearest, by a wall, in a corner, next to
+    /// dirt found, a probe) and the policy may choose one: actions
+    /// `2 * moves + k` go towards rule k's target by a shortest path and
+    /// sample it on arrival; the observation carries each target's
+    /// features. Default false.
+    pub target_waypoints: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -88,10 +96,25 @@ impl EnvConfig {
         t
     }
 
+    /// Number of actions: the action set's, then one per target rule.
+    pub fn num_actions(&self) -> usize {
+        self.action_set.num_actions() + self.targets_len() / TARGET_FEATURES
+    }
+
+    /// Floats of the target waypoints' features (0 without them).
+    pub fn targets_len(&self) -> usize {
+        if self.target_waypoints {
+            TARGET_RULES * TARGET_FEATURES
+        } else {
+            0
+        }
+    }
+
     /// Floats in one observation on a `rows x cols` map.
     pub fn obs_dim(&self, rows: usize, cols: usize) -> usize {
-        let base =
-            self.observation.dim(rows, cols) + 2 * self.summary_regions * self.summary_regions;
+        let base = self.observation.dim(rows, cols)
+            + 2 * self.summary_regions * self.summary_regions
+            + self.targets_len();
         if self.robots_channel {
             base + self.observation.view_cells(rows, cols)
         } else {
@@ -108,6 +131,7 @@ impl Default for EnvConfig {
             robots_channel: false,
             mask_actions: false,
             summary_regions: 0,
+            target_waypoints: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

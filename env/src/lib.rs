@@ -6,7 +6,8 @@
 //!   [`suite`]: held-out map suites.
 //! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
 //!   the MDP's pieces; [`audit_env`]: one robot; [`fleet`]: several robots
-//!   on one map; [`vec_env`]: a batch (of robots or of fleets).
+//!   on one map; [`vec_env`]: a batch (of robots or of fleets);
+//!   [`targets`]: target waypoints, rule-proposed cells a policy chooses among.
 //! - [`path`]: A* on the grid (the robot's global planner).
 //! - [`ros_map`]: ROS map_server maps (YAML + PGM) reduced to the grid.
 //! - [`trial`]: the trial table and metrics of Tables 3-6.
@@ -26,6 +27,7 @@ pub mod reward;
 pub mod ros_map;
 pub mod sensor;
 pub mod suite;
+pub mod targets;
 pub mod trial;
 pub mod vec_env;
 

@@ -20,7 +20,8 @@
 //!   sampled), then the position: `2k^2 + 2` floats on a map of any size.
 //!
 //! Options of either layout (`EnvConfig`), in this order between the
-//! channels and the position: the robots channel (`robots_channel`), then
+//! channels and the position: the robots channel (`robots_channel`), the
+//! target waypoints' features (`target_waypoints`, see `targets`), then
 //! the region summary (`summary_regions = R`): the map cut into R x R
 //! regions, and per region the share of its free cells sampled, then the
 //! dirt found there (first-sample audit scores summed over its free cells,
@@ -137,6 +138,9 @@ pub struct ObservationEncoder {
     region_cells: Vec<Vec<u32>>,
     /// The region of each cell (`usize::MAX` for obstacles).
     region_of: Vec<usize>,
+    /// Floats reserved for the target waypoints' features (written by the
+    /// env, see `targets`), between the robots channel and the summary.
+    targets_len: usize,
 }
 
 impl ObservationEncoder {
@@ -161,7 +165,20 @@ impl ObservationEncoder {
             regions: 0,
             region_cells: Vec::new(),
             region_of: Vec::new(),
+            targets_len: 0,
         }
+    }
+
+    /// This encoder with `len` floats reserved for the target waypoints.
+    pub fn with_targets(mut self, len: usize) -> Self {
+        self.targets_len = len;
+        self
+    }
+
+    /// Where the target waypoints' features sit in an observation.
+    pub fn targets_range(&self) -> std::ops::Range<usize> {
+        let end = self.dim() - 2 - self.summary_len();
+        end - self.targets_len..end
     }
 
     /// This encoder with the region summary of `regions` x `regions`
@@ -223,7 +240,7 @@ impl ObservationEncoder {
     }
 
     pub fn dim(&self) -> usize {
-        let base = self.layout.dim(self.rows, self.cols) + self.summary_len();
+        let base = self.layout.dim(self.rows, self.cols) + self.summary_len() + self.targets_len;
         if self.robots_channel {
             base + self.layout.view_cells(self.rows, self.cols)
         } else {

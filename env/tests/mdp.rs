@@ -673,3 +673,102 @@ fn the_region_summary_shows_what_is_sampled_and_found_per_region() {
     let err = AuditEnv::new(tiny(), bad).unwrap_err().to_string();
     assert!(err.contains("summary_regions"), "{err}");
 }
+
+#[test]
+fn target_waypoints_walk_a_shortest_path_and_sample_the_target() {
+    // 5 x 4 with an inner wall: from S the only corner left, (1, 3), is
+    // four moves away around the wall.
+    use auditrl_env::targets::{TargetFinder, TARGET_FEATURES, TARGET_RULES};
+    let map = Arc::new(GridMap::parse("t", "#####\n#S#.#\n#...#\n#####\n").unwrap());
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k: 3 },
+        mask_actions: true,
+        target_waypoints: true,
+        ..EnvConfig::default()
+    };
+    let mut e = AuditEnv::new(map.clone(), c).unwrap();
+    assert_eq!(e.num_actions(), 10 + TARGET_RULES);
+    assert_eq!(e.obs_dim(), 2 * 9 + 2 + TARGET_RULES * TARGET_FEATURES);
+    e.reset(Some(0));
+    let mut mask = vec![false; e.num_actions()];
+    e.core().action_mask(&mut mask);
+    // While targets are left, only target actions; no dirt found yet, so
+    // no next-to-dirt target.
+    assert!(mask[..10].iter().all(|&m| !m), "{mask:?}");
+    assert_eq!(&mask[10..], &[true, true, true, false, true]);
+    // `nearest` five times samples the five free cells, one per arrival.
+    let mut samples = Vec::new();
+    for _ in 0..9 {
+        if e.core().targets()[0].is_none() {
+            break;
+        }
+        let t = e.step(10).unwrap();
+        assert!(!t.info.collided);
+        if t.info.score.is_some() {
+            samples.push(t.info.waypoint);
+        }
+    }
+    let free: Vec<_> = map.free_cells().collect();
+    assert_eq!(samples.len(), free.len(), "{samples:?}");
+    assert!(free.iter().all(|&c| e.core().is_sampled(c)));
+    // All done: only the moves' mask is left (stay allowed).
+    e.core().action_mask(&mut mask);
+    assert!(mask[0] && mask[10..].iter().all(|&m| !m));
+    // A rule without a target stays.
+    assert_eq!(e.core().resolve_action(10 + 3), 0);
+    // The features of a fresh finder on the same state agree (none left).
+    let mut f = TargetFinder::new(&map);
+    let t = f.find(
+        &map,
+        e.position(),
+        e.core().sampled_channel(),
+        &c.sensor,
+        ActionSet::Compass.deltas(),
+    );
+    assert_eq!(&t, e.core().targets());
+}
+
+#[test]
+fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
+    // The kept features equal a fresh env's after restoring the same state.
+    use auditrl_env::EnvCore;
+    use rand::{Rng, SeedableRng};
+    let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
+    let free: Vec<Cell> = map.free_cells().collect();
+    let c = EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k: 5 },
+        summary_regions: 2,
+        robots_channel: true,
+        target_waypoints: true,
+        ..EnvConfig::default()
+    };
+    let mut e = EnvCore::new(map.clone(), c).unwrap();
+    let mut fresh = EnvCore::new(map.clone(), c).unwrap();
+    let mut obs = vec![0.0; e.obs_dim()];
+    let mut full = vec![0.0; e.obs_dim()];
+    e.reset_into(Some(1), &mut obs);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
+    for _ in 0..600 {
+        match rng.random_range(0..3) {
+            0 => {
+                let cell = free[rng.random_range(0..free.len())];
+                e.mark_sampled(cell, rng.random_range(0.0..1.0), &mut obs);
+            }
+            1 => e
+                .relocate(free[rng.random_range(0..free.len())], &mut obs)
+                .unwrap(),
+            _ => {
+                if e.is_done() {
+                    e.reset_into(None, &mut obs);
+                }
+                e.step_into(rng.random_range(0..e.num_actions()), &mut obs)
+                    .unwrap();
+            }
+        }
+        fresh.restore(&e.snapshot(), &mut full).unwrap();
+        assert_eq!(obs, full);
+        assert_eq!(fresh.targets(), e.targets());
+    }
+}

@@ -54,6 +54,9 @@ pub struct EnvBenchArgs {
     /// `paper` or `compass`.
     #[arg(long, default_value = "paper")]
     pub action_set: String,
+    /// With target waypoints (`env.target_waypoints`: a search per step).
+    #[arg(long)]
+    pub target_waypoints: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -72,8 +75,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let maps: Vec<_> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     println!(
-        "bench env: {} envs on {}, random actions, 1 thread, seed {}",
-        a.envs, a.maps, a.seed
+        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}",
+        a.envs, a.maps, a.seed, a.target_waypoints
     );
     println!("| observation | obs floats | steps/s | ns/step |");
     println!("|---|---|---|---|");
@@ -81,6 +84,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
         let config = EnvConfig {
             observation: layout.parse::<ObservationLayout>()?,
             action_set: ActionSet::parse(&a.action_set)?,
+            target_waypoints: a.target_waypoints,
             ..EnvConfig::default()
         };
         let rate = steps_per_second(&maps, a.envs, config, a.seed, a.seconds)?;

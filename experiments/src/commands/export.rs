@@ -59,7 +59,16 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         ("obs_dim".into(), policy.config.obs_dim.to_string()),
         ("action_set".into(), env.action_set.name().into()),
         ("num_actions".into(), policy.config.num_actions.to_string()),
-        ("action_index".into(), "2 * movement + sample".into()),
+        (
+            "action_index".into(),
+            if env.target_waypoints {
+                "2 * movement + sample, then one per target waypoint rule (nearest, wall, corner, next-to-dirt, probe)"
+            } else {
+                "2 * movement + sample"
+            }
+            .into(),
+        ),
+        ("target_waypoints".into(), env.target_waypoints.to_string()),
         ("map_size".into(), map_size),
         ("mask_actions".into(), env.mask_actions.to_string()),
         ("summary_regions".into(), env.summary_regions.to_string()),

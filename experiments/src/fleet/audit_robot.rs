@@ -55,6 +55,7 @@ impl AuditRobot {
         let mut obs = vec![0.0; env.obs_dim()];
         let seed = auditrl_env::vec_env::env_seed(seed, id as usize);
         env.reset_at(Some(seed), start, &mut obs);
+        env.set_territory(controller.territory(), &mut obs);
         Ok(Self {
             id,
             trial: Trial::starting_at(&map, &env_cfg, start),

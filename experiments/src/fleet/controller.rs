@@ -9,6 +9,7 @@ use anyhow::Context;
 use auditrl_agents::baselines::{Baseline, Heuristic};
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_agents::policy::{LoopGuard, Policy};
+use auditrl_agents::territory::territories;
 use auditrl_env::{ActionSet, Cell, EnvConfig, EnvCore, EpisodeConfig, GridMap};
 use rand::Rng;
 
@@ -59,14 +60,25 @@ impl ControllerSpec {
         share: bool,
     ) -> anyhow::Result<Controller> {
         Ok(match self {
-            Self::Learned { checkpoint, mode } => Controller::Learned {
-                policy: Box::new(
-                    Policy::load_robot(checkpoint, robot)
-                        .with_context(|| format!("loading {}", checkpoint.display()))?,
-                ),
-                mode: *mode,
-                guard: LoopGuard::new(),
-            },
+            Self::Learned { checkpoint, mode } => {
+                let policy = Policy::load_robot(checkpoint, robot)
+                    .with_context(|| format!("loading {}", checkpoint.display()))?;
+                // Target waypoints keep to the robot's territory, as a
+                // heuristic's sweep does.
+                let territory =
+                    (share && robots > 1 && policy.env_config().target_waypoints).then(|| {
+                        territories(map, robots)
+                            .iter()
+                            .map(|&o| o == robot)
+                            .collect()
+                    });
+                Controller::Learned {
+                    policy: Box::new(policy),
+                    mode: *mode,
+                    guard: LoopGuard::new(),
+                    territory,
+                }
+            }
             Self::Heuristic(b) => {
                 let (r, n) = if share { (robot, robots) } else { (0, 1) };
                 Controller::Heuristic(Heuristic::new(*b, map, r, n))
@@ -81,6 +93,8 @@ pub enum Controller {
         policy: Box<Policy>,
         mode: EvalMode,
         guard: LoopGuard,
+        /// The cells its target waypoints keep to (a fleet's split), if any.
+        territory: Option<Vec<bool>>,
     },
     Heuristic(Heuristic),
 }
@@ -94,7 +108,8 @@ impl Controller {
         }
     }
 
-    /// The action in `env` (observation `obs`) with other robots on `others`.
+    /// The action in `env` (observation `obs`) with other robots on `others`:
+    /// a move and sensor state, `2 * p + S`.
     pub fn choose<R: Rng + ?Sized>(
         &mut self,
         env: &EnvCore,
@@ -107,12 +122,24 @@ impl Controller {
                 policy,
                 mode,
                 guard,
+                ..
             } => {
                 let mask = policy.mask_in(env);
-                mode.choose(policy, guard, obs, &mask, rng)?
+                // A target waypoint becomes its first move here, so every
+                // caller drives moves (see `EnvCore::resolve_action`).
+                env.resolve_action(mode.choose(policy, guard, obs, &mask, rng)?)
             }
             Self::Heuristic(h) => h.act(env, others, rng),
         })
+    }
+
+    /// The territory a learned robot's target waypoints keep to (see
+    /// `EnvCore::set_territory`); none for a heuristic (its own) or alone.
+    pub fn territory(&self) -> Option<Vec<bool>> {
+        match self {
+            Self::Learned { territory, .. } => territory.clone(),
+            Self::Heuristic(_) => None,
+        }
     }
 
     /// The env a mission runs this controller in: a policy's own settings,

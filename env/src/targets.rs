@@ -1,0 +1,383 @@
+//! Target waypoints (not in the paper; `EnvConfig::target_waypoints`):
+//! simple rules each propose the cell worth sampling next by their own
+//! measure, and the policy chooses among them.
+//!
+//! A policy that picks one move at a time must learn to walk as well as
+//! where to sample; on a 20x20 map that costs it most of its training.
+//! With target waypoints it picks *which* cell to sample next, and the walk
+//! there is a shortest path: action `2 * moves + k` takes the first move
+//! towards rule k's target (sampling on arrival, or at once if the robot
+//! stands on it). Each rule proposes the nearest unsampled free cell it
+//! wants, of equally near ones the first in sweep order (column by column,
+//! alternately south and north, as the `coverage` heuristic):
+//!
+//! - `nearest`: any cell (the `coverage` heuristic's choice);
+//! - `wall`: a cell with an obstacle or the map's edge among its 4
+//!   neighbours (`wall-follow`'s);
+//! - `corner`: one with two or more (corners, dead ends, corridors);
+//! - `next-to-dirt`: an 8-neighbour of a cell sampled dirty (`adaptive`
+//!   following a patch of dirt);
+//! - `probe`: one of the `adaptive` heuristic's probe cells, one per 3 x 3
+//!   block ([`probe_cells`]).
+//!
+//! In a fleet each robot's rules keep to its own territory until it is
+//! done ([`TargetFinder::set_territory`]).
+//!
+//! The observation gets [`TARGET_FEATURES`] floats per rule (see
+//! [`write_features`]), so the policy sees how far each target is and what
+//! lies around it. The moves of the action set stay actions too; with
+//! `mask_actions` they are masked out while any target exists, so a
+//! masked policy only chooses targets (and stays once the map is done).
+
+use std::collections::VecDeque;
+
+use crate::map::{Cell, GridMap};
+use crate::sensor::SensorConfig;
+
+/// The rules, in action order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TargetRule {
+    Nearest,
+    Wall,
+    Corner,
+    NextToDirt,
+    Probe,
+}
+
+impl TargetRule {
+    pub const ALL: [Self; TARGET_RULES] = [
+        Self::Nearest,
+        Self::Wall,
+        Self::Corner,
+        Self::NextToDirt,
+        Self::Probe,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nearest => "nearest",
+            Self::Wall => "wall",
+            Self::Corner => "corner",
+            Self::NextToDirt => "next-to-dirt",
+            Self::Probe => "probe",
+        }
+    }
+}
+
+/// Number of rules (target actions).
+pub const TARGET_RULES: usize = 5;
+/// Observation floats per rule.
+pub const TARGET_FEATURES: usize = 7;
+/// The probe spacing of the `probe` rule (the adaptive heuristic's default).
+pub const PROBE_SPACING: usize = 3;
+
+/// One rule's target: the cell, its distance in moves and the movement
+/// index of the first move towards it (0 when the robot stands on it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Target {
+    pub cell: Cell,
+    pub moves: u32,
+    pub first_move: usize,
+}
+
+impl Target {
+    /// The action (`2 * p + S`) that goes towards this target and samples
+    /// on arrival.
+    pub fn action(&self) -> usize {
+        if self.moves == 0 {
+            1
+        } else {
+            2 * self.first_move + (self.moves == 1) as usize
+        }
+    }
+}
+
+/// Each rule's target, or none when no cell is left that it wants.
+pub type Targets = [Option<Target>; TARGET_RULES];
+
+/// Finds the targets on one map: what the rules need of the map, computed
+/// once, and the search's buffers.
+#[derive(Debug, Clone)]
+pub struct TargetFinder {
+    walls: Vec<u8>,
+    probes: Vec<bool>,
+    territory: Option<Vec<bool>>,
+    first: Vec<u8>,
+    queue: VecDeque<(Cell, u32)>,
+}
+
+/// Sentinel of `TargetFinder::first`: not reached yet.
+const UNSEEN: u8 = u8::MAX;
+
+impl TargetFinder {
+    pub fn new(map: &GridMap) -> Self {
+        Self {
+            walls: map.cells().map(|c| map.walls_around(c) as u8).collect(),
+            probes: probe_cells(map, PROBE_SPACING),
+            territory: None,
+            first: vec![UNSEEN; map.len()],
+            queue: VecDeque::new(),
+        }
+    }
+
+    /// Keeps every rule to `territory` (a cell mask; a fleet's split of the
+    /// map) while any cell of it is unsampled (a rule that wants none of
+    /// them proposes nothing meanwhile), then lets them go anywhere: robots
+    /// of a fleet work apart, as the heuristics' fleets do. `None`: the
+    /// whole map (a lone robot).
+    pub fn set_territory(&mut self, territory: Option<Vec<bool>>) {
+        self.territory = territory;
+    }
+
+    /// The targets of a robot on `pos` (breadth-first with the moves
+    /// `deltas`, index 0 the stay), given the sampled channel.
+    pub fn find(
+        &mut self,
+        map: &GridMap,
+        pos: Cell,
+        sampled: &[f32],
+        sensor: &SensorConfig,
+        deltas: &[(i32, i32)],
+    ) -> Targets {
+        // Per rule, the best target in the territory and anywhere.
+        let mut mine: Targets = [None; TARGET_RULES];
+        let mut any: Targets = [None; TARGET_RULES];
+        self.first.fill(UNSEEN);
+        self.queue.clear();
+        self.first[map.index(pos)] = 0;
+        self.queue.push_back((pos, 0));
+        while let Some((c, d)) = self.queue.pop_front() {
+            // Every rule has a target of its own nearer than this layer.
+            if mine.iter().all(|b| b.is_some_and(|t| t.moves < d)) {
+                break;
+            }
+            let i = map.index(c);
+            if sampled[i] == 0.0 {
+                let target = Target {
+                    cell: c,
+                    moves: d,
+                    first_move: self.first[i] as usize,
+                };
+                let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
+                for (k, rule) in TargetRule::ALL.iter().enumerate() {
+                    let better = |b: &Option<Target>| match b {
+                        None => true,
+                        Some(t) => t.moves == d && sweep_key(c) < sweep_key(t.cell),
+                    };
+                    let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
+                    if (m || a) && self.wants(*rule, map, c, sampled, sensor) {
+                        if m {
+                            mine[k] = Some(target);
+                        }
+                        if a {
+                            any[k] = Some(target);
+                        }
+                    }
+                }
+            }
+            for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
+                let Some(n) = map.offset(c, dr, dc) else {
+                    continue;
+                };
+                let j = map.index(n);
+                if map.is_obstacle(n) || self.first[j] != UNSEEN {
+                    continue;
+                }
+                self.first[j] = if c == pos { p as u8 } else { self.first[i] };
+                self.queue.push_back((n, d + 1));
+            }
+        }
+        // `nearest` wants every cell: none of it means the territory is
+        // done.
+        if mine[0].is_some() {
+            mine
+        } else {
+            any
+        }
+    }
+
+    fn wants(
+        &self,
+        rule: TargetRule,
+        map: &GridMap,
+        c: Cell,
+        sampled: &[f32],
+        sensor: &SensorConfig,
+    ) -> bool {
+        let i = map.index(c);
+        match rule {
+            TargetRule::Nearest => true,
+            TargetRule::Wall => self.walls[i] >= 1,
+            TargetRule::Corner => self.walls[i] >= 2,
+            TargetRule::NextToDirt => {
+                neighbours8(map, c).any(|n| found_dirty(map, n, sampled, sensor))
+            }
+            TargetRule::Probe => self.probes[i],
+        }
+    }
+}
+
+/// Writes the rules' features, [`TARGET_FEATURES`] floats each, into `out`:
+/// present (1, else all 0), moves away / (rows + cols), the row and column
+/// offset / rows and / cols, obstacles among its 4 neighbours / 4, and of
+/// its 8 neighbours the share sampled dirty and the share sampled.
+pub fn write_features(
+    targets: &Targets,
+    map: &GridMap,
+    pos: Cell,
+    sampled: &[f32],
+    sensor: &SensorConfig,
+    out: &mut [f32],
+) {
+    let (rows, cols) = (map.rows() as f32, map.cols() as f32);
+    for (t, f) in targets.iter().zip(out.chunks_exact_mut(TARGET_FEATURES)) {
+        let Some(t) = t else {
+            f.fill(0.0);
+            continue;
+        };
+        let (mut dirty, mut done) = (0.0, 0.0);
+        for n in neighbours8(map, t.cell) {
+            dirty += found_dirty(map, n, sampled, sensor) as u8 as f32;
+            done += (sampled[map.index(n)] > 0.0) as u8 as f32;
+        }
+        f[0] = 1.0;
+        f[1] = t.moves as f32 / (rows + cols);
+        f[2] = (t.cell.row as f32 - pos.row as f32) / rows;
+        f[3] = (t.cell.col as f32 - pos.col as f32) / cols;
+        f[4] = map.walls_around(t.cell) as f32 / 4.0;
+        f[5] = dirty / 8.0;
+        f[6] = done / 8.0;
+    }
+}
+
+/// The cell was sampled and its first sample read dirty.
+fn found_dirty(map: &GridMap, c: Cell, sampled: &[f32], sensor: &SensorConfig) -> bool {
+    let v = sampled[map.index(c)];
+    v > 0.0 && sensor.is_dirty(2.0 * v - 1.0)
+}
+
+/// The 8 neighbours of `c` on the map.
+pub fn neighbours8(map: &GridMap, c: Cell) -> impl Iterator<Item = Cell> + '_ {
+    (-1..=1)
+        .flat_map(|dr| (-1..=1).map(move |dc| (dr, dc)))
+        .filter(|&d| d != (0, 0))
+        .filter_map(move |(dr, dc)| map.offset(c, dr, dc))
+}
+
+/// Sweep order: by column west to east, even columns north to south, odd
+/// columns south to north (the boustrophedon).
+pub fn sweep_key(c: Cell) -> (u16, i32) {
+    let row = c.row as i32;
+    (c.col, if c.col.is_multiple_of(2) { row } else { -row })
+}
+
+/// One probe per `s` x `s` block: the block's free cell with the fewest
+/// obstacles around it, of those the nearest its centre (ties: the first in
+/// row-major order); blocks with no free cell have none.
+pub fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
+    let mut probes = vec![false; map.len()];
+    // Blocks start inside the outer wall (row and column 0 are a wall on
+    // every generated map).
+    for br in (1..map.rows()).step_by(s) {
+        for bc in (1..map.cols()).step_by(s) {
+            let centre = (
+                br as f32 + (s as f32 - 1.0) / 2.0,
+                bc as f32 + (s as f32 - 1.0) / 2.0,
+            );
+            let best = (br..(br + s).min(map.rows()))
+                .flat_map(|r| {
+                    (bc..(bc + s).min(map.cols())).map(move |c| Cell::new(r as u16, c as u16))
+                })
+                .filter(|&c| !map.is_obstacle(c))
+                .min_by(|a, b| {
+                    let d = |c: &Cell| {
+                        (c.row as f32 - centre.0).powi(2) + (c.col as f32 - centre.1).powi(2)
+                    };
+                    map.walls_around(*b)
+                        .cmp(&map.walls_around(*a))
+                        .then(d(a).total_cmp(&d(b)))
+                });
+            if let Some(c) = best {
+                probes[map.index(c)] = true;
+            }
+        }
+    }
+    probes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::action::ActionSet;
+
+    fn find(text: &str, pos: Cell, sampled_dirty: &[(Cell, f32)]) -> (GridMap, Targets) {
+        let map = GridMap::parse("t", text).unwrap();
+        let mut sampled = vec![0.0; map.len()];
+        for &(c, score) in sampled_dirty {
+            sampled[map.index(c)] = crate::sampled_value(score);
+        }
+        let mut f = TargetFinder::new(&map);
+        let t = f.find(
+            &map,
+            pos,
+            &sampled,
+            &SensorConfig::default(),
+            ActionSet::Compass.deltas(),
+        );
+        (map, t)
+    }
+
+    #[test]
+    fn each_rule_proposes_its_nearest_unsampled_cell() {
+        let text = "#######\n#S....#\n#.....#\n#.....#\n#######\n";
+        let at = Cell::new(2, 3);
+        let (_, t) = find(text, at, &[(Cell::new(2, 3), 0.0), (Cell::new(2, 4), 0.9)]);
+        let cell = |k: usize| t[k].map(|t| t.cell);
+        // One move away and unsampled: (1, 3), (3, 3), (2, 2). Sweep order
+        // takes column 2 first, and column 3 (odd) from the south.
+        assert_eq!(cell(0), Some(Cell::new(2, 2)));
+        assert_eq!(t[0].unwrap().moves, 1);
+        assert_eq!(cell(1), Some(Cell::new(3, 3)));
+        // The four corners are 3 moves away; column 1 first, from the south.
+        assert_eq!(cell(2), Some(Cell::new(3, 1)));
+        assert_eq!(t[2].unwrap().moves, 3);
+        // Next to the dirty find at (2, 4): (1, 3) and (3, 3) at one move.
+        assert_eq!(cell(3), Some(Cell::new(3, 3)));
+        assert!(t[4].is_some());
+    }
+
+    #[test]
+    fn a_target_is_reached_by_a_shortest_path_and_sampled_on_arrival() {
+        // A wall between the robot and the one cell left.
+        let text = "#####\n#S#.#\n#...#\n#####\n";
+        let done: Vec<_> = [(1, 1), (2, 1), (2, 2), (2, 3)]
+            .map(|(r, c)| (Cell::new(r, c), 0.0))
+            .to_vec();
+        let (_, t) = find(text, Cell::new(1, 1), &done);
+        let left = t[0].unwrap();
+        assert_eq!((left.cell, left.moves), (Cell::new(1, 3), 4));
+        // First move south (compass index 3), no sample yet.
+        assert_eq!(left.action(), 2 * 3);
+        // One move south of it: north and sample on arrival.
+        let (_, t) = find(text, Cell::new(2, 3), &done);
+        assert_eq!(t[0].unwrap().action(), 2 + 1);
+        // Standing on it: stay and sample.
+        let (_, t) = find(text, Cell::new(1, 3), &done);
+        assert_eq!(t[0].unwrap().action(), 1);
+    }
+
+    #[test]
+    fn rules_with_nothing_left_propose_nothing() {
+        let text = "####\n#S.#\n####\n";
+        let (_, t) = find(
+            text,
+            Cell::new(1, 1),
+            &[(Cell::new(1, 1), 0.0), (Cell::new(1, 2), 0.0)],
+        );
+        assert!(t.iter().all(Option::is_none));
+        let (_, t) = find(text, Cell::new(1, 1), &[(Cell::new(1, 1), 0.0)]);
+        // Only (1, 2) is left: a corner; no dirt found, so no next-to-dirt.
+        assert!(t[0].is_some() && t[1].is_some() && t[2].is_some());
+        assert!(t[3].is_none());
+    }
+}
