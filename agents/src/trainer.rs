@@ -182,12 +182,19 @@ impl TrainConfig {
     ///   gamma per 1 m move), so a sample's 5 s cost what they cost.
     /// - **Actions** masked (`mask_actions`); compass moves; an 11 x 11
     ///   egocentric window and a 4 x 4 region summary of the whole map.
+    /// - **Target waypoints** (`target_waypoints`): the policy chooses the
+    ///   next cell to sample among the rules' proposals (nearest, by a
+    ///   wall, in a corner, next to dirt found, a probe) and walks there by
+    ///   a shortest path, instead of choosing each move (validation maps,
+    ///   one robot: 38.4 % recall IQM at the budget against 35.7 % for the
+    ///   same profile choosing moves, 2 seeds each; see the README).
     pub fn mission() -> Self {
         let mut env = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,
             observation: auditrl_env::ObservationLayout::Egocentric { k: 11 },
             mask_actions: true,
             summary_regions: 4,
+            target_waypoints: true,
             ..EnvConfig::default()
         };
         env.reward = auditrl_env::RewardConfig {

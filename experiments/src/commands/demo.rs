@@ -153,7 +153,8 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     println!(
         "auditrl demo, part 2: audit missions on {} maps no policy was trained on. A learned \
          audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
-         masked actions, trained on maps of other sizes and densities; {} env steps, the study \
+         masked actions, choosing the next cell to sample among target waypoints that simple \
+         rules propose, trained on maps of other sizes and densities; {} env steps, the study \
          trains 2 M), acting greedily as in deployment, beside the heuristics, alone and as a \
          fleet of {} sharing over Zenoh or not, at a time budget of a third of what one \
          coverage robot needs to sample every free cell.\n",

@@ -19,9 +19,10 @@ pub struct EvalArgs {
     /// A checkpoint directory or a run directory (its latest checkpoint).
     #[arg(long, required_unless_present = "baseline")]
     pub checkpoint: Option<PathBuf>,
-    /// Evaluate a baseline instead of a trained policy: random, coverage
-    /// (sweep and sample every cell) or wall-follow (sample cells next to
-    /// obstacles); needs --maps.
+    /// Evaluate a heuristic instead of a trained policy: random, coverage
+    /// (sweep and sample every cell), wall-follow (sample cells next to
+    /// obstacles) or adaptive[:S] (probe, then expand around dirt); needs
+    /// --maps.
     #[arg(long, conflicts_with = "checkpoint", requires = "maps")]
     pub baseline: Option<String>,
     /// With --baseline: a TOML file of env settings (default: the paper's).
