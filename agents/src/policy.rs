@@ -96,6 +96,13 @@ impl Policy {
                 env.target_waypoints.to_string(),
             );
         }
+        if mine.target_yields != env.target_yields {
+            return mismatch(
+                "target_yields",
+                mine.target_yields.to_string(),
+                env.target_yields.to_string(),
+            );
+        }
         if mine.summary_regions != env.summary_regions {
             return mismatch(
                 "summary_regions",

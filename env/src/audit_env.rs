@@ -99,7 +99,9 @@ impl EnvCore {
             .with_targets(config.targets_len()),
             deltas: config.action_set.deltas(),
             num_actions: config.num_actions(),
-            finder: config.target_waypoints.then(|| TargetFinder::new(&map)),
+            finder: config
+                .target_waypoints
+                .then(|| TargetFinder::new(&map, config.target_yields)),
             targets: [None; TARGET_RULES],
             truly_dirty: map
                 .cells()

@@ -7,7 +7,7 @@ use crate::error::EnvError;
 use crate::observation::ObservationLayout;
 use crate::reward::{EpisodeConfig, RewardConfig};
 use crate::sensor::SensorConfig;
-use crate::targets::{TARGET_FEATURES, TARGET_RULES};
+use crate::targets::{TARGET_FEATURES, TARGET_RULES, YIELD_FEATURES};
 
 /// Everything about the MDP except the map. Unknown fields are refused, so a
 /// misspelt key in a config file is an error rather than a silent default.
@@ -40,6 +40,14 @@ pub struct EnvConfig {
     /// sample it on arrival; the observation carries each target's
     /// features. Default false.
     pub target_waypoints: bool,
+    /// Not in the paper, with `target_waypoints` only: the observation also
+    /// shows what each kind of cell has yielded so far (open floor, by a
+    /// wall, in a corner: share sampled, share of those found dirty), so a
+    /// policy can tell a map whose dirt lies by the walls from one whose
+    /// dirt lies in blobs; and of equally near `next-to-dirt` targets the
+    /// one with the most dirt found around it is taken. Default false
+    /// (measured on validation maps only so far: see the README).
+    pub target_yields: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -62,6 +70,12 @@ impl EnvConfig {
             return Err(EnvError::config(
                 "seconds_per_sample",
                 "must be a finite number >= 0",
+            ));
+        }
+        if self.target_yields && !self.target_waypoints {
+            return Err(EnvError::config(
+                "target_yields",
+                "needs target_waypoints = true (the yields are shown beside the targets)",
             ));
         }
         if self.summary_regions > 16 {
@@ -98,13 +112,23 @@ impl EnvConfig {
 
     /// Number of actions: the action set's, then one per target rule.
     pub fn num_actions(&self) -> usize {
-        self.action_set.num_actions() + self.targets_len() / TARGET_FEATURES
+        self.action_set.num_actions()
+            + if self.target_waypoints {
+                TARGET_RULES
+            } else {
+                0
+            }
     }
 
     /// Floats of the target waypoints' features (0 without them).
     pub fn targets_len(&self) -> usize {
         if self.target_waypoints {
             TARGET_RULES * TARGET_FEATURES
+                + if self.target_yields {
+                    YIELD_FEATURES
+                } else {
+                    0
+                }
         } else {
             0
         }
@@ -132,6 +156,7 @@ impl Default for EnvConfig {
             mask_actions: false,
             summary_regions: 0,
             target_waypoints: false,
+            target_yields: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

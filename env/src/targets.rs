@@ -68,6 +68,10 @@ impl TargetRule {
 pub const TARGET_RULES: usize = 5;
 /// Observation floats per rule.
 pub const TARGET_FEATURES: usize = 7;
+/// Observation floats after the rules' with `EnvConfig::target_yields`:
+/// what each kind of cell has yielded so far (open floor, by a wall, in a
+/// corner: the share sampled, and the share of those sampled found dirty).
+pub const YIELD_FEATURES: usize = 6;
 /// The probe spacing of the `probe` rule (the adaptive heuristic's default).
 pub const PROBE_SPACING: usize = 3;
 
@@ -101,6 +105,7 @@ pub type Targets = [Option<Target>; TARGET_RULES];
 pub struct TargetFinder {
     walls: Vec<u8>,
     probes: Vec<bool>,
+    yields: bool,
     territory: Option<Vec<bool>>,
     first: Vec<u8>,
     queue: VecDeque<(Cell, u32)>,
@@ -110,8 +115,12 @@ pub struct TargetFinder {
 const UNSEEN: u8 = u8::MAX;
 
 impl TargetFinder {
-    pub fn new(map: &GridMap) -> Self {
+    /// The finder on `map`; with `yields`, of equally near `next-to-dirt`
+    /// cells the one with the most dirt found around it is taken (see
+    /// `EnvConfig::target_yields`).
+    pub fn new(map: &GridMap, yields: bool) -> Self {
         Self {
+            yields,
             walls: map.cells().map(|c| map.walls_around(c) as u8).collect(),
             probes: probe_cells(map, PROBE_SPACING),
             territory: None,
@@ -162,7 +171,11 @@ impl TargetFinder {
                 for (k, rule) in TargetRule::ALL.iter().enumerate() {
                     let better = |b: &Option<Target>| match b {
                         None => true,
-                        Some(t) => t.moves == d && sweep_key(c) < sweep_key(t.cell),
+                        Some(t) => {
+                            t.moves == d
+                                && self.tie_key(*rule, map, c, sampled, sensor)
+                                    < self.tie_key(*rule, map, t.cell, sampled, sensor)
+                        }
                     };
                     let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
                     if (m || a) && self.wants(*rule, map, c, sampled, sensor) {
@@ -196,6 +209,26 @@ impl TargetFinder {
         }
     }
 
+    /// Of equally near targets the one with the smallest key: with
+    /// `yields`, for `next-to-dirt` the cell with the most dirty finds
+    /// around it; then (every rule) the first in sweep order.
+    fn tie_key(
+        &self,
+        rule: TargetRule,
+        map: &GridMap,
+        c: Cell,
+        sampled: &[f32],
+        sensor: &SensorConfig,
+    ) -> (usize, (u16, i32)) {
+        let around = match rule {
+            TargetRule::NextToDirt if self.yields => neighbours8(map, c)
+                .filter(|&n| found_dirty(map, n, sampled, sensor))
+                .count(),
+            _ => 0,
+        };
+        (8 - around, sweep_key(c))
+    }
+
     fn wants(
         &self,
         rule: TargetRule,
@@ -217,7 +250,8 @@ impl TargetFinder {
     }
 }
 
-/// Writes the rules' features, [`TARGET_FEATURES`] floats each, into `out`:
+/// Writes the rules' features, [`TARGET_FEATURES`] floats each, into `out`
+/// (then, if `out` has room for them, the [`YIELD_FEATURES`]):
 /// present (1, else all 0), moves away / (rows + cols), the row and column
 /// offset / rows and / cols, obstacles among its 4 neighbours / 4, and of
 /// its 8 neighbours the share sampled dirty and the share sampled.
@@ -230,7 +264,14 @@ pub fn write_features(
     out: &mut [f32],
 ) {
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
-    for (t, f) in targets.iter().zip(out.chunks_exact_mut(TARGET_FEATURES)) {
+    let (per_rule, yields) = out.split_at_mut(TARGET_RULES * TARGET_FEATURES);
+    if !yields.is_empty() {
+        write_yields(map, sampled, sensor, yields);
+    }
+    for (t, f) in targets
+        .iter()
+        .zip(per_rule.chunks_exact_mut(TARGET_FEATURES))
+    {
         let Some(t) = t else {
             f.fill(0.0);
             continue;
@@ -247,6 +288,26 @@ pub fn write_features(
         f[4] = map.walls_around(t.cell) as f32 / 4.0;
         f[5] = dirty / 8.0;
         f[6] = done / 8.0;
+    }
+}
+
+/// Per kind of free cell (0, 1, 2+ obstacles among its 4 neighbours): the
+/// share sampled, then the share of the sampled found dirty.
+fn write_yields(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut [f32]) {
+    let mut cells = [0.0f32; 3];
+    let mut done = [0.0f32; 3];
+    let mut dirty = [0.0f32; 3];
+    for c in map.free_cells() {
+        let k = map.walls_around(c).min(2);
+        cells[k] += 1.0;
+        if sampled[map.index(c)] > 0.0 {
+            done[k] += 1.0;
+            dirty[k] += found_dirty(map, c, sampled, sensor) as u8 as f32;
+        }
+    }
+    for k in 0..3 {
+        out[k] = done[k] / cells[k].max(1.0);
+        out[3 + k] = dirty[k] / done[k].max(1.0);
     }
 }
 
@@ -316,7 +377,7 @@ mod tests {
         for &(c, score) in sampled_dirty {
             sampled[map.index(c)] = crate::sampled_value(score);
         }
-        let mut f = TargetFinder::new(&map);
+        let mut f = TargetFinder::new(&map, false);
         let t = f.find(
             &map,
             pos,

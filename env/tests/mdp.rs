@@ -718,7 +718,7 @@ fn target_waypoints_walk_a_shortest_path_and_sample_the_target() {
     // A rule without a target stays.
     assert_eq!(e.core().resolve_action(10 + 3), 0);
     // The features of a fresh finder on the same state agree (none left).
-    let mut f = TargetFinder::new(&map);
+    let mut f = TargetFinder::new(&map, false);
     let t = f.find(
         &map,
         e.position(),
@@ -736,39 +736,81 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
     use rand::{Rng, SeedableRng};
     let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
     let free: Vec<Cell> = map.free_cells().collect();
+    for yields in [false, true] {
+        let c = EnvConfig {
+            action_set: ActionSet::Compass,
+            observation: ObservationLayout::Egocentric { k: 5 },
+            summary_regions: 2,
+            robots_channel: true,
+            target_waypoints: true,
+            target_yields: yields,
+            ..EnvConfig::default()
+        };
+        let mut e = EnvCore::new(map.clone(), c).unwrap();
+        let mut fresh = EnvCore::new(map.clone(), c).unwrap();
+        let mut obs = vec![0.0; e.obs_dim()];
+        let mut full = vec![0.0; e.obs_dim()];
+        e.reset_into(Some(1), &mut obs);
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
+        for _ in 0..600 {
+            match rng.random_range(0..3) {
+                0 => {
+                    let cell = free[rng.random_range(0..free.len())];
+                    e.mark_sampled(cell, rng.random_range(0.0..1.0), &mut obs);
+                }
+                1 => e
+                    .relocate(free[rng.random_range(0..free.len())], &mut obs)
+                    .unwrap(),
+                _ => {
+                    if e.is_done() {
+                        e.reset_into(None, &mut obs);
+                    }
+                    e.step_into(rng.random_range(0..e.num_actions()), &mut obs)
+                        .unwrap();
+                }
+            }
+            fresh.restore(&e.snapshot(), &mut full).unwrap();
+            assert_eq!(obs, full);
+            assert_eq!(fresh.targets(), e.targets());
+        }
+    }
+}
+
+#[test]
+fn target_yields_show_what_each_kind_of_cell_gave() {
+    // 3 x 4 room: corners (2+ walls) at the four ends, the rest by a wall.
+    use auditrl_env::targets::{TARGET_FEATURES, TARGET_RULES, YIELD_FEATURES};
+    use auditrl_env::EnvCore;
+    let map = Arc::new(GridMap::parse("t", "######\n#S...#\n#....#\n######\n").unwrap());
     let c = EnvConfig {
         action_set: ActionSet::Compass,
-        observation: ObservationLayout::Egocentric { k: 5 },
-        summary_regions: 2,
-        robots_channel: true,
+        observation: ObservationLayout::Egocentric { k: 3 },
         target_waypoints: true,
+        target_yields: true,
         ..EnvConfig::default()
     };
     let mut e = EnvCore::new(map.clone(), c).unwrap();
-    let mut fresh = EnvCore::new(map.clone(), c).unwrap();
+    assert_eq!(
+        e.obs_dim(),
+        2 * 9 + 2 + TARGET_RULES * TARGET_FEATURES + YIELD_FEATURES
+    );
     let mut obs = vec![0.0; e.obs_dim()];
-    let mut full = vec![0.0; e.obs_dim()];
-    e.reset_into(Some(1), &mut obs);
-    let mut rng = rand::rngs::SmallRng::seed_from_u64(5);
-    for _ in 0..600 {
-        match rng.random_range(0..3) {
-            0 => {
-                let cell = free[rng.random_range(0..free.len())];
-                e.mark_sampled(cell, rng.random_range(0.0..1.0), &mut obs);
-            }
-            1 => e
-                .relocate(free[rng.random_range(0..free.len())], &mut obs)
-                .unwrap(),
-            _ => {
-                if e.is_done() {
-                    e.reset_into(None, &mut obs);
-                }
-                e.step_into(rng.random_range(0..e.num_actions()), &mut obs)
-                    .unwrap();
-            }
-        }
-        fresh.restore(&e.snapshot(), &mut full).unwrap();
-        assert_eq!(obs, full);
-        assert_eq!(fresh.targets(), e.targets());
-    }
+    e.reset_into(Some(0), &mut obs);
+    // Two of the four corners sampled, one dirty; one of the four others,
+    // clean. No open floor on this map.
+    e.mark_sampled(Cell::new(1, 1), 0.0, &mut obs);
+    e.mark_sampled(Cell::new(2, 4), 0.8, &mut obs);
+    e.mark_sampled(Cell::new(1, 2), 0.0, &mut obs);
+    let end = obs.len() - 2;
+    assert_eq!(
+        &obs[end - YIELD_FEATURES..end],
+        &[0.0, 0.25, 0.5, 0.0, 0.0, 0.5]
+    );
+    // Yields without target waypoints are refused by name.
+    let bad = EnvConfig {
+        target_yields: true,
+        ..EnvConfig::default()
+    };
+    let err = EnvCore::new(map, bad).unwrap_err().to_string();
+    assert!(err.contains("target_yields"), "{err}");
 }
