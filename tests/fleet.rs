@@ -427,5 +427,33 @@ fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
         means[1] - means[0] >= 1.5 && means[2] - means[1] >= 1.5,
         "mean sampled columns {means:?}"
     );
+    target_paths_give_way(&run, &map);
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// A target's path ignores the other robots (as a heuristic's does), so it
+/// gives way to them: with robots on both free neighbours of the start,
+/// every target's first move is blocked, and the robot waits instead of
+/// colliding, whatever the policy chose.
+fn target_paths_give_way(run: &str, map: &str) {
+    use auditrl_agents::evaluation::EvalMode;
+    use auditrl_env::{Cell, EnvConfig};
+    use auditrl_experiments::fleet::audit_robot::AuditRobot;
+    use auditrl_experiments::fleet::controller::ControllerSpec;
+
+    let grid = std::sync::Arc::new(auditrl_env::catalog::load_map(map).unwrap());
+    let spec =
+        ControllerSpec::from_flags(Some(Path::new(run)), None, EvalMode::new(false, true)).unwrap();
+    let blockers = [Cell::new(1, 2), Cell::new(2, 1)];
+    for seed in 0..8 {
+        let controller = spec.build(&grid, 0, 3, true).unwrap();
+        let env = controller.mission_env(&EnvConfig::default());
+        let mut robot =
+            AuditRobot::new(0, grid.clone(), env, controller, Cell::new(1, 1), seed).unwrap();
+        for _ in 0..5 {
+            let step = robot.step(&blockers).unwrap();
+            assert!(!step.info.collided, "seed {seed}: moved into a robot");
+            assert_eq!(robot.env.position(), Cell::new(1, 1));
+        }
+    }
 }

@@ -189,7 +189,14 @@ impl Heuristic {
 /// A move into a cell another robot stands on is not made: the robot waits
 /// (stays, without sampling) or, half the time, steps aside at random, so
 /// two robots face to face in a corridor cannot block each other for long.
-fn give_way<R: Rng + ?Sized>(action: usize, core: &EnvCore, others: &[Cell], rng: &mut R) -> usize {
+/// The heuristics' moves and a learned robot's target-waypoint paths go
+/// through it (a path's planner, not the policy, gives way).
+pub fn give_way<R: Rng + ?Sized>(
+    action: usize,
+    core: &EnvCore,
+    others: &[Cell],
+    rng: &mut R,
+) -> usize {
     let map = core.map();
     let (dr, dc) = core.config().action_set.deltas()[action >> 1];
     let blocked = (dr, dc) != (0, 0)

@@ -188,6 +188,9 @@ impl TrainConfig {
     ///   a shortest path, instead of choosing each move (validation maps,
     ///   one robot: 38.4 % recall IQM at the budget against 35.7 % for the
     ///   same profile choosing moves, 2 seeds each; see the README).
+    /// - **Target yields** (`target_yields`): what open floor, wall cells and
+    ///   corners have yielded so far, beside the targets (validation maps:
+    ///   40.4 % against 38.4 % without, the same 2 seeds; since session 11).
     pub fn mission() -> Self {
         let mut env = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,
@@ -195,6 +198,7 @@ impl TrainConfig {
             mask_actions: true,
             summary_regions: 4,
             target_waypoints: true,
+            target_yields: true,
             ..EnvConfig::default()
         };
         env.reward = auditrl_env::RewardConfig {

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use auditrl_agents::baselines::{Baseline, Heuristic};
+use auditrl_agents::baselines::{give_way, Baseline, Heuristic};
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_agents::policy::{LoopGuard, Policy};
 use auditrl_agents::territory::territories;
@@ -125,9 +125,17 @@ impl Controller {
                 ..
             } => {
                 let mask = policy.mask_in(env);
+                let action = mode.choose(policy, guard, obs, &mask, rng)?;
                 // A target waypoint becomes its first move here, so every
-                // caller drives moves (see `EnvCore::resolve_action`).
-                env.resolve_action(mode.choose(policy, guard, obs, &mask, rng)?)
+                // caller drives moves (see `EnvCore::resolve_action`); its
+                // path ignores the other robots, so the path gives way to
+                // them as a heuristic's does. A chosen move is the policy's.
+                let moved = env.resolve_action(action);
+                if action >= env.config().action_set.num_actions() {
+                    give_way(moved, env, others, rng)
+                } else {
+                    moved
+                }
             }
             Self::Heuristic(h) => h.act(env, others, rng),
         })
