@@ -3,9 +3,16 @@
 //! sharing, and with a robot lost mid-mission.
 
 use std::path::Path;
+use std::sync::Arc;
+
+use auditrl_agents::evaluation::EvalMode;
+use auditrl_env::{Cell, EnvConfig, GridMap};
+use auditrl_experiments::fleet::audit_robot::AuditRobot;
+use auditrl_experiments::fleet::controller::ControllerSpec;
+use serde_json::Value;
+
 mod common;
 use common::{auditrl, scratch};
-use serde_json::Value;
 
 /// A two-row corridor: every robot has to pass the same cells, so robots
 /// that do not share sample each other's cells.
@@ -20,11 +27,17 @@ fn train_fleet_policy(dir: &Path, map: &str) -> String {
 }
 
 fn train_fleet_policy_with(dir: &Path, map: &str, extra: &[&str]) -> String {
+    train_policy(dir, map, 3, extra)
+}
+
+/// A tiny policy trained on `map` with `robots` robots per env, then `extra`.
+fn train_policy(dir: &Path, map: &str, robots: usize, extra: &[&str]) -> String {
     let run = dir.join("run").display().to_string();
+    let robots = robots.to_string();
     let mut args = vec![
         "train",
         "--robots",
-        "3",
+        &robots,
         "--maps",
         map,
         "--steps",
@@ -375,30 +388,19 @@ fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
     // duplicate, each robot first in its own territory.
     let d = scratch("targets");
     let map = corridor(&d);
-    let run = d.join("run").display().to_string();
-    let (ok, _, err) = auditrl(&[
-        "train",
-        "--maps",
+    let run = train_policy(
+        &d,
         &map,
-        "--steps",
-        "2048",
-        "--out",
-        &run,
-        "--quiet",
-        "--set",
-        "network.hidden=[32, 32]",
-        "--set",
-        "num_envs=4",
-        "--set",
-        "num_steps=32",
-        "--set",
-        "env.target_waypoints=true",
-        "--set",
-        "env.mask_actions=true",
-        "--set",
-        "env.action_set=\"compass\"",
-    ]);
-    assert!(ok, "{err}");
+        1,
+        &[
+            "--set",
+            "env.target_waypoints=true",
+            "--set",
+            "env.mask_actions=true",
+            "--set",
+            "env.action_set=\"compass\"",
+        ],
+    );
     let out = d.join("missions").display().to_string();
     let runs = fleet(&mission_args(&run, &map, &out, &["--seed", "2"]));
     let shared = &runs[0];
@@ -428,7 +430,36 @@ fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
         "mean sampled columns {means:?}"
     );
     target_paths_give_way(&run, &map);
+    refuses_an_env_without_targets(&run, &map);
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// The map and the controller of `run`, greedy with the loop guard, as the
+/// study runs it.
+fn greedy_robot_of(run: &str, map: &str) -> (Arc<GridMap>, ControllerSpec) {
+    let grid = Arc::new(auditrl_env::catalog::load_map(map).unwrap());
+    let mode = EvalMode::new(false, true);
+    let spec = ControllerSpec::from_flags(Some(Path::new(run)), None, mode).unwrap();
+    (grid, spec)
+}
+
+/// A target-waypoint policy in an env without target waypoints (other
+/// actions, other inputs) is refused by the setting's name.
+fn refuses_an_env_without_targets(run: &str, map: &str) {
+    let (grid, spec) = greedy_robot_of(run, map);
+    let controller = spec.build(&grid, 0, 1, false).unwrap();
+    let env = EnvConfig {
+        target_waypoints: false,
+        ..controller.mission_env(&EnvConfig::default())
+    };
+    let err = AuditRobot::new(0, grid.clone(), env, controller, Cell::new(1, 1), 0)
+        .err()
+        .expect("refused");
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("target_waypoints") && msg.contains("trained with true"),
+        "{msg}"
+    );
 }
 
 /// A target's path ignores the other robots (as a heuristic's does), so it
@@ -436,14 +467,7 @@ fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
 /// every target's first move is blocked, and the robot waits instead of
 /// colliding, whatever the policy chose.
 fn target_paths_give_way(run: &str, map: &str) {
-    use auditrl_agents::evaluation::EvalMode;
-    use auditrl_env::{Cell, EnvConfig};
-    use auditrl_experiments::fleet::audit_robot::AuditRobot;
-    use auditrl_experiments::fleet::controller::ControllerSpec;
-
-    let grid = std::sync::Arc::new(auditrl_env::catalog::load_map(map).unwrap());
-    let spec =
-        ControllerSpec::from_flags(Some(Path::new(run)), None, EvalMode::new(false, true)).unwrap();
+    let (grid, spec) = greedy_robot_of(run, map);
     let blockers = [Cell::new(1, 2), Cell::new(2, 1)];
     for seed in 0..8 {
         let controller = spec.build(&grid, 0, 3, true).unwrap();

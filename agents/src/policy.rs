@@ -75,54 +75,23 @@ impl Policy {
                 format!("the policy was trained with {a}, the env has {b}"),
             ))
         };
-        if mine.action_set != env.action_set {
-            return mismatch(
-                "action_set",
-                mine.action_set.name().into(),
-                env.action_set.name().into(),
-            );
-        }
-        if mine.robots_channel != env.robots_channel {
-            return mismatch(
-                "robots_channel",
-                mine.robots_channel.to_string(),
-                env.robots_channel.to_string(),
-            );
-        }
-        if mine.target_waypoints != env.target_waypoints {
-            return mismatch(
-                "target_waypoints",
-                mine.target_waypoints.to_string(),
-                env.target_waypoints.to_string(),
-            );
-        }
-        if mine.target_yields != env.target_yields {
-            return mismatch(
-                "target_yields",
-                mine.target_yields.to_string(),
-                env.target_yields.to_string(),
-            );
-        }
-        if mine.summary_regions != env.summary_regions {
-            return mismatch(
-                "summary_regions",
-                mine.summary_regions.to_string(),
-                env.summary_regions.to_string(),
-            );
-        }
-        if mine.mask_actions != env.mask_actions {
-            return mismatch(
-                "mask_actions",
-                mine.mask_actions.to_string(),
-                env.mask_actions.to_string(),
-            );
-        }
-        if mine.observation != env.observation {
-            return mismatch(
-                "observation",
-                mine.observation.to_string(),
-                env.observation.to_string(),
-            );
+        // Each setting the network's inputs or outputs depend on, as the
+        // policy's and the env's values say it.
+        let settings = |c: &EnvConfig| {
+            [
+                ("action_set", c.action_set.name().to_string()),
+                ("robots_channel", c.robots_channel.to_string()),
+                ("target_waypoints", c.target_waypoints.to_string()),
+                ("target_yields", c.target_yields.to_string()),
+                ("summary_regions", c.summary_regions.to_string()),
+                ("mask_actions", c.mask_actions.to_string()),
+                ("observation", c.observation.to_string()),
+            ]
+        };
+        for ((what, a), (_, b)) in settings(mine).into_iter().zip(settings(env)) {
+            if a != b {
+                return mismatch(what, a, b);
+            }
         }
         if obs_dim != self.config.obs_dim {
             return mismatch(

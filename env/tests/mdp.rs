@@ -681,11 +681,8 @@ fn target_waypoints_walk_a_shortest_path_and_sample_the_target() {
     use auditrl_env::targets::{TargetFinder, TARGET_FEATURES, TARGET_RULES};
     let map = Arc::new(GridMap::parse("t", "#####\n#S#.#\n#...#\n#####\n").unwrap());
     let c = EnvConfig {
-        action_set: ActionSet::Compass,
-        observation: ObservationLayout::Egocentric { k: 3 },
         mask_actions: true,
-        target_waypoints: true,
-        ..EnvConfig::default()
+        ..target_config(3, false)
     };
     let mut e = AuditEnv::new(map.clone(), c).unwrap();
     assert_eq!(e.num_actions(), 10 + TARGET_RULES);
@@ -738,13 +735,9 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
     let free: Vec<Cell> = map.free_cells().collect();
     for yields in [false, true] {
         let c = EnvConfig {
-            action_set: ActionSet::Compass,
-            observation: ObservationLayout::Egocentric { k: 5 },
             summary_regions: 2,
             robots_channel: true,
-            target_waypoints: true,
-            target_yields: yields,
-            ..EnvConfig::default()
+            ..target_config(5, yields)
         };
         let mut e = EnvCore::new(map.clone(), c).unwrap();
         let mut fresh = EnvCore::new(map.clone(), c).unwrap();
@@ -782,13 +775,7 @@ fn target_yields_show_what_each_kind_of_cell_gave() {
     use auditrl_env::targets::{TARGET_FEATURES, TARGET_RULES, YIELD_FEATURES};
     use auditrl_env::EnvCore;
     let map = Arc::new(GridMap::parse("t", "######\n#S...#\n#....#\n######\n").unwrap());
-    let c = EnvConfig {
-        action_set: ActionSet::Compass,
-        observation: ObservationLayout::Egocentric { k: 3 },
-        target_waypoints: true,
-        target_yields: true,
-        ..EnvConfig::default()
-    };
+    let c = target_config(3, true);
     let mut e = EnvCore::new(map.clone(), c).unwrap();
     assert_eq!(
         e.obs_dim(),
@@ -813,4 +800,16 @@ fn target_yields_show_what_each_kind_of_cell_gave() {
     };
     let err = EnvCore::new(map, bad).unwrap_err().to_string();
     assert!(err.contains("target_yields"), "{err}");
+}
+
+/// Compass moves, a k x k egocentric window and target waypoints (with
+/// `yields` or not): the settings the target tests share.
+fn target_config(k: usize, yields: bool) -> EnvConfig {
+    EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k },
+        target_waypoints: true,
+        target_yields: yields,
+        ..EnvConfig::default()
+    }
 }
