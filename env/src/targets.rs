@@ -168,17 +168,21 @@ impl TargetFinder {
                     first_move: self.first[i] as usize,
                 };
                 let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
-                for (k, rule) in TargetRule::ALL.iter().enumerate() {
+                let seen = Seen {
+                    map,
+                    sampled,
+                    sensor,
+                };
+                for (k, &rule) in TargetRule::ALL.iter().enumerate() {
                     let better = |b: &Option<Target>| match b {
                         None => true,
                         Some(t) => {
                             t.moves == d
-                                && self.tie_key(*rule, map, c, sampled, sensor)
-                                    < self.tie_key(*rule, map, t.cell, sampled, sensor)
+                                && self.tie_key(rule, &seen, c) < self.tie_key(rule, &seen, t.cell)
                         }
                     };
                     let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
-                    if (m || a) && self.wants(*rule, map, c, sampled, sensor) {
+                    if (m || a) && self.wants(rule, &seen, c) {
                         if m {
                             mine[k] = Some(target);
                         }
@@ -212,41 +216,40 @@ impl TargetFinder {
     /// Of equally near targets the one with the smallest key: with
     /// `yields`, for `next-to-dirt` the cell with the most dirty finds
     /// around it; then (every rule) the first in sweep order.
-    fn tie_key(
-        &self,
-        rule: TargetRule,
-        map: &GridMap,
-        c: Cell,
-        sampled: &[f32],
-        sensor: &SensorConfig,
-    ) -> (usize, (u16, i32)) {
+    fn tie_key(&self, rule: TargetRule, seen: &Seen, c: Cell) -> (usize, (u16, i32)) {
         let around = match rule {
-            TargetRule::NextToDirt if self.yields => neighbours8(map, c)
-                .filter(|&n| found_dirty(map, n, sampled, sensor))
-                .count(),
+            TargetRule::NextToDirt if self.yields => seen.dirty_around(c),
             _ => 0,
         };
         (8 - around, sweep_key(c))
     }
 
-    fn wants(
-        &self,
-        rule: TargetRule,
-        map: &GridMap,
-        c: Cell,
-        sampled: &[f32],
-        sensor: &SensorConfig,
-    ) -> bool {
-        let i = map.index(c);
+    fn wants(&self, rule: TargetRule, seen: &Seen, c: Cell) -> bool {
+        let i = seen.map.index(c);
         match rule {
             TargetRule::Nearest => true,
             TargetRule::Wall => self.walls[i] >= 1,
             TargetRule::Corner => self.walls[i] >= 2,
-            TargetRule::NextToDirt => {
-                neighbours8(map, c).any(|n| found_dirty(map, n, sampled, sensor))
-            }
+            TargetRule::NextToDirt => seen.dirty_around(c) > 0,
             TargetRule::Probe => self.probes[i],
         }
+    }
+}
+
+/// What a search reads of the robot's knowledge: the map, its sampled
+/// channel and the sensor that tells a dirty find.
+struct Seen<'a> {
+    map: &'a GridMap,
+    sampled: &'a [f32],
+    sensor: &'a SensorConfig,
+}
+
+impl Seen<'_> {
+    /// Of `c`'s 8 neighbours, how many were sampled dirty.
+    fn dirty_around(&self, c: Cell) -> usize {
+        neighbours8(self.map, c)
+            .filter(|&n| found_dirty(self.map, n, self.sampled, self.sensor))
+            .count()
     }
 }
 
