@@ -151,6 +151,11 @@ impl TargetFinder {
         // Per rule, the best target in the territory and anywhere.
         let mut mine: Targets = [None; TARGET_RULES];
         let mut any: Targets = [None; TARGET_RULES];
+        let seen = Seen {
+            map,
+            sampled,
+            sensor,
+        };
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
@@ -168,11 +173,6 @@ impl TargetFinder {
                     first_move: self.first[i] as usize,
                 };
                 let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
-                let seen = Seen {
-                    map,
-                    sampled,
-                    sensor,
-                };
                 for (k, &rule) in TargetRule::ALL.iter().enumerate() {
                     let better = |b: &Option<Target>| match b {
                         None => true,

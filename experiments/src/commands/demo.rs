@@ -154,8 +154,9 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         "auditrl demo, part 2: audit missions on {} maps no policy was trained on. A learned \
          audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
          masked actions, choosing the next cell to sample among target waypoints that simple \
-         rules propose, seeing what open floor, walls and corners have yielded so far, trained on maps of other sizes and densities; {} env steps, the study \
-         trains 2 M), acting greedily as in deployment, beside the heuristics, alone and as a \
+         rules propose, seeing what open floor, walls and corners have yielded so far, trained \
+         on maps of other sizes and densities; {} env steps, the study trains 2 M), acting \
+         greedily as in deployment, beside the heuristics, alone and as a \
          fleet of {} sharing over Zenoh or not, at a time budget of a third of what one \
          coverage robot needs to sample every free cell.\n",
         maps.len(),
