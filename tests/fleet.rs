@@ -22,12 +22,9 @@ fn corridor(dir: &Path) -> String {
     p.display().to_string()
 }
 
+/// A tiny policy trained in fleets of 3 robots on `map`.
 fn train_fleet_policy(dir: &Path, map: &str) -> String {
-    train_fleet_policy_with(dir, map, &[])
-}
-
-fn train_fleet_policy_with(dir: &Path, map: &str, extra: &[&str]) -> String {
-    train_policy(dir, map, 3, extra)
+    train_policy(dir, map, 3, &[])
 }
 
 /// A tiny policy trained on `map` with `robots` robots per env, then `extra`.
@@ -248,7 +245,7 @@ fn assert_few_wall_clock_duplicates(shared: &Value, alone: &Value) {
 fn a_separate_policy_per_robot_trains_and_drives_its_robot() {
     let d = scratch("separate");
     let map = corridor(&d);
-    let run = train_fleet_policy_with(&d, &map, &["--separate-policies"]);
+    let run = train_policy(&d, &map, 3, &["--separate-policies"]);
     let latest = std::fs::read_to_string(Path::new(&run).join("checkpoints/latest")).unwrap();
     let ck = Path::new(&run).join("checkpoints").join(latest.trim());
     for f in [

@@ -61,6 +61,19 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         err.contains("budget") && err.contains("other settings"),
         "{err}"
     );
+    // So are missions of a binary built from other code (the plan names
+    // the code; here as if an older build had written it).
+    let plan = d.join("s/study.json");
+    let mut json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    assert!(summary.contains(&format!(
+        "code `{}`",
+        json["plan"]["code"].as_str().unwrap()
+    )));
+    json["plan"]["code"] = "0.0.1 (an older commit)".into();
+    std::fs::write(&plan, json.to_string()).unwrap();
+    let (ok, _, err) = study(&out, &[]);
+    assert!(!ok && err.contains("code"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 

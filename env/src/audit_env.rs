@@ -225,11 +225,21 @@ impl EnvCore {
     /// for a move, the first move towards its target for a target action
     /// (a stay if that rule has no target). `action` must be in range.
     pub fn resolve_action(&self, action: usize) -> usize {
-        let moves = 2 * self.deltas.len();
-        match action.checked_sub(moves) {
+        match self.target_rule_of(action) {
             None => action,
             Some(k) => self.targets[k].map_or(0, |t| t.action()),
         }
+    }
+
+    /// Whether `action` is a target waypoint (the rule's index follows the
+    /// move-and-sample actions) rather than a move of the action set.
+    pub fn is_target_action(&self, action: usize) -> bool {
+        self.target_rule_of(action).is_some()
+    }
+
+    /// The rule a target action stands for; `None` for a move.
+    fn target_rule_of(&self, action: usize) -> Option<usize> {
+        action.checked_sub(2 * self.deltas.len())
     }
 
     /// Finds the target waypoints again and writes their features into

@@ -9,7 +9,7 @@ use crate::commands;
 #[derive(Debug, Parser)]
 #[command(
     name = "auditrl",
-    version,
+    version = crate::CODE,
     about = "Reinforcement-learning dirt exploration for cleaning-audit robots"
 )]
 pub struct Cli {

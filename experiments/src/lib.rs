@@ -3,6 +3,10 @@
 //! runtime (`fleet/`: controllers, missions, robot processes), the robot
 //! runtime (`robot/`: deploy, the emulated robot) and reports (`report/`).
 
+/// The code this binary was built from: the crate version and `git
+/// describe --always --dirty` (see `build.rs`). A study's plan records it.
+pub const CODE: &str = env!("AUDITRL_CODE");
+
 pub mod cli;
 pub mod commands;
 pub mod config;

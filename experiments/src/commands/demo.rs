@@ -201,6 +201,7 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         sample: false,
         seed: a.seed,
         env: EnvConfig::default(),
+        code: crate::CODE.into(),
     };
     plan.check()?;
     let out = a.out.join("study");

@@ -198,6 +198,7 @@ fn plan(a: &StudyArgs) -> anyhow::Result<StudyPlan> {
         sample: !a.greedy,
         seed: a.seed,
         env,
+        code: crate::CODE.into(),
     };
     p.check()?;
     p.learned.extend(train_all(a)?);

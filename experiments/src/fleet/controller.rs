@@ -131,7 +131,7 @@ impl Controller {
                 // path ignores the other robots, so the path gives way to
                 // them as a heuristic's does. A chosen move is the policy's.
                 let moved = env.resolve_action(action);
-                if action >= env.config().action_set.num_actions() {
+                if env.is_target_action(action) {
                     give_way(moved, env, others, rng)
                 } else {
                     moved

@@ -16,7 +16,8 @@
 //! a study stopped at any point resumes where it was; `--shard I/N` runs
 //! every N-th mission, and once every shard's files are in one directory,
 //! the same command writes the summary. `study.json` holds the plan and its
-//! hash; a resume with other flags is refused, naming what differs.
+//! hash; a resume with other flags, or by a binary built from other code,
+//! is refused, naming what differs.
 
 pub mod summary;
 
@@ -57,6 +58,13 @@ pub struct StudyPlan {
     pub seed: u64,
     /// The sensor and motion model every controller is measured with.
     pub env: EnvConfig,
+    /// The code that runs the missions ([`crate::CODE`]): the heuristics,
+    /// the controllers and the env decide the numbers as much as the
+    /// flags, so missions of other code are not resumed or merged. A
+    /// `-dirty` tree is told apart from its commit, not from another
+    /// dirty tree of the same commit.
+    #[serde(default)]
+    pub code: String,
 }
 
 impl StudyPlan {
@@ -294,6 +302,14 @@ pub fn open_or_check(out: &Path, plan: &StudyPlan) -> anyhow::Result<()> {
             .filter(|(k, v)| old["plan"].get(k.as_str()) != Some(v))
             .map(|(k, _)| k.clone())
             .collect();
+        if differ.iter().any(|k| k == "code") {
+            bail!(
+                "{} holds missions of other code ({}; this binary is {}): resume it with that build, or give another --out",
+                path.display(),
+                old["plan"]["code"].as_str().unwrap_or("not recorded"),
+                plan.code
+            );
+        }
         if !differ.is_empty() {
             bail!(
                 "{} holds a study with other settings ({}); resume it with the same flags, or give another --out",

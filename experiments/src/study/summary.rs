@@ -141,7 +141,7 @@ fn header(plan: &StudyPlan, all: &[MissionRecord]) -> String {
     let _ = writeln!(
         s,
         "Maps `{}` ({} maps), {} seeds per controller, robots {:?}, budget {:.3} x T_cov, \
-         missions to {:.2} x T_cov; learned controllers {}; plan hash `{}`; {} missions.\n",
+         missions to {:.2} x T_cov; learned controllers {}; plan hash `{}`; {} missions; code `{}`.\n",
         plan.maps_spec,
         plan.maps.len(),
         plan.seeds,
@@ -154,7 +154,8 @@ fn header(plan: &StudyPlan, all: &[MissionRecord]) -> String {
             "act greedily with the loop guard"
         },
         plan.hash(),
-        all.len()
+        all.len(),
+        plan.code
     );
     s.push_str(
         "T_cov is the mission time one coverage robot needs to sample every free cell of \
