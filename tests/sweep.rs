@@ -154,6 +154,24 @@ fn a_resume_or_merge_of_runs_made_with_other_settings_is_refused() {
     same.push("--resume".into());
     let (ok, _, err) = auditrl(&same.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(ok, "{err}");
+    // Runs of a binary built from other code are not resumed either (as
+    // if an older build had written the sweep: its code and its hash).
+    let edit = |path: std::path::PathBuf, key: &str, value: &str| {
+        let mut j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        let old = j[key].as_str().unwrap().to_string();
+        j[key] = value.into();
+        std::fs::write(&path, j.to_string()).unwrap();
+        old
+    };
+    let sweep_json = Path::new(&one).join("sweep.json");
+    let result = Path::new(&one).join("runs/coverage-seed0/result.json");
+    let code = edit(sweep_json.clone(), "code", "0.0.1 (an older commit)");
+    let hash = edit(result.clone(), "settings_hash", "0000000000000000");
+    let (ok, _, err) = auditrl(&same.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!ok && err.contains("code (0.0.1"), "{err}");
+    edit(sweep_json, "code", &code);
+    edit(result, "settings_hash", &hash);
     // A merge of sweeps made with other settings is refused.
     let two = d.join("two").display().to_string();
     let args2: Vec<String> = small(&two, "512");

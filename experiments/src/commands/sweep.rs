@@ -176,10 +176,12 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
 }
 
 /// What decides a run's numbers besides its algorithm and seed: maps,
-/// steps, evaluation episodes and `--set` (not shards, jobs or threads).
+/// steps, evaluation episodes, `--set` and the code that runs them
+/// ([`crate::CODE`]; not shards, jobs or threads).
 fn settings(a: &SweepRunArgs) -> serde_json::Value {
     serde_json::json!({
         "maps": a.maps, "steps": a.steps, "episodes": a.episodes, "set": a.set,
+        "code": crate::CODE,
     })
 }
 
@@ -211,14 +213,24 @@ fn check_settings(
         .map(|root| root.join("sweep.json"))
         .and_then(|f| std::fs::read_to_string(f).ok())
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
-    let differ: Vec<String> = ["maps", "steps", "episodes", "set"]
+    let differ: Vec<String> = ["maps", "steps", "episodes", "set", "code"]
         .iter()
         .filter(|k| {
             recorded
                 .as_ref()
                 .is_some_and(|r| r.get(**k) != now.get(**k))
         })
-        .map(|k| format!("--{k}"))
+        .map(|&k| match k {
+            "code" => format!(
+                "code ({}, this binary {})",
+                recorded
+                    .as_ref()
+                    .and_then(|r| r["code"].as_str())
+                    .unwrap_or("not recorded"),
+                crate::CODE
+            ),
+            _ => format!("--{k}"),
+        })
         .collect();
     let what = if r.settings_hash.is_empty() {
         "an older auditrl that recorded no settings".to_string()
@@ -294,7 +306,7 @@ fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
     let args_json = serde_json::json!({
         "algos": a.algos, "seeds": a.seeds, "maps": a.maps, "steps": a.steps,
         "episodes": a.episodes, "shard": a.shard, "set": a.set, "threads": crate::cli::threads(),
-        "settings_hash": hash,
+        "code": crate::CODE, "settings_hash": hash,
     });
     write_atomic(
         &a.out.join("sweep.json"),
