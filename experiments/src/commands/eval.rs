@@ -205,7 +205,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| run_dir.join(format!("eval-{}", r.label)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    tracing::info!(checkpoint = ?a.checkpoint, baseline = ?a.baseline, mode = %r.label, seed = a.seed, episodes = a.episodes, out = %out.display(), "eval");
+    tracing::info!(code = crate::CODE, checkpoint = ?a.checkpoint, baseline = ?a.baseline, mode = %r.label, seed = a.seed, episodes = a.episodes, out = %out.display(), "eval");
     let what = match (&a.checkpoint, &a.baseline) {
         (Some(ck), _) => format!("checkpoint {}", ck.display()),
         (None, Some(b)) => format!("baseline {b}"),

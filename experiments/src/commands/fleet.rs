@@ -286,6 +286,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
     tracing::info!(
         seed = a.seed,
         robots = ?a.robots,
+        code = crate::CODE,
         maps = a.maps,
         controller = controller.label(),
         recall = a.recall,

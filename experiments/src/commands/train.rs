@@ -198,6 +198,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
     checkpoint::write_atomic(&run_dir.join("config.toml"), resolved.as_bytes())?;
     tracing::info!(
         seed = trainer.config.seed,
+        code = crate::CODE,
         threads = crate::cli::threads(),
         run = %run_dir.display(),
         config = %serde_json::to_string(&trainer.config)?,
