@@ -543,6 +543,18 @@ fn the_robot_link_drops_oversized_payloads_and_bounds_its_inbox() {
     while reader.dropped().1 == 0 && Instant::now() < end {
         std::thread::sleep(Duration::from_millis(5));
     }
+    // Let the rest of the flood land before reading: the inbox is full
+    // and nobody reads, so every arrival is a drop, and half a second
+    // without a new drop means none is still on its way. (Reading while
+    // it lands would count arrivals after the first reads: 1471 once.)
+    let mut last = (reader.dropped().1, Instant::now());
+    while last.1.elapsed() < Duration::from_millis(500) && Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+        let now = reader.dropped().1;
+        if now != last.0 {
+            last = (now, Instant::now());
+        }
+    }
     let (oversized, overflow) = reader.dropped();
     assert_eq!(oversized, 1, "the oversized payload is dropped and counted");
     assert!(overflow >= 1, "a full inbox drops and counts");
