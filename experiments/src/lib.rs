@@ -7,6 +7,15 @@
 /// describe --always --dirty` (see `build.rs`). A study's plan records it.
 pub const CODE: &str = env!("AUDITRL_CODE");
 
+/// The code a study or sweep recorded beside this binary's, for the error
+/// that refuses to mix their results: `code (X, this binary Y)`.
+pub fn code_differs(recorded: Option<&str>) -> String {
+    format!(
+        "code ({}, this binary {CODE})",
+        recorded.unwrap_or("not recorded")
+    )
+}
+
 pub mod cli;
 pub mod commands;
 pub mod config;

@@ -221,14 +221,7 @@ fn check_settings(
                 .is_some_and(|r| r.get(**k) != now.get(**k))
         })
         .map(|&k| match k {
-            "code" => format!(
-                "code ({}, this binary {})",
-                recorded
-                    .as_ref()
-                    .and_then(|r| r["code"].as_str())
-                    .unwrap_or("not recorded"),
-                crate::CODE
-            ),
+            "code" => crate::code_differs(recorded.as_ref().and_then(|r| r["code"].as_str())),
             _ => format!("--{k}"),
         })
         .collect();

@@ -304,10 +304,9 @@ pub fn open_or_check(out: &Path, plan: &StudyPlan) -> anyhow::Result<()> {
             .collect();
         if differ.iter().any(|k| k == "code") {
             bail!(
-                "{} holds missions of other code ({}; this binary is {}): resume it with that build, or give another --out",
+                "{} holds missions of other {}: resume it with that build, or give another --out",
                 path.display(),
-                old["plan"]["code"].as_str().unwrap_or("not recorded"),
-                plan.code
+                crate::code_differs(old["plan"]["code"].as_str())
             );
         }
         if !differ.is_empty() {
