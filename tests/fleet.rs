@@ -324,7 +324,9 @@ fn heuristic_fleets_share_over_zenoh_and_stop_at_the_time_budget() {
     ));
     let (one, three) = (&runs[0], &runs[1]);
     assert_eq!(one["recall"], 1.0);
-    let shared = fleet(&heuristic_args("coverage", &map, &out, &[]));
+    let shared = fleet(&heuristic_args("coverage", &map, &out, &["--share-only"]));
+    assert_eq!(shared.len(), 1, "--share-only runs the shared fleet only");
+    assert_eq!(shared[0]["share"], true);
     assert_eq!(shared[0]["recall"], 1.0);
     assert!(
         shared[0]["end_time"].as_f64().unwrap() < one["end_time"].as_f64().unwrap(),
@@ -363,6 +365,7 @@ fn fleet_flags_that_make_no_sense_are_refused_by_name() {
         (vec!["--time-budget=-3"], "--time-budget -3"),
         (vec!["--robots", "2", "--lose", "7@10"], "robots 0 to 1"),
         (vec!["--checkpoint", "x"], "cannot be used with"),
+        (vec!["--no-share", "--share-only"], "cannot be used with"),
     ] {
         let mut args = vec!["fleet", "--maps", &map, "--out", &out];
         if extra[0] != "--baseline" {

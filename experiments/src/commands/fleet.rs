@@ -43,8 +43,11 @@ pub struct FleetArgs {
     #[arg(long, default_value = "paper-1,paper-2,paper-3,paper-4")]
     pub maps: String,
     /// Run only without sharing (by default both runs, side by side).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "share_only")]
     pub no_share: bool,
+    /// Run only with sharing (e.g. a scaling study of shared fleets).
+    #[arg(long)]
+    pub share_only: bool,
     /// End a mission once the fleet has sampled this share of the dirt.
     #[arg(long, default_value_t = 0.9)]
     pub recall: f64,
@@ -312,7 +315,11 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         },
         _ => controller.clone(),
     };
-    let shares: &[bool] = if a.no_share { &[false] } else { &[true, false] };
+    let shares: &[bool] = match (a.no_share, a.share_only) {
+        (true, _) => &[false],
+        (_, true) => &[true],
+        _ => &[true, false],
+    };
     let what = match (&a.checkpoint, &a.baseline) {
         (Some(c), _) => format!("checkpoint `{}`, {} actions", c.display(), mode.label()),
         (None, _) => format!("heuristic `{}`", controller.label()),
@@ -520,13 +527,21 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
         let ratio = per_map_ratio(all, n).map_or("-".into(), |(median, lo, hi, k)| {
             format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
         });
+        // "-" where that run was not asked for (`--no-share`, `--share-only`).
+        let shared = if runs == 0 {
+            "-".into()
+        } else {
+            format!("{} ({reached}/{runs})", opt_s(t))
+        };
+        let not_shared = match time_to_90_stats(all, n, false) {
+            (_, _, 0) => "-".into(),
+            (t, _, _) => opt_s(t),
+        };
         let _ = writeln!(
             s,
-            "| {n} | {} ({reached}/{runs}) | {ratio} | {} | {} | {} |",
-            opt_s(t),
+            "| {n} | {shared} | {ratio} | {} | {} | {not_shared} |",
             dups(true),
             dups(false),
-            opt_s(mean_time_to_90(all, n, false))
         );
     }
     s
