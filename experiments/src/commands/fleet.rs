@@ -154,6 +154,13 @@ fn totals(r: &MissionReport) -> Vec<(String, String)> {
                 .join(", "),
         ),
         (
+            "robot time: driving / sampling / other (s, all robots)".into(),
+            {
+                let t = r.time_split();
+                format!("{:.0} / {:.0} / {:.0}", t.driving, t.sampling, t.other)
+            },
+        ),
+        (
             "samples vetoed (cell known sampled)".into(),
             r.per_robot
                 .iter()
@@ -475,20 +482,24 @@ fn mean_time_to_90(all: &[MissionReport], n: usize, share: bool) -> Option<f64> 
     time_to_90_stats(all, n, share).0
 }
 
-/// Time to 90 % recall of `n` robots over that of one robot, map by map
-/// (shared runs, maps where both reached it): median, min, max and how
-/// many maps. A ratio of means over different map sets would flatter
-/// whichever fleet skipped the hard maps.
-fn per_map_ratio(all: &[MissionReport], n: usize) -> Option<(f64, f64, f64, usize)> {
-    let t90 = |size: usize, map: &str| {
+/// `metric` (e.g. the time to 90 % recall) of `n` robots over that of one
+/// robot, map by map (shared runs, maps where both have it): median, min,
+/// max and how many maps. A ratio of means over different map sets would
+/// flatter whichever fleet skipped the hard maps.
+fn per_map_ratio(
+    all: &[MissionReport],
+    n: usize,
+    metric: impl Fn(&MissionReport) -> Option<f64>,
+) -> Option<(f64, f64, f64, usize)> {
+    let alone = |map: &str| {
         all.iter()
-            .find(|r| r.robots == size && r.share && r.map == map)
-            .and_then(|r| r.time_to_90)
+            .find(|r| r.robots == 1 && r.share && r.map == map)
+            .and_then(&metric)
     };
     let mut ratios: Vec<f64> = all
         .iter()
         .filter(|r| r.robots == n && r.share)
-        .filter_map(|r| match (r.time_to_90, t90(1, &r.map)) {
+        .filter_map(|r| match (metric(r), alone(&r.map)) {
             (Some(t), Some(b)) if b > 0.0 => Some(t / b),
             _ => None,
         })
@@ -508,7 +519,7 @@ fn per_map_ratio(all: &[MissionReport], n: usize) -> Option<(f64, f64, f64, usiz
 
 fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
     let mut s = String::from(
-        "| robots | time to 90 % (shared; maps reaching it) | vs 1 robot, map by map | duplicates (shared) | duplicates (not shared) | time to 90 % (not shared) |\n|---|---|---|---|---|---|\n",
+        "| robots | time to 90 % (shared; maps reaching it) | vs 1 robot, map by map | robot time driving, vs 1 robot | duplicates (shared) | duplicates (not shared) | time to 90 % (not shared) |\n|---|---|---|---|---|---|---|\n",
     );
     for &n in sizes {
         let (t, reached, runs) = time_to_90_stats(all, n, true);
@@ -524,9 +535,15 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
                 format!("{:.1}", v.iter().sum::<usize>() as f64 / v.len() as f64)
             }
         };
-        let ratio = per_map_ratio(all, n).map_or("-".into(), |(median, lo, hi, k)| {
-            format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
-        });
+        let ratio_text = |r: Option<(f64, f64, f64, usize)>| {
+            r.map_or("-".into(), |(median, lo, hi, k)| {
+                format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
+            })
+        };
+        let ratio = ratio_text(per_map_ratio(all, n, |r| r.time_to_90));
+        // Every robot's driving to the mission's end (the recall target,
+        // unless a budget came first): where a fleet's extra time goes.
+        let driving = ratio_text(per_map_ratio(all, n, |r| Some(r.time_split().driving)));
         // "-" where that run was not asked for (`--no-share`, `--share-only`).
         let shared = if runs == 0 {
             "-".into()
@@ -539,7 +556,7 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
         };
         let _ = writeln!(
             s,
-            "| {n} | {shared} | {ratio} | {} | {} | {not_shared} |",
+            "| {n} | {shared} | {ratio} | {driving} | {} | {} | {not_shared} |",
             dups(true),
             dups(false),
         );
@@ -550,6 +567,7 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fleet::mission::RobotReport;
 
     fn report(map: &str, robots: usize, t90: Option<f64>) -> MissionReport {
         MissionReport {
@@ -592,10 +610,39 @@ mod tests {
             report("d", 1, Some(50.0)),
             report("d", 4, Some(15.0)),
         ];
-        let (median, lo, hi, k) = per_map_ratio(&all, 4).unwrap();
+        let (median, lo, hi, k) = per_map_ratio(&all, 4, |r| r.time_to_90).unwrap();
         assert_eq!(k, 3);
         assert!((lo - 0.1).abs() < 1e-12 && (hi - 0.3).abs() < 1e-12);
         assert!((median - 0.2).abs() < 1e-12);
-        assert!(per_map_ratio(&all, 8).is_none());
+        assert!(per_map_ratio(&all, 8, |r| r.time_to_90).is_none());
+    }
+
+    #[test]
+    fn robot_time_splits_into_driving_sampling_and_the_rest() {
+        let map = GridMap::parse("row", "#####\n#S..#\n#####\n").unwrap();
+        let robot = |id: RobotId, path: f64, samples: usize, end: f64| {
+            let mut trial = Trial::new(&map, &auditrl_env::EnvConfig::default());
+            trial.path_length_m = path;
+            trial.samples = samples;
+            RobotReport {
+                robot: id,
+                trial,
+                steps: 0,
+                vetoed_samples: 0,
+                heard_samples: 0,
+                end_time: end,
+                lost_at: None,
+                messages_sent: 0,
+                bytes_sent: 0,
+                payloads_dropped: 0,
+            }
+        };
+        // 0.25 m/s and 5 s a sample: 2 m and 3 samples are 8 s + 15 s.
+        let mut r = report("row", 2, None);
+        r.per_robot = vec![robot(0, 2.0, 3, 30.0), robot(1, 1.0, 1, 9.0)];
+        let t = r.per_robot[0].time_split();
+        assert_eq!((t.driving, t.sampling, t.other), (8.0, 15.0, 7.0));
+        let t = r.time_split();
+        assert_eq!((t.driving, t.sampling, t.other), (12.0, 20.0, 7.0));
     }
 }

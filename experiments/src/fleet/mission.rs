@@ -98,6 +98,29 @@ pub struct RobotReport {
     pub payloads_dropped: u64,
 }
 
+/// Where robot time went, seconds: driving (the path at the top speed),
+/// sampling, and the rest (stays, and waits for a path to clear).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct TimeSplit {
+    pub driving: f64,
+    pub sampling: f64,
+    pub other: f64,
+}
+
+impl RobotReport {
+    /// This robot's time to the end of its mission, split.
+    pub fn time_split(&self) -> TimeSplit {
+        let t = &self.trial;
+        let driving = t.path_length_m / t.max_speed;
+        let sampling = t.samples as f64 * t.seconds_per_sample;
+        TimeSplit {
+            driving,
+            sampling,
+            other: (self.end_time - driving - sampling).max(0.0),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize)]
 pub struct MissionReport {
     pub map: String,
@@ -134,6 +157,22 @@ pub struct MissionReport {
     pub per_robot: Vec<RobotReport>,
     /// What the others saw of a lost robot: (robot, lost at, members after).
     pub lost: Vec<(RobotId, f64, Vec<RobotId>)>,
+}
+
+impl MissionReport {
+    /// Every robot's time to the end of the mission, split and summed: a
+    /// fleet that needs more robot-seconds than one robot alone loses them
+    /// here (e.g. driving to territories far from the start).
+    pub fn time_split(&self) -> TimeSplit {
+        self.per_robot
+            .iter()
+            .map(RobotReport::time_split)
+            .fold(TimeSplit::default(), |a, b| TimeSplit {
+                driving: a.driving + b.driving,
+                sampling: a.sampling + b.sampling,
+                other: a.other + b.other,
+            })
+    }
 }
 
 /// A robot of an in-process mission: the shared robot and its mission state.
