@@ -111,12 +111,11 @@ impl RobotReport {
     /// This robot's time to the end of its mission, split.
     pub fn time_split(&self) -> TimeSplit {
         let t = &self.trial;
-        let driving = t.path_length_m / t.max_speed;
-        let sampling = t.samples as f64 * t.seconds_per_sample;
         TimeSplit {
-            driving,
-            sampling,
-            other: (self.end_time - driving - sampling).max(0.0),
+            driving: t.path_length_m / t.max_speed,
+            sampling: t.samples as f64 * t.seconds_per_sample,
+            // `time_taken_s` is the other two's sum.
+            other: (self.end_time - t.time_taken_s()).max(0.0),
         }
     }
 }
