@@ -47,6 +47,8 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         "Probability of improvement",
         "| 2 | coverage | over Zenoh |",
         "against the coverage fleet",
+        "### By map family",
+        "| gen:8x8:floor:dirt=0.2 | 2 |",
     ] {
         assert!(summary.contains(needle), "{needle} not in {summary}");
     }

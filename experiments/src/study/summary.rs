@@ -1,7 +1,8 @@
 //! The study's write-up: `summary.md` (rliable statistics over seeds x
 //! maps: IQM with 95 % stratified bootstrap intervals, probability of
 //! improvement of every controller against every other, IQM ratios of each
-//! learned configuration to each heuristic, per-map scaling ratios) and
+//! learned configuration to each heuristic, one robot's recall and those
+//! probabilities by map family, per-map scaling ratios) and
 //! recall-over-time plots with bands.
 
 use std::fmt::Write as _;
@@ -126,6 +127,7 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0x57ad);
     let mut s = header(plan, all);
     one_robot(&mut s, plan, all, &mut rng);
+    by_family(&mut s, plan, all);
     fleets(&mut s, plan, all, &mut rng);
     for &n in &plan.robots {
         let file = format!("recall-{n}-robots.png");
@@ -271,6 +273,73 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     s.push('\n');
 }
 
+/// A map's family: its spec without the seed (the seeds of one generator
+/// spec, or of one map file's dirt, are draws of one task).
+fn family(map: &str) -> String {
+    map.split(':')
+        .filter(|part| !part.starts_with("seed="))
+        .collect::<Vec<_>>()
+        .join(":")
+}
+
+/// The columns (maps) of a seeds x maps matrix that `keep` holds.
+fn columns(m: &[Vec<f64>], keep: &[usize]) -> Vec<Vec<f64>> {
+    m.iter()
+        .map(|row| keep.iter().map(|&j| row[j]).collect())
+        .collect()
+}
+
+/// One robot's recall at the budget by map family: where a learned policy
+/// leads and where a sweep is as good (over all maps, a family where no
+/// rule can know where dirt is caps every P(learned > heuristic)).
+fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+    let names = plan.controllers();
+    let mut families: Vec<(String, Vec<usize>)> = Vec::new();
+    for (j, map) in plan.maps.iter().enumerate() {
+        let f = family(map);
+        match families.iter_mut().find(|(g, _)| *g == f) {
+            Some((_, maps)) => maps.push(j),
+            None => families.push((f, vec![j])),
+        }
+    }
+    let mats: Vec<Vec<Vec<f64>>> = names
+        .iter()
+        .map(|c| Cell::of(all, c, 1, true).recall(plan))
+        .collect();
+    let pairs: Vec<(usize, usize)> = (0..plan.learned.len())
+        .flat_map(|l| (plan.learned.len()..names.len()).map(move |h| (l, h)))
+        .collect();
+    s.push_str("### By map family (one robot, mean recall at the budget, %)\n\n| family | maps |");
+    for c in &names {
+        let _ = write!(s, " {c} |");
+    }
+    for &(l, h) in &pairs {
+        let _ = write!(s, " P({} > {}) |", names[l], names[h]);
+    }
+    s.push_str("\n|---|---|");
+    s.push_str(&"---|".repeat(names.len() + pairs.len()));
+    s.push('\n');
+    for (f, maps) in &families {
+        let sub: Vec<Vec<Vec<f64>>> = mats.iter().map(|m| columns(m, maps)).collect();
+        let _ = write!(s, "| {f} | {} |", maps.len());
+        for m in &sub {
+            let flat: Vec<f64> = m.iter().flatten().copied().collect();
+            match stats::mean(&flat) {
+                m if m.is_nan() => s.push_str(" - |"),
+                m => {
+                    let _ = write!(s, " {:.0} |", 100.0 * m);
+                }
+            }
+        }
+        for &(l, h) in &pairs {
+            let p = stats::probability_of_improvement(&sub[l], &sub[h]);
+            let _ = write!(s, " {p:.2} |");
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+}
+
 fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut ChaCha8Rng) {
     let sizes: Vec<usize> = plan.robots.iter().copied().filter(|&n| n > 1).collect();
     if sizes.is_empty() {
@@ -375,4 +444,23 @@ fn recall_plot(
         "recall",
         &series,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_family_is_a_spec_without_its_seed() {
+        let f = family("gen:12x12:floor:open:seed=9001:dirt=0.1");
+        assert_eq!(f, "gen:12x12:floor:open:dirt=0.1");
+        assert_eq!(family("gen:12x12:floor:open:seed=9002:dirt=0.1"), f);
+        assert_eq!(family("maps/office.yaml"), "maps/office.yaml");
+        assert_eq!(
+            family("maps/office.yaml:floor:dirt=0.15:seed=9000"),
+            "maps/office.yaml:floor:dirt=0.15"
+        );
+        let m = vec![vec![1.0, 2.0, 3.0], vec![4.0, 5.0, 6.0]];
+        assert_eq!(columns(&m, &[0, 2]), vec![vec![1.0, 3.0], vec![4.0, 6.0]]);
+    }
 }
