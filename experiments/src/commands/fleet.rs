@@ -496,25 +496,21 @@ fn per_map_ratio(
             .find(|r| r.robots == 1 && r.share && r.map == map)
             .and_then(&metric)
     };
-    let mut ratios: Vec<f64> = all
-        .iter()
-        .filter(|r| r.robots == n && r.share)
-        .filter_map(|r| match (metric(r), alone(&r.map)) {
-            (Some(t), Some(b)) if b > 0.0 => Some(t / b),
-            _ => None,
-        })
-        .collect();
-    if ratios.is_empty() {
-        return None;
-    }
-    ratios.sort_by(f64::total_cmp);
-    let k = ratios.len();
-    Some((
-        crate::report::stats::median(&ratios),
-        ratios[0],
-        ratios[k - 1],
-        k,
-    ))
+    crate::report::stats::ratio_spread(
+        all.iter()
+            .filter(|r| r.robots == n && r.share)
+            .filter_map(|r| match (metric(r), alone(&r.map)) {
+                (Some(t), Some(b)) if b > 0.0 => Some(t / b),
+                _ => None,
+            })
+            .collect(),
+    )
+}
+
+fn ratio_text(r: Option<(f64, f64, f64, usize)>) -> String {
+    r.map_or("-".into(), |(median, lo, hi, k)| {
+        format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
+    })
 }
 
 fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
@@ -534,11 +530,6 @@ fn scaling_table(all: &[MissionReport], sizes: &[usize]) -> String {
             } else {
                 format!("{:.1}", v.iter().sum::<usize>() as f64 / v.len() as f64)
             }
-        };
-        let ratio_text = |r: Option<(f64, f64, f64, usize)>| {
-            r.map_or("-".into(), |(median, lo, hi, k)| {
-                format!("{median:.2}x (median; {lo:.2}-{hi:.2}, {k} maps)")
-            })
         };
         let ratio = ratio_text(per_map_ratio(all, n, |r| r.time_to_90));
         // Every robot's driving to the mission's end (the recall target,

@@ -33,6 +33,17 @@ pub fn mean(values: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 
+/// (median, min, max, count) of ratios taken map by map, the spread a
+/// scaling ratio is reported with; `None` without any.
+pub fn ratio_spread(mut ratios: Vec<f64>) -> Option<(f64, f64, f64, usize)> {
+    if ratios.is_empty() {
+        return None;
+    }
+    ratios.sort_by(f64::total_cmp);
+    let k = ratios.len();
+    Some((median(&ratios), ratios[0], ratios[k - 1], k))
+}
+
 pub fn median(values: &[f64]) -> f64 {
     let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
     if v.is_empty() {

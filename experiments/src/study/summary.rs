@@ -82,19 +82,15 @@ fn est(e: Estimate, scale: f64, digits: usize) -> String {
 
 /// (median, min, max, maps) of a ratio taken map by map where both exist.
 fn per_map_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<(f64, f64, f64, usize)> {
-    let mut r: Vec<f64> = a
-        .iter()
-        .zip(b)
-        .filter_map(|(x, y)| match (x, y) {
-            (Some(x), Some(y)) if *y > 0.0 => Some(x / y),
-            _ => None,
-        })
-        .collect();
-    if r.is_empty() {
-        return None;
-    }
-    r.sort_by(f64::total_cmp);
-    Some((stats::median(&r), r[0], r[r.len() - 1], r.len()))
+    stats::ratio_spread(
+        a.iter()
+            .zip(b)
+            .filter_map(|(x, y)| match (x, y) {
+                (Some(x), Some(y)) if *y > 0.0 => Some(x / y),
+                _ => None,
+            })
+            .collect(),
+    )
 }
 
 fn ratio_text(r: Option<(f64, f64, f64, usize)>) -> String {
