@@ -26,15 +26,19 @@
 //!
 //! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
 //! the robot's own territory, region r of [`territories`]: connected
-//! regions grown by path distance, of about equal work counting the walk
-//! from the start; once its territory is done a robot helps with what is
-//! left anywhere, nearest first. (Measured, 4 coverage robots against one,
-//! time to 90 % recall per map, with the sweeps above: regions 0.28x
+//! regions grown by path distance, of about equal sweep time counting the
+//! walk from the start; once its territory is done a robot helps with what
+//! is left anywhere, nearest first. (Measured, 4 coverage robots against
+//! one, time to 90 % recall per map, with the sweeps above: regions 0.28x
 //! median, 13 of 42 validation maps above 0.30x, 0.30x and 10 of 24 on
 //! training maps; bands of rows, the split before: 0.30x, 19 of 42; 0.31x,
 //! 13 of 24; territories that follow the robots (each cell to the robot
 //! nearest it now) kept the robots in a pack: 0.31x, 12 of 24 of the
-//! first validation maps against 10 of 24 with regions.) A robot skips
+//! first validation maps against 10 of 24 with regions. Regions balanced
+//! by a simulated sweep's time instead of an estimate, session 15: 0.28x,
+//! 21 of 72 validation maps above 0.30x against 26 of 72; split again
+//! among the robots where they stand every 5-50 steps: no better, 26-35
+//! of 72.) A robot skips
 //! every cell it knows to be sampled, so with a shared sampled set no
 //! robot samples a cell another has. Paths ignore the other robots; a robot
 //! in the way is waited for or, at random, stepped around (paths planned

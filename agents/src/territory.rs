@@ -3,15 +3,21 @@
 //!
 //! Regions are grown from `n` seeds by shortest paths around obstacles
 //! (a geodesic Voronoi split), with a per-region head start that is tuned
-//! until each region's cost (cells to sample plus the walk from the fleet's
-//! start to the region) is about the same. A region can end up empty (in a
-//! long corridor, a robot's walk to the far end would outlast the others'
-//! work): its robot then helps wherever cells are left. Bands of rows, the
-//! split before, cut a maze's corridors into pieces far apart by path, so
-//! a robot walked the whole maze between the pieces of its own band.
+//! until each region's sweep time is about the same: the time a coverage
+//! sweep from the fleet's start takes to sample every cell of the region
+//! (walk there, each time to the nearest cell left, as `coverage` sweeps),
+//! simulated. A region can end up empty (in a long corridor, a robot's walk
+//! to the far end would outlast the others' work): its robot then helps
+//! wherever cells are left. Bands of rows, the split before, cut a maze's
+//! corridors into pieces far apart by path, so a robot walked the whole
+//! maze between the pieces of its own band. Until session 15 the work was
+//! estimated (cells x 2.25 moves plus the walk to the region's nearest
+//! cell), which misses a sweep's back-tracking out of dead ends and rooms
+//! (measured in the README, "Territories balanced by sweep time").
 
 use std::collections::VecDeque;
 
+use auditrl_env::targets::sweep_key;
 use auditrl_env::{Cell, GridMap};
 
 /// The four compass moves the heuristics drive with.
@@ -20,9 +26,9 @@ const MOVES: [(i32, i32); 4] = [(-1, 0), (0, 1), (1, 0), (0, -1)];
 /// Rounds of head-start tuning; regions settle within a few dozen.
 const BALANCE_ROUNDS: usize = 60;
 
-/// A swept cell's time in moves: the move onto it (a 1 m cell at 0.25 m/s,
-/// 4 s) and its sample (5 s), over 4 s.
-const SAMPLE_MOVES: f64 = 9.0 / 4.0;
+/// A sample's time in moves: 5 s over a move's 4 s (a 1 m cell at
+/// 0.25 m/s).
+const SAMPLE_MOVES: f64 = 5.0 / 4.0;
 
 /// Moves from `from` to every cell (`u32::MAX` where it cannot go).
 fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
@@ -72,10 +78,19 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
         return lone(owner);
     }
     let dist = spread_seeds(map, &cells, &from_start, n);
+    let mut sweep = Sweep::new(map);
     let mut head = vec![0.0f64; n];
+    // The head starts of the round whose slowest region was fastest: a
+    // simulated sweep's time is not monotone in the head starts, so the
+    // last round need not be the best.
+    let mut best = (f64::INFINITY, head.clone());
     for round in 0..BALANCE_ROUNDS {
         assign(&cells, &dist, &head, &mut owner);
-        let cost = region_costs(&cells, &owner, &from_start, n);
+        let cost: Vec<f64> = (0..n).map(|k| sweep.time(&cells, &owner, k)).collect();
+        let worst = cost.iter().copied().fold(0.0, f64::max);
+        if worst < best.0 {
+            best = (worst, head.clone());
+        }
         let mean = cost.iter().sum::<f64>() / n as f64;
         // A costly region starts later (its cells look farther), a cheap
         // one earlier: 20 moves per 100 % over the mean at first, shrinking
@@ -85,7 +100,7 @@ pub fn territories(map: &GridMap, n: usize) -> Vec<usize> {
             head[k] += step * (cost[k] - mean) / mean.max(1.0);
         }
     }
-    assign(&cells, &dist, &head, &mut owner);
+    assign(&cells, &dist, &best.1, &mut owner);
     order_by_walk(&cells, &mut owner, &from_start, n);
     owner
 }
@@ -132,20 +147,83 @@ fn region_walks(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) 
     walk
 }
 
-/// Each region's work in moves: its cells' moves and samples, plus the walk
-/// from the start to it.
-fn region_costs(cells: &[usize], owner: &[usize], from_start: &[u32], n: usize) -> Vec<f64> {
-    let mut size = vec![0usize; n];
-    for &i in cells {
-        size[owner[i]] += 1;
+/// A coverage sweep simulated on one map, with its search's buffers.
+struct Sweep<'a> {
+    map: &'a GridMap,
+    /// Cells of the region not yet swept.
+    left: Vec<bool>,
+    /// The search generation that reached each cell (0: none yet).
+    seen: Vec<u32>,
+    generation: u32,
+    queue: VecDeque<(Cell, u32)>,
+}
+
+impl<'a> Sweep<'a> {
+    fn new(map: &'a GridMap) -> Self {
+        Self {
+            map,
+            left: vec![false; map.len()],
+            seen: vec![0; map.len()],
+            generation: 0,
+            queue: VecDeque::new(),
+        }
     }
-    let walk = region_walks(cells, owner, from_start, n);
-    (0..n)
-        .map(|k| {
-            let w = if walk[k] == u32::MAX { 0 } else { walk[k] };
-            size[k] as f64 * SAMPLE_MOVES + w as f64
-        })
-        .collect()
+
+    /// Region `k`'s sweep time in moves: from the map's start, each time to
+    /// the nearest cell left (ties: the first in sweep order), a sample
+    /// there.
+    fn time(&mut self, cells: &[usize], owner: &[usize], k: usize) -> f64 {
+        let mut count = 0usize;
+        for &i in cells {
+            self.left[i] = owner[i] == k;
+            count += self.left[i] as usize;
+        }
+        let (mut pos, mut time) = (self.map.start(), 0.0);
+        while count > 0 {
+            let Some((next, moves)) = self.nearest_left(pos) else {
+                break;
+            };
+            time += moves as f64 + SAMPLE_MOVES;
+            self.left[self.map.index(next)] = false;
+            count -= 1;
+            pos = next;
+        }
+        time
+    }
+
+    /// The nearest cell left from `from` and its moves (breadth-first,
+    /// stopping at the first layer that holds one).
+    fn nearest_left(&mut self, from: Cell) -> Option<(Cell, u32)> {
+        let map = self.map;
+        self.generation += 1;
+        self.queue.clear();
+        self.queue.push_back((from, 0));
+        self.seen[map.index(from)] = self.generation;
+        let mut found: Option<(Cell, u32)> = None;
+        while let Some((c, d)) = self.queue.pop_front() {
+            if found.is_some_and(|(_, fd)| d > fd) {
+                break;
+            }
+            if self.left[map.index(c)] {
+                found = match found {
+                    Some((f, fd)) if sweep_key(f) <= sweep_key(c) => Some((f, fd)),
+                    _ => Some((c, d)),
+                };
+                continue;
+            }
+            for (dr, dc) in MOVES {
+                let Some(n) = map.offset(c, dr, dc) else {
+                    continue;
+                };
+                let j = map.index(n);
+                if !map.is_obstacle(n) && self.seen[j] != self.generation {
+                    self.seen[j] = self.generation;
+                    self.queue.push_back((n, d + 1));
+                }
+            }
+        }
+        found
+    }
 }
 
 /// Renumbers the regions by their walk from the start (region 0 nearest),
@@ -231,9 +309,32 @@ mod tests {
         let size = |k| owner.iter().filter(|&&o| o == k).count();
         let sizes: Vec<usize> = (0..4).map(size).collect();
         assert_eq!(sizes.iter().sum::<usize>(), 100);
-        // A farther region is smaller by its walk from the start (a move is
-        // 4/9 of a sampled cell), never by more than a walk across the room.
+        // A farther region is smaller by its walk from the start, never by
+        // more than a walk across the room.
         assert!(sizes.iter().all(|&s| (15..=35).contains(&s)), "{sizes:?}");
         assert_eq!(owner[map.index(map.start())], 0, "{sizes:?}");
+        // The slowest region's simulated sweep is near the mean (a sweep's
+        // time is a step function of the split: 4 regions of 25 cells do not
+        // tile a 10 x 10 room into equal sweeps).
+        let cells: Vec<usize> = map.free_cells().map(|c| map.index(c)).collect();
+        let mut sweep = Sweep::new(&map);
+        let times: Vec<f64> = (0..4).map(|k| sweep.time(&cells, &owner, k)).collect();
+        let mean = times.iter().sum::<f64>() / 4.0;
+        assert!(times.iter().all(|&t| t < 1.15 * mean), "{times:?}");
+    }
+
+    #[test]
+    fn a_sweep_pays_for_walking_back_out_of_a_dead_end() {
+        // From S the sweep goes south first (column 1 before column 2), then
+        // back through S to the east: moves 0 + 1 + 2 + 1, four samples.
+        let map = GridMap::parse("dead end", "#####\n#S..#\n#.###\n#####\n").unwrap();
+        let cells: Vec<usize> = map.free_cells().map(|c| map.index(c)).collect();
+        let owner = vec![0; map.len()];
+        let time = Sweep::new(&map).time(&cells, &owner, 0);
+        assert!((time - (4.0 + 4.0 * SAMPLE_MOVES)).abs() < 1e-9, "{time}");
+        // Another region's cells are not swept.
+        let mut split = owner.clone();
+        split[map.index(Cell::new(1, 3))] = 1;
+        assert!((Sweep::new(&map).time(&cells, &split, 1) - (2.0 + SAMPLE_MOVES)).abs() < 1e-9);
     }
 }
