@@ -129,7 +129,12 @@ pub struct Heuristic {
 impl Heuristic {
     /// The heuristic of robot `robot` of `robots` on `map`.
     pub fn new(kind: Baseline, map: &GridMap, robot: usize, robots: usize) -> Self {
-        let owner = territories(map, robots.max(1));
+        Self::in_split(kind, map, &territories(map, robots.max(1)), robot)
+    }
+
+    /// The heuristic of robot `robot` of a fleet whose split `owner`
+    /// ([`territories`]) is computed once for every robot.
+    pub fn in_split(kind: Baseline, map: &GridMap, owner: &[usize], robot: usize) -> Self {
         let territory = owner.iter().map(|&o| o == robot).collect();
         let probes = match kind {
             Baseline::Adaptive { spacing } => probe_cells(map, spacing as usize),

@@ -195,6 +195,10 @@ impl<'a> Sweep<'a> {
     /// stopping at the first layer that holds one).
     fn nearest_left(&mut self, from: Cell) -> Option<(Cell, u32)> {
         let map = self.map;
+        if self.generation == u32::MAX {
+            self.seen.fill(0);
+            self.generation = 0;
+        }
         self.generation += 1;
         self.queue.clear();
         self.queue.push_back((from, 0));

@@ -59,19 +59,39 @@ impl ControllerSpec {
         robots: usize,
         share: bool,
     ) -> anyhow::Result<Controller> {
+        self.build_in(map, robot, fleet_split(map, robots, share).as_deref())
+    }
+
+    /// The controllers of every robot of a fleet of `robots`, the split
+    /// computed once.
+    pub fn build_fleet(
+        &self,
+        map: &GridMap,
+        robots: usize,
+        share: bool,
+    ) -> anyhow::Result<Vec<Controller>> {
+        let split = fleet_split(map, robots, share);
+        (0..robots)
+            .map(|r| self.build_in(map, r, split.as_deref()))
+            .collect()
+    }
+
+    /// Robot `robot`'s controller in the fleet split `split` (none: alone).
+    fn build_in(
+        &self,
+        map: &GridMap,
+        robot: usize,
+        split: Option<&[usize]>,
+    ) -> anyhow::Result<Controller> {
         Ok(match self {
             Self::Learned { checkpoint, mode } => {
                 let policy = Policy::load_robot(checkpoint, robot)
                     .with_context(|| format!("loading {}", checkpoint.display()))?;
                 // Target waypoints keep to the robot's territory, as a
                 // heuristic's sweep does.
-                let territory =
-                    (share && robots > 1 && policy.env_config().target_waypoints).then(|| {
-                        territories(map, robots)
-                            .iter()
-                            .map(|&o| o == robot)
-                            .collect()
-                    });
+                let territory = split
+                    .filter(|_| policy.env_config().target_waypoints)
+                    .map(|owner| owner.iter().map(|&o| o == robot).collect());
                 Controller::Learned {
                     policy: Box::new(policy),
                     mode: *mode,
@@ -79,12 +99,19 @@ impl ControllerSpec {
                     territory,
                 }
             }
-            Self::Heuristic(b) => {
-                let (r, n) = if share { (robot, robots) } else { (0, 1) };
-                Controller::Heuristic(Heuristic::new(*b, map, r, n))
-            }
+            Self::Heuristic(b) => Controller::Heuristic(match split {
+                Some(owner) => Heuristic::in_split(*b, map, owner, robot),
+                None => Heuristic::new(*b, map, 0, 1),
+            }),
         })
     }
+}
+
+/// The territories of a fleet of `robots` that shares its samples; none for
+/// a lone robot or a fleet that does not share (each robot audits the
+/// whole map).
+fn fleet_split(map: &GridMap, robots: usize, share: bool) -> Option<Vec<usize>> {
+    (share && robots > 1).then(|| territories(map, robots))
 }
 
 /// One robot's decision maker.

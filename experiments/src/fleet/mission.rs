@@ -294,9 +294,7 @@ pub fn run_with(
     controller: &ControllerSpec,
     cfg: &MissionConfig,
 ) -> anyhow::Result<MissionReport> {
-    let controllers = (0..cfg.robots)
-        .map(|i| controller.build(&map, i, cfg.robots, cfg.share))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let controllers = controller.build_fleet(&map, cfg.robots, cfg.share)?;
     run_mission(map, controllers, cfg)
 }
 
