@@ -24,7 +24,8 @@
 //! room maps and 2.2x on 16x16 corridor maps (validation seeds 100-103;
 //! open floors 1.0-1.1x).
 //!
-//! In a fleet (`Heuristic::new` with robot r of n) every sweep starts with
+//! In a fleet (`Heuristic::new` with robot r of n, or `Heuristic::in_split`
+//! with a split computed once for every robot) every sweep starts with
 //! the robot's own territory, region r of [`territories`]: connected
 //! regions grown by path distance, of about equal sweep time counting the
 //! walk from the start; once its territory is done a robot helps with what
