@@ -53,6 +53,7 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         assert!(summary.contains(needle), "{needle} not in {summary}");
     }
     assert!(d.join("s/recall-2-robots.png").is_file());
+    per_map_ratios_are_the_fleet_tables(&summary, &d.join("s/per-map.csv"));
     let missions = walk(&d.join("s/missions"));
     assert_eq!(missions, 3 * 3 * 2 * 2);
 
@@ -77,6 +78,47 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     let (ok, _, err) = study(&out, &[]);
     assert!(!ok && err.contains("code"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
+}
+
+/// `per-map.csv` has a row per map, controller and sharing of the 2-robot
+/// fleets, each ratio its two times' quotient, and the summary's per-map
+/// table shows the shared ones.
+fn per_map_ratios_are_the_fleet_tables(summary: &str, csv: &std::path::Path) {
+    let csv = std::fs::read_to_string(csv).unwrap();
+    let rows: Vec<Vec<&str>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').collect())
+        .collect();
+    assert_eq!(rows.len(), 2 * 3 * 2, "{csv}");
+    assert!(
+        summary.contains("### Per map, 2 robots sharing"),
+        "{summary}"
+    );
+    let mut shown = 0;
+    for r in rows
+        .iter()
+        .filter(|r| r[1] == "coverage" || r[1] == "adaptive")
+    {
+        let (t90, alone, ratio) = (r[4], r[5], r[6]);
+        let t90: f64 = t90.parse().unwrap_or_else(|_| panic!("{csv}"));
+        let alone: f64 = alone.parse().unwrap();
+        let ratio: f64 = ratio.parse().unwrap();
+        assert!((ratio - t90 / alone).abs() < 1e-3, "{r:?}");
+        if r[3] == "true" {
+            let map = r[0].trim_matches('"');
+            let line = summary
+                .lines()
+                .find(|l| l.starts_with(&format!("| {map} |")))
+                .unwrap();
+            assert!(
+                line.contains(&format!(" {ratio:.2}x |")),
+                "{line} against {r:?}"
+            );
+            shown += 1;
+        }
+    }
+    assert_eq!(shown, 2 * 2);
 }
 
 fn walk(dir: &std::path::Path) -> usize {

@@ -80,20 +80,10 @@ fn est(e: Estimate, scale: f64, digits: usize) -> String {
     )
 }
 
-/// (median, min, max, maps) of a ratio taken map by map where both exist.
-fn per_map_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<(f64, f64, f64, usize)> {
-    stats::ratio_spread(
-        a.iter()
-            .zip(b)
-            .filter_map(|(x, y)| match (x, y) {
-                (Some(x), Some(y)) if *y > 0.0 => Some(x / y),
-                _ => None,
-            })
-            .collect(),
-    )
-}
-
-fn ratio_text(r: Option<(f64, f64, f64, usize)>) -> String {
+/// A ratio taken map by map where both sides exist: "median x (min-max,
+/// maps)".
+fn spread_text(maps: &[MapScaling], ratio: impl Fn(&MapScaling) -> Option<f64>) -> String {
+    let r = stats::ratio_spread(maps.iter().filter_map(ratio).collect());
     r.map_or("-".into(), |(m, lo, hi, k)| {
         format!("{m:.2}x ({lo:.2}-{hi:.2}, {k} maps)")
     })
@@ -125,6 +115,11 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     one_robot(&mut s, plan, all, &mut rng);
     by_family(&mut s, plan, all);
     fleets(&mut s, plan, all, &mut rng);
+    per_map(&mut s, plan, all);
+    auditrl_agents::checkpoint::write_atomic(
+        &out.join("per-map.csv"),
+        per_map_csv(plan, all).as_bytes(),
+    )?;
     for &n in &plan.robots {
         let file = format!("recall-{n}-robots.png");
         recall_plot(&out.join(&file), plan, all, n)?;
@@ -348,17 +343,15 @@ fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut Cha
     );
     for &n in &sizes {
         for c in plan.controllers() {
-            let alone = Cell::of(all, &c, 1, true).t90_by_map(plan);
             for share in [true, false] {
                 let cell = Cell::of(all, &c, n, share);
                 if cell.records.is_empty() {
                     continue;
                 }
-                let t90 = cell.t90_by_map(plan);
-                let reached: Vec<f64> = t90.iter().flatten().copied().collect();
-                let coverage = Cell::of(all, "coverage", n, share).t90_by_map(plan);
+                let maps = MapScaling::of(plan, all, &c, n, share);
+                let reached: Vec<f64> = maps.iter().filter_map(|m| m.t90).collect();
                 let vs_coverage = if plan.heuristics.iter().any(|h| h == "coverage") {
-                    ratio_text(per_map_ratio(&t90, &coverage))
+                    spread_text(&maps, MapScaling::vs_coverage)
                 } else {
                     "-".into()
                 };
@@ -383,12 +376,120 @@ fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut Cha
                             plan.maps.len()
                         )
                     },
-                    ratio_text(per_map_ratio(&t90, &alone)),
+                    spread_text(&maps, MapScaling::vs_alone),
                 );
             }
         }
     }
     s.push('\n');
+}
+
+/// A fleet's time to 90 % recall on one map against the same controller
+/// alone and against the coverage fleet of its size (medians over seeds).
+struct MapScaling {
+    t90: Option<f64>,
+    alone: Option<f64>,
+    coverage: Option<f64>,
+}
+
+impl MapScaling {
+    /// Per map, for `controller` in fleets of `n` (sharing or not).
+    fn of(
+        plan: &StudyPlan,
+        all: &[MissionRecord],
+        controller: &str,
+        n: usize,
+        share: bool,
+    ) -> Vec<Self> {
+        let t90 = Cell::of(all, controller, n, share).t90_by_map(plan);
+        let alone = Cell::of(all, controller, 1, true).t90_by_map(plan);
+        let coverage = Cell::of(all, "coverage", n, share).t90_by_map(plan);
+        (0..plan.maps.len())
+            .map(|m| Self {
+                t90: t90[m],
+                alone: alone[m],
+                coverage: coverage[m],
+            })
+            .collect()
+    }
+
+    fn vs_alone(&self) -> Option<f64> {
+        Some(self.t90? / self.alone.filter(|&a| a > 0.0)?)
+    }
+
+    fn vs_coverage(&self) -> Option<f64> {
+        Some(self.t90? / self.coverage.filter(|&c| c > 0.0)?)
+    }
+}
+
+/// The per-map scaling ratios the fleet table summarises: for each fleet
+/// size, every map's time to 90 % recall against the same controller alone
+/// (shared fleets; `per-map.csv` has every figure).
+fn per_map(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+    let names = plan.controllers();
+    for &n in plan.robots.iter().filter(|&&n| n > 1) {
+        let _ = write!(
+            s,
+            "### Per map, {n} robots sharing: time to 90 % recall against the same controller alone\n\n\
+             The median over seeds on each map, each side (`-`: fewer than half the seeds reached 90 %).\n\n| map |"
+        );
+        for c in &names {
+            let _ = write!(s, " {c} |");
+        }
+        let _ = write!(s, "\n|---|{}\n", "---|".repeat(names.len()));
+        let cols: Vec<Vec<MapScaling>> = names
+            .iter()
+            .map(|c| MapScaling::of(plan, all, c, n, true))
+            .collect();
+        for (m, map) in plan.maps.iter().enumerate() {
+            let _ = write!(s, "| {map} |");
+            for col in &cols {
+                match col[m].vs_alone() {
+                    Some(r) => {
+                        let _ = write!(s, " {r:.2}x |");
+                    }
+                    None => s.push_str(" - |"),
+                }
+            }
+            s.push('\n');
+        }
+        s.push('\n');
+    }
+}
+
+/// `per-map.csv`: one row per (map, controller, fleet size, sharing) of
+/// every fleet: times to 90 % recall (medians over seeds, empty where
+/// fewer than half reached it) and the two ratios.
+fn per_map_csv(plan: &StudyPlan, all: &[MissionRecord]) -> String {
+    let opt = |v: Option<f64>, d: usize| v.map_or(String::new(), |v| format!("{v:.d$}"));
+    let mut s = String::from(
+        "map,controller,robots,sharing,time_to_90_s,alone_time_to_90_s,vs_alone,coverage_fleet_time_to_90_s,vs_coverage_fleet\n",
+    );
+    for &n in plan.robots.iter().filter(|&&n| n > 1) {
+        for c in plan.controllers() {
+            for share in [true, false] {
+                if Cell::of(all, &c, n, share).records.is_empty() {
+                    continue;
+                }
+                for (map, m) in plan
+                    .maps
+                    .iter()
+                    .zip(MapScaling::of(plan, all, &c, n, share))
+                {
+                    let _ = writeln!(
+                        s,
+                        "\"{map}\",{c},{n},{share},{},{},{},{},{}",
+                        opt(m.t90, 1),
+                        opt(m.alone, 1),
+                        opt(m.vs_alone(), 4),
+                        opt(m.coverage, 1),
+                        opt(m.vs_coverage(), 4)
+                    );
+                }
+            }
+        }
+    }
+    s
 }
 
 /// Fleet recall against mission time (in units of T_cov): per controller
