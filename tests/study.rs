@@ -98,7 +98,7 @@ fn per_map_ratios_are_the_fleet_tables(summary: &str, csv: &std::path::Path) {
     let mut shown = 0;
     for r in rows
         .iter()
-        .filter(|r| r[1] == "coverage" || r[1] == "adaptive")
+        .filter(|r| r[1] == "\"coverage\"" || r[1] == "\"adaptive\"")
     {
         let (t90, alone, ratio) = (r[4], r[5], r[6]);
         let t90: f64 = t90.parse().unwrap_or_else(|_| panic!("{csv}"));

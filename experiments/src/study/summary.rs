@@ -478,7 +478,9 @@ fn per_map_csv(plan: &StudyPlan, all: &[MissionRecord]) -> String {
                 {
                     let _ = writeln!(
                         s,
-                        "\"{map}\",{c},{n},{share},{},{},{},{},{}",
+                        "{},{},{n},{share},{},{},{},{},{}",
+                        csv_field(map),
+                        csv_field(&c),
                         opt(m.t90, 1),
                         opt(m.alone, 1),
                         opt(m.vs_alone(), 4),
@@ -490,6 +492,12 @@ fn per_map_csv(plan: &StudyPlan, all: &[MissionRecord]) -> String {
         }
     }
     s
+}
+
+/// A CSV field quoted (RFC 4180): a map's path or a configuration's name
+/// may hold a comma or a quote.
+fn csv_field(text: &str) -> String {
+    format!("\"{}\"", text.replace('"', "\"\""))
 }
 
 /// Fleet recall against mission time (in units of T_cov): per controller
@@ -546,6 +554,12 @@ fn recall_plot(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn csv_fields_are_quoted_with_their_quotes_doubled() {
+        assert_eq!(csv_field("gen:8x8:floor"), "\"gen:8x8:floor\"");
+        assert_eq!(csv_field("maps/a,\"b\".yaml"), "\"maps/a,\"\"b\"\".yaml\"");
+    }
 
     #[test]
     fn a_family_is_a_spec_without_its_seed() {
