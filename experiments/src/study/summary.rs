@@ -114,11 +114,12 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     let mut s = header(plan, all);
     one_robot(&mut s, plan, all, &mut rng);
     by_family(&mut s, plan, all);
-    fleets(&mut s, plan, all, &mut rng);
-    per_map(&mut s, plan, all);
+    let scalings = Scalings::of(plan, all);
+    fleets(&mut s, plan, all, &scalings, &mut rng);
+    per_map(&mut s, plan, &scalings);
     auditrl_agents::checkpoint::write_atomic(
         &out.join("per-map.csv"),
-        per_map_csv(plan, all).as_bytes(),
+        per_map_csv(plan, &scalings).as_bytes(),
     )?;
     for &n in &plan.robots {
         let file = format!("recall-{n}-robots.png");
@@ -331,7 +332,13 @@ fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
     s.push('\n');
 }
 
-fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut ChaCha8Rng) {
+fn fleets(
+    s: &mut String,
+    plan: &StudyPlan,
+    all: &[MissionRecord],
+    scalings: &Scalings,
+    rng: &mut ChaCha8Rng,
+) {
     let sizes: Vec<usize> = plan.robots.iter().copied().filter(|&n| n > 1).collect();
     if sizes.is_empty() {
         return;
@@ -344,14 +351,13 @@ fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut Cha
     for &n in &sizes {
         for c in plan.controllers() {
             for share in [true, false] {
-                let cell = Cell::of(all, &c, n, share);
-                if cell.records.is_empty() {
+                let Some(maps) = scalings.get(&c, n, share) else {
                     continue;
-                }
-                let maps = MapScaling::of(plan, all, &c, n, share);
+                };
+                let cell = Cell::of(all, &c, n, share);
                 let reached: Vec<f64> = maps.iter().filter_map(|m| m.t90).collect();
                 let vs_coverage = if plan.heuristics.iter().any(|h| h == "coverage") {
-                    spread_text(&maps, MapScaling::vs_coverage)
+                    spread_text(maps, MapScaling::vs_coverage)
                 } else {
                     "-".into()
                 };
@@ -376,7 +382,7 @@ fn fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut Cha
                             plan.maps.len()
                         )
                     },
-                    spread_text(&maps, MapScaling::vs_alone),
+                    spread_text(maps, MapScaling::vs_alone),
                 );
             }
         }
@@ -422,10 +428,40 @@ impl MapScaling {
     }
 }
 
+/// Every fleet's per-map figures (each fleet size above 1, controller and
+/// sharing that has missions), computed once for the fleet table, the
+/// per-map tables and `per-map.csv`, in that order.
+struct Scalings(Vec<((String, usize, bool), Vec<MapScaling>)>);
+
+impl Scalings {
+    fn of(plan: &StudyPlan, all: &[MissionRecord]) -> Self {
+        let mut cells = Vec::new();
+        for &n in plan.robots.iter().filter(|&&n| n > 1) {
+            for c in plan.controllers() {
+                for share in [true, false] {
+                    if !Cell::of(all, &c, n, share).records.is_empty() {
+                        let maps = MapScaling::of(plan, all, &c, n, share);
+                        cells.push(((c.clone(), n, share), maps));
+                    }
+                }
+            }
+        }
+        Self(cells)
+    }
+
+    /// The fleet's per-map figures; none if it ran no mission.
+    fn get(&self, controller: &str, n: usize, share: bool) -> Option<&[MapScaling]> {
+        self.0
+            .iter()
+            .find(|((c, m, sh), _)| c == controller && *m == n && *sh == share)
+            .map(|(_, maps)| maps.as_slice())
+    }
+}
+
 /// The per-map scaling ratios the fleet table summarises: for each fleet
 /// size, every map's time to 90 % recall against the same controller alone
 /// (shared fleets; `per-map.csv` has every figure).
-fn per_map(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+fn per_map(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
     let names = plan.controllers();
     for &n in plan.robots.iter().filter(|&&n| n > 1) {
         let _ = write!(
@@ -437,14 +473,12 @@ fn per_map(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
             let _ = write!(s, " {c} |");
         }
         let _ = write!(s, "\n|---|{}\n", "---|".repeat(names.len()));
-        let cols: Vec<Vec<MapScaling>> = names
-            .iter()
-            .map(|c| MapScaling::of(plan, all, c, n, true))
-            .collect();
+        let cols: Vec<Option<&[MapScaling]>> =
+            names.iter().map(|c| scalings.get(c, n, true)).collect();
         for (m, map) in plan.maps.iter().enumerate() {
             let _ = write!(s, "| {map} |");
             for col in &cols {
-                match col[m].vs_alone() {
+                match col.and_then(|maps| maps[m].vs_alone()) {
                     Some(r) => {
                         let _ = write!(s, " {r:.2}x |");
                     }
@@ -460,35 +494,24 @@ fn per_map(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
 /// `per-map.csv`: one row per (map, controller, fleet size, sharing) of
 /// every fleet: times to 90 % recall (medians over seeds, empty where
 /// fewer than half reached it) and the two ratios.
-fn per_map_csv(plan: &StudyPlan, all: &[MissionRecord]) -> String {
+fn per_map_csv(plan: &StudyPlan, scalings: &Scalings) -> String {
     let opt = |v: Option<f64>, d: usize| v.map_or(String::new(), |v| format!("{v:.d$}"));
     let mut s = String::from(
         "map,controller,robots,sharing,time_to_90_s,alone_time_to_90_s,vs_alone,coverage_fleet_time_to_90_s,vs_coverage_fleet\n",
     );
-    for &n in plan.robots.iter().filter(|&&n| n > 1) {
-        for c in plan.controllers() {
-            for share in [true, false] {
-                if Cell::of(all, &c, n, share).records.is_empty() {
-                    continue;
-                }
-                for (map, m) in plan
-                    .maps
-                    .iter()
-                    .zip(MapScaling::of(plan, all, &c, n, share))
-                {
-                    let _ = writeln!(
-                        s,
-                        "{},{},{n},{share},{},{},{},{},{}",
-                        csv_field(map),
-                        csv_field(&c),
-                        opt(m.t90, 1),
-                        opt(m.alone, 1),
-                        opt(m.vs_alone(), 4),
-                        opt(m.coverage, 1),
-                        opt(m.vs_coverage(), 4)
-                    );
-                }
-            }
+    for ((c, n, share), maps) in &scalings.0 {
+        for (map, m) in plan.maps.iter().zip(maps) {
+            let _ = writeln!(
+                s,
+                "{},{},{n},{share},{},{},{},{},{}",
+                csv_field(map),
+                csv_field(c),
+                opt(m.t90, 1),
+                opt(m.alone, 1),
+                opt(m.vs_alone(), 4),
+                opt(m.coverage, 1),
+                opt(m.vs_coverage(), 4)
+            );
         }
     }
     s
