@@ -292,7 +292,7 @@ fn heuristic_fleets_share_over_zenoh_and_stop_at_the_time_budget() {
     let d = scratch("heuristic");
     let map = corridor(&d);
     let out = d.join("missions").display().to_string();
-    for name in ["coverage", "wall-follow", "adaptive", "random"] {
+    for name in ["coverage", "wall-follow", "adaptive", "bayes", "random"] {
         let runs = fleet(&heuristic_args(name, &map, &out, &["--time-budget", "150"]));
         let (shared, alone) = (&runs[0], &runs[1]);
         assert_eq!(shared["controller"], name);

@@ -15,7 +15,15 @@
 //!   unsampled cells around it (8-neighbours, nearest first), so it follows
 //!   a patch of dirt to its edge; once every probe is taken it sweeps what
 //!   is left. S = [`ADAPTIVE_SPACING`] by default, chosen on training maps
-//!   only (see the README).
+//!   only (see the README);
+//! - `bayes`: each time the unsampled cell with the most expected dirt per
+//!   second of the way there and its sample, the chance of dirt counted
+//!   from what the samples so far found by kind of cell (open floor, by a
+//!   wall, in a corner) and next to dirty or clean finds
+//!   ([`auditrl_env::estimate`]); with few samples the chances are flat
+//!   and it takes the nearest cell, as a sweep does. Session 17; its one
+//!   parameter (the pseudo-samples behind every share) chosen on training
+//!   maps only.
 //!
 //! Until session 9 the sweeps went to the first unsampled cell in
 //! boustrophedon order wherever it was, which in rooms and corridors sent
@@ -52,6 +60,7 @@
 
 use std::collections::VecDeque;
 
+use auditrl_env::estimate::{BestRate, DirtEstimate};
 use auditrl_env::targets::{neighbours8, probe_cells, sweep_key};
 use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
@@ -60,7 +69,7 @@ use crate::error::{AgentError, Result};
 use crate::territory::territories;
 
 /// The heuristics by name (`adaptive` also as `adaptive:S`).
-pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow", "adaptive"];
+pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow", "adaptive", "bayes"];
 
 /// The adaptive heuristic's probe spacing (cells) unless one is named.
 pub const ADAPTIVE_SPACING: u8 = 3;
@@ -74,6 +83,8 @@ pub enum Baseline {
     Adaptive {
         spacing: u8,
     },
+    /// The cell with the most expected dirt per second of the way there.
+    Bayes,
 }
 
 impl Baseline {
@@ -91,6 +102,7 @@ impl Baseline {
             "random" => Ok(Self::Random),
             "coverage" => Ok(Self::Coverage),
             "wall-follow" => Ok(Self::WallFollow),
+            "bayes" => Ok(Self::Bayes),
             "adaptive" => Ok(Self::Adaptive {
                 spacing: ADAPTIVE_SPACING,
             }),
@@ -106,6 +118,7 @@ impl Baseline {
             Self::Random => "random".into(),
             Self::Coverage => "coverage".into(),
             Self::WallFollow => "wall-follow".into(),
+            Self::Bayes => "bayes".into(),
             Self::Adaptive { spacing } if spacing == ADAPTIVE_SPACING => "adaptive".into(),
             Self::Adaptive { spacing } => format!("adaptive:{spacing}"),
         }
@@ -189,6 +202,14 @@ impl Heuristic {
                     .or_else(|| go(plan.nearest(probe)))
                     .or_else(|| go(plan.nearest_in_sweep(|c| open(c) && mine(c))))
                     .or_else(|| go(plan.nearest(open)))
+                    .unwrap_or_else(|| sidestep(core, others, open, rng))
+            }
+            Baseline::Bayes => {
+                let config = core.config();
+                let estimate = DirtEstimate::new(map, core.sampled_channel(), &config.sensor);
+                let seconds = (map.cell_size / config.max_speed, config.seconds_per_sample);
+                go(plan.best_rate(|c| open(c) && mine(c), &estimate, seconds))
+                    .or_else(|| go(plan.best_rate(open, &estimate, seconds)))
                     .unwrap_or_else(|| sidestep(core, others, open, rng))
             }
         };
@@ -325,6 +346,24 @@ impl<'a> Bfs<'a> {
             .min_by_key(|&c| sweep_key(c))
     }
 
+    /// Of the reachable cells that `wanted`, the one with the most expected
+    /// dirt per second of the way there and its sample (`seconds`: a
+    /// move's and a sample's); of equal ones the nearest.
+    fn best_rate(
+        &self,
+        wanted: impl Fn(Cell) -> bool,
+        estimate: &DirtEstimate,
+        (move_seconds, sample_seconds): (f32, f32),
+    ) -> Option<Cell> {
+        let mut best = BestRate::default();
+        for (&c, &d) in self.order.iter().zip(&self.depth) {
+            if wanted(c) {
+                best.offer(c, d, estimate.chance(c), move_seconds, sample_seconds);
+            }
+        }
+        best.best().map(|(c, _)| c)
+    }
+
     /// Sample where the robot stands if `target` is here; else the first
     /// move towards it, sampling on arrival when that move reaches it.
     fn action_to(&self, target: Cell) -> usize {
@@ -439,6 +478,43 @@ mod tests {
     }
 
     #[test]
+    fn bayes_samples_every_free_cell_once_and_heads_where_the_likely_rule_points() {
+        let text = "#######\n#S..3.#\n#.#...#\n#..#..#\n#######\n";
+        let (env, samples) = run(Baseline::Bayes, text, 80);
+        let map = env.map().clone();
+        assert!(map.free_cells().all(|c| env.core().is_sampled(c)));
+        assert_eq!(samples, map.free_cells().count());
+        // On a room whose dirt so far lay by the walls, its first move is
+        // the `likely` target's (the same estimate and rate).
+        let map = Arc::new(
+            GridMap::parse("t", "########\n#S.....#\n#......#\n#......#\n########\n").unwrap(),
+        );
+        let c = EnvConfig {
+            action_set: auditrl_env::ActionSet::Compass,
+            target_waypoints: true,
+            target_likely: true,
+            ..EnvConfig::default()
+        };
+        let mut core = EnvCore::new(map.clone(), c).unwrap();
+        let mut obs = vec![0.0; core.obs_dim()];
+        core.reset_into(Some(0), &mut obs);
+        for (cell, score) in [
+            ((1, 1), 0.0),
+            ((2, 2), 0.0),
+            ((2, 3), 0.0),
+            ((1, 6), 0.9),
+            ((3, 6), 0.8),
+        ] {
+            core.mark_sampled(Cell::new(cell.0, cell.1), score, &mut obs);
+        }
+        let likely = core.targets()[auditrl_env::targets::BASE_RULES].unwrap();
+        assert!(map.walls_around(likely.cell) > 0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let h = Heuristic::new(Baseline::Bayes, &map, 0, 1);
+        assert_eq!(h.act(&core, &[], &mut rng), likely.action());
+    }
+
+    #[test]
     fn fleet_territories_split_the_free_cells() {
         let map = GridMap::parse("t", "#######\n#S....#\n#.#...#\n#.....#\n#######\n").unwrap();
         let parts: Vec<Heuristic> = (0..3)
@@ -460,6 +536,7 @@ mod tests {
             "wall-follow",
             "adaptive",
             "adaptive:5",
+            "bayes",
         ] {
             assert_eq!(Baseline::by_name(name).unwrap().name(), name);
         }

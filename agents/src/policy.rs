@@ -83,6 +83,7 @@ impl Policy {
                 ("robots_channel", c.robots_channel.to_string()),
                 ("target_waypoints", c.target_waypoints.to_string()),
                 ("target_yields", c.target_yields.to_string()),
+                ("target_likely", c.target_likely.to_string()),
                 ("summary_regions", c.summary_regions.to_string()),
                 ("mask_actions", c.mask_actions.to_string()),
                 ("observation", c.observation.to_string()),

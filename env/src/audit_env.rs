@@ -99,9 +99,15 @@ impl EnvCore {
             .with_targets(config.targets_len()),
             deltas: config.action_set.deltas(),
             num_actions: config.num_actions(),
-            finder: config
-                .target_waypoints
-                .then(|| TargetFinder::new(&map, config.target_yields)),
+            finder: config.target_waypoints.then(|| {
+                let finder = TargetFinder::new(&map, config.target_yields);
+                if config.target_likely {
+                    let move_seconds = map.cell_size / config.max_speed;
+                    finder.with_likely(move_seconds, config.seconds_per_sample)
+                } else {
+                    finder
+                }
+            }),
             targets: [None; TARGET_RULES],
             truly_dirty: map
                 .cells()
@@ -254,6 +260,7 @@ impl EnvCore {
         let range = self.encoder.targets_range();
         write_features(
             &self.targets,
+            self.config.target_rules(),
             map,
             self.pos,
             &self.sampled,

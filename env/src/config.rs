@@ -7,7 +7,7 @@ use crate::error::EnvError;
 use crate::observation::ObservationLayout;
 use crate::reward::{EpisodeConfig, RewardConfig};
 use crate::sensor::SensorConfig;
-use crate::targets::{TARGET_FEATURES, TARGET_RULES, YIELD_FEATURES};
+use crate::targets::{BASE_RULES, TARGET_FEATURES, YIELD_FEATURES};
 
 /// Everything about the MDP except the map. Unknown fields are refused, so a
 /// misspelt key in a config file is an error rather than a silent default.
@@ -48,6 +48,12 @@ pub struct EnvConfig {
     /// one with the most dirt found around it is taken. Default false
     /// (measured on validation maps only so far: see the README).
     pub target_yields: bool,
+    /// Not in the paper, with `target_waypoints` only: a sixth rule,
+    /// `likely`, proposes the cell with the most expected dirt per second
+    /// of the way there, by counts of what the samples so far found (see
+    /// `estimate`; the `bayes` heuristic's choice). One more action and
+    /// [`TARGET_FEATURES`] more floats. Default false.
+    pub target_likely: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -76,6 +82,12 @@ impl EnvConfig {
             return Err(EnvError::config(
                 "target_yields",
                 "needs target_waypoints = true (the yields are shown beside the targets)",
+            ));
+        }
+        if self.target_likely && !self.target_waypoints {
+            return Err(EnvError::config(
+                "target_likely",
+                "needs target_waypoints = true (it is one more target rule)",
             ));
         }
         if self.summary_regions > 16 {
@@ -114,16 +126,22 @@ impl EnvConfig {
     pub fn num_actions(&self) -> usize {
         self.action_set.num_actions()
             + if self.target_waypoints {
-                TARGET_RULES
+                self.target_rules()
             } else {
                 0
             }
     }
 
+    /// Target rules in use: [`BASE_RULES`], and `likely` with
+    /// `target_likely`.
+    pub fn target_rules(&self) -> usize {
+        BASE_RULES + self.target_likely as usize
+    }
+
     /// Floats of the target waypoints' features (0 without them).
     pub fn targets_len(&self) -> usize {
         if self.target_waypoints {
-            TARGET_RULES * TARGET_FEATURES
+            self.target_rules() * TARGET_FEATURES
                 + if self.target_yields {
                     YIELD_FEATURES
                 } else {
@@ -157,6 +175,7 @@ impl Default for EnvConfig {
             summary_regions: 0,
             target_waypoints: false,
             target_yields: false,
+            target_likely: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

@@ -7,7 +7,8 @@
 //! - [`sensor`]: the audit sensor; [`action`], [`reward`], [`observation`]:
 //!   the MDP's pieces; [`audit_env`]: one robot; [`fleet`]: several robots
 //!   on one map; [`vec_env`]: a batch (of robots or of fleets);
-//!   [`targets`]: target waypoints, rule-proposed cells a policy chooses among.
+//!   [`targets`]: target waypoints, rule-proposed cells a policy chooses among;
+//!   [`estimate`]: each cell's chance of dirt from the samples so far.
 //! - [`path`]: A* on the grid (the robot's global planner).
 //! - [`ros_map`]: ROS map_server maps (YAML + PGM) reduced to the grid.
 //! - [`trial`]: the trial table and metrics of Tables 3-6.
@@ -18,6 +19,7 @@ pub mod catalog;
 pub mod config;
 pub mod dirt;
 pub mod error;
+pub mod estimate;
 pub mod fleet;
 pub mod generate;
 pub mod map;

@@ -18,7 +18,10 @@
 //! - `next-to-dirt`: an 8-neighbour of a cell sampled dirty (`adaptive`
 //!   following a patch of dirt);
 //! - `probe`: one of the `adaptive` heuristic's probe cells, one per 3 x 3
-//!   block ([`probe_cells`]).
+//!   block ([`probe_cells`]);
+//! - `likely` (with `EnvConfig::target_likely` only): not the nearest but
+//!   the cell with the most expected dirt per second of the way there, by
+//!   the samples so far ([`crate::estimate`]; the `bayes` heuristic's).
 //!
 //! In a fleet each robot's rules keep to its own territory until it is
 //! done ([`TargetFinder::set_territory`]).
@@ -31,6 +34,7 @@
 
 use std::collections::VecDeque;
 
+use crate::estimate::{BestRate, DirtEstimate};
 use crate::map::{Cell, GridMap};
 use crate::sensor::SensorConfig;
 
@@ -42,6 +46,7 @@ pub enum TargetRule {
     Corner,
     NextToDirt,
     Probe,
+    Likely,
 }
 
 impl TargetRule {
@@ -51,6 +56,7 @@ impl TargetRule {
         Self::Corner,
         Self::NextToDirt,
         Self::Probe,
+        Self::Likely,
     ];
 
     pub fn name(self) -> &'static str {
@@ -60,12 +66,16 @@ impl TargetRule {
             Self::Corner => "corner",
             Self::NextToDirt => "next-to-dirt",
             Self::Probe => "probe",
+            Self::Likely => "likely",
         }
     }
 }
 
-/// Number of rules (target actions).
-pub const TARGET_RULES: usize = 5;
+/// Number of rules (target actions) at most; without
+/// `EnvConfig::target_likely` the first [`BASE_RULES`].
+pub const TARGET_RULES: usize = 6;
+/// The rules every target-waypoint env has (all but `likely`).
+pub const BASE_RULES: usize = 5;
 /// Observation floats per rule.
 pub const TARGET_FEATURES: usize = 7;
 /// Observation floats after the rules' with `EnvConfig::target_yields`:
@@ -107,6 +117,8 @@ pub struct TargetFinder {
     probes: Vec<bool>,
     yields: bool,
     territory: Option<Vec<bool>>,
+    /// With the `likely` rule: seconds a move and a sample take.
+    likely: Option<(f32, f32)>,
     first: Vec<u8>,
     queue: VecDeque<(Cell, u32)>,
 }
@@ -124,9 +136,17 @@ impl TargetFinder {
             walls: map.cells().map(|c| map.walls_around(c) as u8).collect(),
             probes: probe_cells(map, PROBE_SPACING),
             territory: None,
+            likely: None,
             first: vec![UNSEEN; map.len()],
             queue: VecDeque::new(),
         }
+    }
+
+    /// The finder with the `likely` rule too, for a robot whose moves take
+    /// `move_seconds` each and samples `sample_seconds`.
+    pub fn with_likely(mut self, move_seconds: f32, sample_seconds: f32) -> Self {
+        self.likely = Some((move_seconds, sample_seconds));
+        self
     }
 
     /// Keeps every rule to `territory` (a cell mask; a fleet's split of the
@@ -156,13 +176,20 @@ impl TargetFinder {
             sampled,
             sensor,
         };
+        let estimate = self.likely.map(|_| DirtEstimate::new(map, sampled, sensor));
+        let (mut likely_mine, mut likely_any) = (BestRate::default(), BestRate::default());
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
         self.queue.push_back((pos, 0));
         while let Some((c, d)) = self.queue.pop_front() {
-            // Every rule has a target of its own nearer than this layer.
-            if mine.iter().all(|b| b.is_some_and(|t| t.moves < d)) {
+            // Every rule has a target of its own nearer than this layer
+            // (`likely` weighs every cell: it searches the whole map).
+            if estimate.is_none()
+                && mine[..BASE_RULES]
+                    .iter()
+                    .all(|b| b.is_some_and(|t| t.moves < d))
+            {
                 break;
             }
             let i = map.index(c);
@@ -173,7 +200,14 @@ impl TargetFinder {
                     first_move: self.first[i] as usize,
                 };
                 let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
-                for (k, &rule) in TargetRule::ALL.iter().enumerate() {
+                if let (Some(e), Some((mv, sm))) = (&estimate, self.likely) {
+                    let chance = e.chance(c);
+                    if in_territory {
+                        likely_mine.offer(c, d, chance, mv, sm);
+                    }
+                    likely_any.offer(c, d, chance, mv, sm);
+                }
+                for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
                     let better = |b: &Option<Target>| match b {
                         None => true,
                         Some(t) => {
@@ -204,6 +238,15 @@ impl TargetFinder {
                 self.queue.push_back((n, d + 1));
             }
         }
+        let as_target = |best: &BestRate| {
+            best.best().map(|(cell, moves)| Target {
+                cell,
+                moves,
+                first_move: self.first[map.index(cell)] as usize,
+            })
+        };
+        mine[BASE_RULES] = as_target(&likely_mine);
+        any[BASE_RULES] = as_target(&likely_any);
         // `nearest` wants every cell: none of it means the territory is
         // done.
         if mine[0].is_some() {
@@ -232,6 +275,7 @@ impl TargetFinder {
             TargetRule::Corner => self.walls[i] >= 2,
             TargetRule::NextToDirt => seen.dirty_around(c) > 0,
             TargetRule::Probe => self.probes[i],
+            TargetRule::Likely => unreachable!("weighed apart: the best rate, not the nearest"),
         }
     }
 }
@@ -253,13 +297,15 @@ impl Seen<'_> {
     }
 }
 
-/// Writes the rules' features, [`TARGET_FEATURES`] floats each, into `out`
-/// (then, if `out` has room for them, the [`YIELD_FEATURES`]):
+/// Writes the first `rules` rules' features, [`TARGET_FEATURES`] floats
+/// each, into `out` (then, if `out` has room for them, the
+/// [`YIELD_FEATURES`]):
 /// present (1, else all 0), moves away / (rows + cols), the row and column
 /// offset / rows and / cols, obstacles among its 4 neighbours / 4, and of
 /// its 8 neighbours the share sampled dirty and the share sampled.
 pub fn write_features(
     targets: &Targets,
+    rules: usize,
     map: &GridMap,
     pos: Cell,
     sampled: &[f32],
@@ -267,11 +313,11 @@ pub fn write_features(
     out: &mut [f32],
 ) {
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
-    let (per_rule, yields) = out.split_at_mut(TARGET_RULES * TARGET_FEATURES);
+    let (per_rule, yields) = out.split_at_mut(rules * TARGET_FEATURES);
     if !yields.is_empty() {
         write_yields(map, sampled, sensor, yields);
     }
-    for (t, f) in targets
+    for (t, f) in targets[..rules]
         .iter()
         .zip(per_rule.chunks_exact_mut(TARGET_FEATURES))
     {
@@ -315,7 +361,7 @@ fn write_yields(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut
 }
 
 /// The cell was sampled and its first sample read dirty.
-fn found_dirty(map: &GridMap, c: Cell, sampled: &[f32], sensor: &SensorConfig) -> bool {
+pub fn found_dirty(map: &GridMap, c: Cell, sampled: &[f32], sensor: &SensorConfig) -> bool {
     let v = sampled[map.index(c)];
     v > 0.0 && sensor.is_dirty(2.0 * v - 1.0)
 }

@@ -678,7 +678,7 @@ fn the_region_summary_shows_what_is_sampled_and_found_per_region() {
 fn target_waypoints_walk_a_shortest_path_and_sample_the_target() {
     // 5 x 4 with an inner wall: from S the only corner left, (1, 3), is
     // four moves away around the wall.
-    use auditrl_env::targets::{TargetFinder, TARGET_FEATURES, TARGET_RULES};
+    use auditrl_env::targets::{TargetFinder, BASE_RULES as TARGET_RULES, TARGET_FEATURES};
     let map = Arc::new(GridMap::parse("t", "#####\n#S#.#\n#...#\n#####\n").unwrap());
     let c = EnvConfig {
         mask_actions: true,
@@ -733,10 +733,11 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
     use rand::{Rng, SeedableRng};
     let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
     let free: Vec<Cell> = map.free_cells().collect();
-    for yields in [false, true] {
+    for (yields, likely) in [(false, false), (true, false), (true, true)] {
         let c = EnvConfig {
             summary_regions: 2,
             robots_channel: true,
+            target_likely: likely,
             ..target_config(5, yields)
         };
         let mut e = EnvCore::new(map.clone(), c).unwrap();
@@ -772,7 +773,7 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
 #[test]
 fn target_yields_show_what_each_kind_of_cell_gave() {
     // 3 x 4 room: corners (2+ walls) at the four ends, the rest by a wall.
-    use auditrl_env::targets::{TARGET_FEATURES, TARGET_RULES, YIELD_FEATURES};
+    use auditrl_env::targets::{BASE_RULES as TARGET_RULES, TARGET_FEATURES, YIELD_FEATURES};
     use auditrl_env::EnvCore;
     let map = Arc::new(GridMap::parse("t", "######\n#S...#\n#....#\n######\n").unwrap());
     let c = target_config(3, true);
@@ -800,6 +801,71 @@ fn target_yields_show_what_each_kind_of_cell_gave() {
     };
     let err = EnvCore::new(map, bad).unwrap_err().to_string();
     assert!(err.contains("target_yields"), "{err}");
+}
+
+#[test]
+fn target_likely_proposes_the_cell_with_the_most_expected_dirt_per_second() {
+    // An open room whose dirt so far lay by the walls: the `likely` rule
+    // goes to a wall cell, the one with the best chance per second of the
+    // way there and its sample, while `nearest` takes the open cell next
+    // to the robot.
+    use auditrl_env::estimate::DirtEstimate;
+    use auditrl_env::targets::{TargetRule, BASE_RULES, TARGET_FEATURES};
+    use auditrl_env::EnvCore;
+    let text = "##########\n#S.......#\n#........#\n#........#\n#........#\n##########\n";
+    let map = Arc::new(GridMap::parse("t", text).unwrap());
+    let c = EnvConfig {
+        mask_actions: true,
+        target_likely: true,
+        ..target_config(3, true)
+    };
+    let mut e = EnvCore::new(map.clone(), c).unwrap();
+    let plain = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
+    assert_eq!(e.num_actions(), plain.num_actions() + 1);
+    assert_eq!(e.obs_dim(), plain.obs_dim() + TARGET_FEATURES);
+    let mut obs = vec![0.0; e.obs_dim()];
+    e.reset_into(Some(0), &mut obs);
+    for (r, col) in [(1, 1), (2, 2), (2, 3), (3, 2), (3, 3), (2, 4)] {
+        e.mark_sampled(Cell::new(r, col), 0.0, &mut obs); // open floor: clean
+    }
+    for (r, col) in [(1, 8), (4, 8), (4, 5)] {
+        e.mark_sampled(Cell::new(r, col), 0.9, &mut obs); // by a wall: dirty
+    }
+    e.relocate(Cell::new(1, 1), &mut obs).unwrap();
+    let targets = e.targets();
+    let likely = targets[BASE_RULES].expect("a likely target");
+    let nearest = targets[TargetRule::Nearest as usize].unwrap();
+    assert!(map.walls_around(likely.cell) > 0, "{:?}", likely.cell);
+    assert_ne!(likely.cell, nearest.cell);
+    // It is the best rate of every unsampled cell (open room: moves are
+    // the Manhattan distance; 4 s a move, 5 s a sample).
+    let estimate = DirtEstimate::new(&map, e.sampled_channel(), &c.sensor);
+    let rate = |cell: Cell| {
+        let moves = cell.row.abs_diff(1) + cell.col.abs_diff(1);
+        estimate.chance(cell) / (4.0 * moves as f32 + 5.0)
+    };
+    let best = map
+        .free_cells()
+        .filter(|&cell| !e.is_sampled(cell))
+        .map(rate)
+        .fold(0.0, f32::max);
+    assert!((rate(likely.cell) - best).abs() < 1e-6);
+    assert_eq!(
+        likely.moves as u16,
+        likely.cell.row - 1 + likely.cell.col - 1
+    );
+    // Its action is allowed and goes there.
+    let mut mask = vec![false; e.num_actions()];
+    e.action_mask(&mut mask);
+    assert!(mask[10 + BASE_RULES]);
+    assert_eq!(e.resolve_action(10 + BASE_RULES), likely.action());
+    // Refused without target waypoints, by name.
+    let bad = EnvConfig {
+        target_likely: true,
+        ..EnvConfig::default()
+    };
+    let err = EnvCore::new(map, bad).unwrap_err().to_string();
+    assert!(err.contains("target_likely"), "{err}");
 }
 
 /// Compass moves, a k x k egocentric window and target waypoints (with

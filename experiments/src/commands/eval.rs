@@ -21,8 +21,9 @@ pub struct EvalArgs {
     pub checkpoint: Option<PathBuf>,
     /// Evaluate a heuristic instead of a trained policy: random, coverage
     /// (sweep and sample every cell), wall-follow (sample cells next to
-    /// obstacles) or adaptive[:S] (probe, then expand around dirt); needs
-    /// --maps.
+    /// obstacles), adaptive[:S] (probe, then expand around dirt) or bayes
+    /// (the most expected dirt per second, by counts of what was found);
+    /// needs --maps.
     #[arg(long, conflicts_with = "checkpoint", requires = "maps")]
     pub baseline: Option<String>,
     /// With --baseline: a TOML file of env settings (default: the paper's).

@@ -39,7 +39,7 @@ pub struct StudyArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "random,coverage,wall-follow,adaptive"
+        default_value = "random,coverage,wall-follow,adaptive,bayes"
     )]
     pub baselines: Vec<String>,
     /// Fleet sizes.
