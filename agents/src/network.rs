@@ -170,6 +170,16 @@ impl ActorCritic {
         Ok(Dense { w, b })
     }
 
+    /// Sets the head's logit biases (one per action; the value's stays).
+    pub fn set_logit_bias(&self, bias: &[f32]) -> Result<()> {
+        let head = self.layers.last().expect("a head");
+        let mut b = vec![0.0f32];
+        b.extend_from_slice(bias);
+        head.b
+            .set(&Tensor::from_vec(b, self.num_actions + 1, &self.device)?)?;
+        Ok(())
+    }
+
     pub fn config(&self) -> &NetworkConfig {
         &self.config
     }

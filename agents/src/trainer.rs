@@ -86,6 +86,12 @@ pub struct TrainConfig {
     /// per 1 m move.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub discount_seconds: Option<f32>,
+    /// Not in the paper: the logits' biases at initialisation, one per
+    /// action (moves, then target rules), e.g. to start a policy near one
+    /// rule's choice and let PPO improve on it. Default empty: all 0
+    /// (CleanRL's).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub initial_logit_bias: Vec<f32>,
     /// GAE lambda (CleanRL, SB3: 0.95).
     pub gae_lambda: f32,
     /// Global gradient-norm clip (CleanRL, SB3: 0.5); `None` for none.
@@ -114,6 +120,7 @@ impl Default for TrainConfig {
             anneal_lr: true,
             gamma: 0.99,
             discount_seconds: None,
+            initial_logit_bias: Vec::new(),
             gae_lambda: 0.95,
             max_grad_norm: Some(0.5),
             adam: AdamConfig::default(),
@@ -413,6 +420,18 @@ impl Trainer {
         let mut venv = VecEnv::new_fleet(&maps, config.num_envs, config.robots, config.env)?;
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
+        let bias = &config.initial_logit_bias;
+        if !(bias.is_empty()
+            || bias.len() == venv.num_actions() && bias.iter().all(|b| b.is_finite()))
+        {
+            return Err(AgentError::config(
+                "initial_logit_bias",
+                format!(
+                    "needs one finite bias per action ({}), got {bias:?}",
+                    venv.num_actions()
+                ),
+            ));
+        }
         let mut learners = Vec::new();
         for _ in 0..config.policies() {
             let net = ActorCritic::new(
@@ -421,6 +440,9 @@ impl Trainer {
                 venv.num_actions(),
                 &mut init_rng,
             )?;
+            if !bias.is_empty() {
+                net.set_logit_bias(bias)?;
+            }
             learners.push(Learner::new(net, config.adam, config.max_grad_norm));
         }
         Ok(Self::assemble(

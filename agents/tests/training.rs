@@ -329,3 +329,47 @@ fn a_config_that_describes_a_huge_network_is_refused_before_allocating() {
     }
     std::fs::remove_dir_all(&run).unwrap();
 }
+
+#[test]
+fn an_initial_logit_bias_starts_the_policy_near_that_action_and_a_wrong_length_is_refused() {
+    use candle_core::{Module, Tensor};
+    let probe = Trainer::new(tiny_config(41, 1000)).unwrap();
+    let actions = probe.learners()[0].net.num_actions();
+    let mut bias = vec![0.0; actions];
+    bias[actions - 1] = 3.0;
+    let c = TrainConfig {
+        initial_logit_bias: bias,
+        ..tiny_config(41, 1000)
+    };
+    let trainer = Trainer::new(c).unwrap();
+    let net = &trainer.learners()[0].net;
+    let x = Tensor::zeros(
+        (1, net.obs_dim()),
+        candle_core::DType::F32,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap();
+    let out: Vec<f32> = net
+        .forward(&x)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    // Zero input: the head's output is its bias (the value's stays 0).
+    assert_eq!(out[0], 0.0);
+    assert!(out[1..actions].iter().all(|&l| l == 0.0), "{out:?}");
+    assert_eq!(out[actions], 3.0);
+    let bad = TrainConfig {
+        initial_logit_bias: vec![1.0; actions + 1],
+        ..tiny_config(41, 1000)
+    };
+    let Err(err) = Trainer::new(bad) else {
+        panic!("a bias per action and one more was taken");
+    };
+    let err = err.to_string();
+    assert!(
+        err.contains("initial_logit_bias") && err.contains(&actions.to_string()),
+        "{err}"
+    );
+}

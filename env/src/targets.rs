@@ -275,7 +275,8 @@ impl TargetFinder {
             TargetRule::Corner => self.walls[i] >= 2,
             TargetRule::NextToDirt => seen.dirty_around(c) > 0,
             TargetRule::Probe => self.probes[i],
-            TargetRule::Likely => unreachable!("weighed apart: the best rate, not the nearest"),
+            // Weighed apart: the best rate, not the nearest it wants.
+            TargetRule::Likely => false,
         }
     }
 }

@@ -57,6 +57,10 @@ pub struct EnvBenchArgs {
     /// With target waypoints (`env.target_waypoints`: a search per step).
     #[arg(long)]
     pub target_waypoints: bool,
+    /// With the `likely` rule too (`env.target_likely`: the search weighs
+    /// every reachable cell).
+    #[arg(long, requires = "target_waypoints")]
+    pub target_likely: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -75,8 +79,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let maps: Vec<_> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     println!(
-        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}",
-        a.envs, a.maps, a.seed, a.target_waypoints
+        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}",
+        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely
     );
     println!("| observation | obs floats | steps/s | ns/step |");
     println!("|---|---|---|---|");
@@ -85,6 +89,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
             observation: layout.parse::<ObservationLayout>()?,
             action_set: ActionSet::parse(&a.action_set)?,
             target_waypoints: a.target_waypoints,
+            target_likely: a.target_likely,
             ..EnvConfig::default()
         };
         let rate = steps_per_second(&maps, a.envs, config, a.seed, a.seconds)?;
