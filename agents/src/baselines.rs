@@ -61,7 +61,7 @@
 use std::collections::VecDeque;
 
 use auditrl_env::estimate::{BestRate, DirtEstimate};
-use auditrl_env::targets::{neighbours8, probe_cells, sweep_key};
+use auditrl_env::targets::{found_dirty, neighbours8, probe_cells, sweep_key};
 use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
 use rand::Rng;
 
@@ -191,10 +191,8 @@ impl Heuristic {
                     .unwrap_or_else(|| sidestep(core, others, wall, rng))
             }
             Baseline::Adaptive { .. } => {
-                let dirty = |c: Cell| {
-                    let v = core.sampled_channel()[map.index(c)];
-                    v > 0.0 && core.config().sensor.is_dirty(2.0 * v - 1.0)
-                };
+                let dirty =
+                    |c: Cell| found_dirty(map, c, core.sampled_channel(), &core.config().sensor);
                 let by_dirt = |c: Cell| open(c) && neighbours8(map, c).any(dirty);
                 let probe = |c: Cell| open(c) && self.probes[map.index(c)];
                 go(plan.nearest(by_dirt))

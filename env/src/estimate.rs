@@ -47,7 +47,7 @@ impl<'a> DirtEstimate<'a> {
     /// The counts of the robot's knowledge: `sampled` is the sampled
     /// channel (0 = not sampled), read dirty by `sensor`.
     pub fn new(map: &'a GridMap, sampled: &'a [f32], sensor: &'a SensorConfig) -> Self {
-        let mut e = Self {
+        let counts = Self {
             map,
             sampled,
             sensor,
@@ -55,18 +55,21 @@ impl<'a> DirtEstimate<'a> {
             next_to: [(0.0, 0.0); 2],
             overall: Self::PRIOR,
         };
-        let mut total = (0.0, 0.0);
-        let sampled_cells: Vec<Cell> = map.free_cells().filter(|&c| e.is_sampled(c)).collect();
-        for c in sampled_cells {
-            let d = e.is_dirty(c) as u8 as f32;
-            add(&mut e.kind[map.walls_around(c).min(2)], d);
+        let (mut kind, mut next_to, mut total) = ([(0.0, 0.0); 3], [(0.0, 0.0); 2], (0.0, 0.0));
+        for c in map.free_cells().filter(|&c| counts.is_sampled(c)) {
+            let d = counts.is_dirty(c) as u8 as f32;
+            add(&mut kind[map.walls_around(c).min(2)], d);
             add(&mut total, d);
-            if let Some(g) = e.next_to_class(c) {
-                add(&mut e.next_to[g], d);
+            if let Some(g) = counts.next_to_class(c) {
+                add(&mut next_to[g], d);
             }
         }
-        e.overall = (total.0 + Self::WEIGHT * Self::PRIOR) / (total.1 + Self::WEIGHT);
-        e
+        Self {
+            kind,
+            next_to,
+            overall: (total.0 + Self::WEIGHT * Self::PRIOR) / (total.1 + Self::WEIGHT),
+            ..counts
+        }
     }
 
     /// The estimated chance that `c` is dirty, in [0, 1].
