@@ -205,9 +205,9 @@ impl Heuristic {
             Baseline::Bayes => {
                 let config = core.config();
                 let estimate = DirtEstimate::new(map, core.sampled_channel(), &config.sensor);
-                let seconds = (map.cell_size / config.max_speed, config.seconds_per_sample);
-                go(plan.best_rate(|c| open(c) && mine(c), &estimate, seconds))
-                    .or_else(|| go(plan.best_rate(open, &estimate, seconds)))
+                let rate = BestRate::for_robot(config, map.cell_size);
+                go(plan.best_rate(|c| open(c) && mine(c), &estimate, rate))
+                    .or_else(|| go(plan.best_rate(open, &estimate, rate)))
                     .unwrap_or_else(|| sidestep(core, others, open, rng))
             }
         };
@@ -345,18 +345,17 @@ impl<'a> Bfs<'a> {
     }
 
     /// Of the reachable cells that `wanted`, the one with the most expected
-    /// dirt per second of the way there and its sample (`seconds`: a
-    /// move's and a sample's); of equal ones the nearest.
+    /// dirt per second of the way there and its sample (`best`: none
+    /// offered yet); of equal ones the nearest.
     fn best_rate(
         &self,
         wanted: impl Fn(Cell) -> bool,
         estimate: &DirtEstimate,
-        (move_seconds, sample_seconds): (f32, f32),
+        mut best: BestRate,
     ) -> Option<Cell> {
-        let mut best = BestRate::default();
         for (&c, &d) in self.order.iter().zip(&self.depth) {
             if wanted(c) {
-                best.offer(c, d, estimate.chance(c), move_seconds, sample_seconds);
+                best.offer(c, d, estimate.chance(c));
             }
         }
         best.best().map(|(c, _)| c)

@@ -16,6 +16,7 @@ use serde::Serialize;
 use crate::action::{Action, ActionSet};
 use crate::config::EnvConfig;
 use crate::error::{EnvError, MapError};
+use crate::estimate::BestRate;
 use crate::map::{Cell, GridMap};
 use crate::observation::{sampled_value, ObservationEncoder};
 use crate::reward::{RewardTerms, SampleOutcome};
@@ -102,8 +103,7 @@ impl EnvCore {
             finder: config.target_waypoints.then(|| {
                 let finder = TargetFinder::new(&map, config.target_yields);
                 if config.target_likely {
-                    let move_seconds = map.cell_size / config.max_speed;
-                    finder.with_likely(move_seconds, config.seconds_per_sample)
+                    finder.with_likely(BestRate::for_robot(&config, map.cell_size))
                 } else {
                     finder
                 }

@@ -17,6 +17,7 @@
 //! T_cov, IQM): 4: 38.0 %, 6: 41.3 %, 8: 42.3 %, 12: 40.0 %, 16: 43.0 %
 //! (mean 43.3 % against 43.5 % for 8), 32: 39.6 %; coverage 35.4 %.
 
+use crate::config::EnvConfig;
 use crate::map::{Cell, GridMap};
 use crate::sensor::SensorConfig;
 use crate::targets::{found_dirty, neighbours8};
@@ -118,21 +119,35 @@ fn add(counts: &mut Counts, dirty: f32) {
 /// second of the way there and its sample: `chance / (moves x move_seconds
 /// + sample_seconds)`. Fed cells nearest first, it keeps the nearest of
 ///   equal ones.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct BestRate {
+    move_seconds: f32,
+    sample_seconds: f32,
     best: Option<(f32, Cell, u32)>,
 }
 
 impl BestRate {
-    pub fn offer(
-        &mut self,
-        c: Cell,
-        moves: u32,
-        chance: f32,
-        move_seconds: f32,
-        sample_seconds: f32,
-    ) {
-        let rate = chance / (moves as f32 * move_seconds + sample_seconds);
+    /// None offered yet, for a robot whose moves take `move_seconds` each
+    /// and samples `sample_seconds`.
+    pub fn new(move_seconds: f32, sample_seconds: f32) -> Self {
+        Self {
+            move_seconds,
+            sample_seconds,
+            best: None,
+        }
+    }
+
+    /// With the motion model of `config` on a map of `cell_size` metres:
+    /// a one-cell move's time and the sample's.
+    pub fn for_robot(config: &EnvConfig, cell_size: f32) -> Self {
+        Self::new(
+            config.step_seconds(1.0, cell_size, false),
+            config.seconds_per_sample,
+        )
+    }
+
+    pub fn offer(&mut self, c: Cell, moves: u32, chance: f32) {
+        let rate = chance / (moves as f32 * self.move_seconds + self.sample_seconds);
         if self.best.is_none_or(|(r, _, _)| rate > r) {
             self.best = Some((rate, c, moves));
         }
@@ -180,10 +195,10 @@ mod tests {
         assert!(map
             .free_cells()
             .all(|c| (e.chance(c) - DirtEstimate::PRIOR).abs() < 1e-6));
-        let mut best = BestRate::default();
-        best.offer(Cell::new(0, 1), 1, e.chance(Cell::new(0, 1)), 4.0, 5.0);
-        best.offer(Cell::new(1, 0), 1, e.chance(Cell::new(1, 0)), 4.0, 5.0);
-        best.offer(Cell::new(1, 1), 2, e.chance(Cell::new(1, 1)), 4.0, 5.0);
+        let mut best = BestRate::new(4.0, 5.0);
+        best.offer(Cell::new(0, 1), 1, e.chance(Cell::new(0, 1)));
+        best.offer(Cell::new(1, 0), 1, e.chance(Cell::new(1, 0)));
+        best.offer(Cell::new(1, 1), 2, e.chance(Cell::new(1, 1)));
         assert_eq!(best.best(), Some((Cell::new(0, 1), 1)));
     }
 }

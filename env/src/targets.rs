@@ -117,8 +117,9 @@ pub struct TargetFinder {
     probes: Vec<bool>,
     yields: bool,
     territory: Option<Vec<bool>>,
-    /// With the `likely` rule: seconds a move and a sample take.
-    likely: Option<(f32, f32)>,
+    /// With the `likely` rule: its rate, none offered yet (the robot's
+    /// timings).
+    likely: Option<BestRate>,
     first: Vec<u8>,
     queue: VecDeque<(Cell, u32)>,
 }
@@ -142,10 +143,10 @@ impl TargetFinder {
         }
     }
 
-    /// The finder with the `likely` rule too, for a robot whose moves take
-    /// `move_seconds` each and samples `sample_seconds`.
-    pub fn with_likely(mut self, move_seconds: f32, sample_seconds: f32) -> Self {
-        self.likely = Some((move_seconds, sample_seconds));
+    /// The finder with the `likely` rule too, weighing cells by `rate`
+    /// (none offered yet: [`BestRate::for_robot`]).
+    pub fn with_likely(mut self, rate: BestRate) -> Self {
+        self.likely = Some(rate);
         self
     }
 
@@ -176,8 +177,11 @@ impl TargetFinder {
             sampled,
             sensor,
         };
-        let estimate = self.likely.map(|_| DirtEstimate::new(map, sampled, sensor));
-        let (mut likely_mine, mut likely_any) = (BestRate::default(), BestRate::default());
+        // With `likely`: the estimate and the best rate in the territory
+        // and anywhere.
+        let mut likely = self
+            .likely
+            .map(|rate| (DirtEstimate::new(map, sampled, sensor), rate, rate));
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
@@ -185,7 +189,7 @@ impl TargetFinder {
         while let Some((c, d)) = self.queue.pop_front() {
             // Every rule has a target of its own nearer than this layer
             // (`likely` weighs every cell: it searches the whole map).
-            if estimate.is_none()
+            if likely.is_none()
                 && mine[..BASE_RULES]
                     .iter()
                     .all(|b| b.is_some_and(|t| t.moves < d))
@@ -200,12 +204,12 @@ impl TargetFinder {
                     first_move: self.first[i] as usize,
                 };
                 let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
-                if let (Some(e), Some((mv, sm))) = (&estimate, self.likely) {
+                if let Some((e, in_mine, anywhere)) = likely.as_mut() {
                     let chance = e.chance(c);
                     if in_territory {
-                        likely_mine.offer(c, d, chance, mv, sm);
+                        in_mine.offer(c, d, chance);
                     }
-                    likely_any.offer(c, d, chance, mv, sm);
+                    anywhere.offer(c, d, chance);
                 }
                 for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
                     let better = |b: &Option<Target>| match b {
@@ -245,8 +249,10 @@ impl TargetFinder {
                 first_move: self.first[map.index(cell)] as usize,
             })
         };
-        mine[BASE_RULES] = as_target(&likely_mine);
-        any[BASE_RULES] = as_target(&likely_any);
+        if let Some((_, in_mine, anywhere)) = &likely {
+            mine[BASE_RULES] = as_target(in_mine);
+            any[BASE_RULES] = as_target(anywhere);
+        }
         // `nearest` wants every cell: none of it means the territory is
         // done.
         if mine[0].is_some() {
