@@ -260,11 +260,10 @@ impl EnvCore {
         let range = self.encoder.targets_range();
         write_features(
             &self.targets,
-            self.config.target_rules(),
+            &self.config,
             map,
             self.pos,
             &self.sampled,
-            sensor,
             &mut obs[range],
         );
     }

@@ -54,6 +54,12 @@ pub struct EnvConfig {
     /// `estimate`; the `bayes` heuristic's choice). One more action and
     /// [`TARGET_FEATURES`] more floats. Default false.
     pub target_likely: bool,
+    /// Not in the paper, with `target_waypoints` only: one more float per
+    /// rule, its target's estimated chance of dirt by the counts of what
+    /// the samples so far found (see `estimate`; what the `bayes`
+    /// heuristic weighs), so a policy need not learn the counting itself.
+    /// Default false.
+    pub target_chance: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -88,6 +94,12 @@ impl EnvConfig {
             return Err(EnvError::config(
                 "target_likely",
                 "needs target_waypoints = true (it is one more target rule)",
+            ));
+        }
+        if self.target_chance && !self.target_waypoints {
+            return Err(EnvError::config(
+                "target_chance",
+                "needs target_waypoints = true (it is one more float per target)",
             ));
         }
         if self.summary_regions > 16 {
@@ -141,7 +153,7 @@ impl EnvConfig {
     /// Floats of the target waypoints' features (0 without them).
     pub fn targets_len(&self) -> usize {
         if self.target_waypoints {
-            self.target_rules() * TARGET_FEATURES
+            self.target_rules() * (TARGET_FEATURES + self.target_chance as usize)
                 + if self.target_yields {
                     YIELD_FEATURES
                 } else {
@@ -176,6 +188,7 @@ impl Default for EnvConfig {
             target_waypoints: false,
             target_yields: false,
             target_likely: false,
+            target_chance: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

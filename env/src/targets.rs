@@ -28,12 +28,14 @@
 //!
 //! The observation gets [`TARGET_FEATURES`] floats per rule (see
 //! [`write_features`]), so the policy sees how far each target is and what
-//! lies around it. The moves of the action set stay actions too; with
+//! lies around it (with `EnvConfig::target_chance` also its estimated
+//! chance of dirt). The moves of the action set stay actions too; with
 //! `mask_actions` they are masked out while any target exists, so a
 //! masked policy only chooses targets (and stays once the map is done).
 
 use std::collections::VecDeque;
 
+use crate::config::EnvConfig;
 use crate::estimate::{BestRate, DirtEstimate};
 use crate::map::{Cell, GridMap};
 use crate::sensor::SensorConfig;
@@ -304,25 +306,34 @@ impl Seen<'_> {
     }
 }
 
-/// Writes the first `rules` rules' features, [`TARGET_FEATURES`] floats
-/// each, into `out` (then, if `out` has room for them, the
-/// [`YIELD_FEATURES`]):
-/// present (1, else all 0), moves away / (rows + cols), the row and column
-/// offset / rows and / cols, obstacles among its 4 neighbours / 4, and of
-/// its 8 neighbours the share sampled dirty and the share sampled.
+/// Writes the features of the `config.target_rules()` rules' targets into
+/// `out`: [`TARGET_FEATURES`] floats each, then with
+/// `config.target_chance` one float each, then with `config.target_yields`
+/// the [`YIELD_FEATURES`]. A rule's features: present (1, else all 0),
+/// moves away / (rows + cols), the row and column offset / rows and /
+/// cols, obstacles among its 4 neighbours / 4, and of its 8 neighbours the
+/// share sampled dirty and the share sampled; its chance is the estimated
+/// chance of dirt of its cell ([`DirtEstimate::chance`], 0 if none).
 pub fn write_features(
     targets: &Targets,
-    rules: usize,
+    config: &EnvConfig,
     map: &GridMap,
     pos: Cell,
     sampled: &[f32],
-    sensor: &SensorConfig,
     out: &mut [f32],
 ) {
+    let (rules, sensor) = (config.target_rules(), &config.sensor);
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
-    let (per_rule, yields) = out.split_at_mut(rules * TARGET_FEATURES);
-    if !yields.is_empty() {
+    let (per_rule, rest) = out.split_at_mut(rules * TARGET_FEATURES);
+    let (chances, yields) = rest.split_at_mut(if config.target_chance { rules } else { 0 });
+    if config.target_yields {
         write_yields(map, sampled, sensor, yields);
+    }
+    if config.target_chance {
+        let estimate = DirtEstimate::new(map, sampled, sensor);
+        for (t, f) in targets[..rules].iter().zip(chances.iter_mut()) {
+            *f = t.map_or(0.0, |t| estimate.chance(t.cell));
+        }
     }
     for (t, f) in targets[..rules]
         .iter()

@@ -733,11 +733,16 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
     use rand::{Rng, SeedableRng};
     let map = Arc::new(auditrl_env::load_map("gen:9x8:clusters:rooms:seed=4").unwrap());
     let free: Vec<Cell> = map.free_cells().collect();
-    for (yields, likely) in [(false, false), (true, false), (true, true)] {
+    for (yields, likely, chance) in [
+        (false, false, false),
+        (true, false, true),
+        (true, true, false),
+    ] {
         let c = EnvConfig {
             summary_regions: 2,
             robots_channel: true,
             target_likely: likely,
+            target_chance: chance,
             ..target_config(5, yields)
         };
         let mut e = EnvCore::new(map.clone(), c).unwrap();
@@ -866,6 +871,63 @@ fn target_likely_proposes_the_cell_with_the_most_expected_dirt_per_second() {
     };
     let err = EnvCore::new(map, bad).unwrap_err().to_string();
     assert!(err.contains("target_likely"), "{err}");
+}
+
+#[test]
+fn target_chance_shows_each_targets_estimated_chance_of_dirt() {
+    // The room of the likely rule's test: dirt so far by the walls only.
+    use auditrl_env::estimate::DirtEstimate;
+    use auditrl_env::targets::{BASE_RULES, TARGET_FEATURES, YIELD_FEATURES};
+    use auditrl_env::EnvCore;
+    let text = "##########\n#S.......#\n#........#\n#........#\n#........#\n##########\n";
+    let map = Arc::new(GridMap::parse("t", text).unwrap());
+    let c = EnvConfig {
+        target_chance: true,
+        ..target_config(3, true)
+    };
+    let mut e = EnvCore::new(map.clone(), c).unwrap();
+    let plain = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
+    assert_eq!(e.num_actions(), plain.num_actions());
+    assert_eq!(e.obs_dim(), plain.obs_dim() + BASE_RULES);
+    let mut obs = vec![0.0; e.obs_dim()];
+    e.reset_into(Some(0), &mut obs);
+    for (r, col) in [(1, 1), (2, 2), (2, 3), (3, 2), (3, 3), (2, 4)] {
+        e.mark_sampled(Cell::new(r, col), 0.0, &mut obs);
+    }
+    for (r, col) in [(1, 8), (4, 8), (4, 5)] {
+        e.mark_sampled(Cell::new(r, col), 0.9, &mut obs);
+    }
+    e.relocate(Cell::new(2, 6), &mut obs).unwrap();
+    // The chances sit after the rules' features, before the yields and
+    // the position.
+    let end = obs.len() - 2 - YIELD_FEATURES;
+    let chances = &obs[end - BASE_RULES..end];
+    let estimate = DirtEstimate::new(&map, e.sampled_channel(), &c.sensor);
+    for (t, &f) in e.targets()[..BASE_RULES].iter().zip(chances) {
+        let t = t.expect("every rule has a target here");
+        assert_eq!(f, estimate.chance(t.cell));
+    }
+    // The wall target (1, 6) is likelier than the nearest (open floor
+    // (2, 5), by a clean find).
+    assert!(chances[1] > chances[0], "{chances:?}");
+    // The rules' own features are the plain env's on the same state.
+    let mut p = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
+    let mut plain_obs = vec![0.0; p.obs_dim()];
+    p.restore(&e.snapshot(), &mut plain_obs).unwrap();
+    let rules_end = end - BASE_RULES;
+    let rules_start = rules_end - BASE_RULES * TARGET_FEATURES;
+    let plain_end = plain_obs.len() - 2 - YIELD_FEATURES;
+    assert_eq!(
+        &obs[rules_start..rules_end],
+        &plain_obs[plain_end - BASE_RULES * TARGET_FEATURES..plain_end]
+    );
+    // Refused without target waypoints, by name.
+    let bad = EnvConfig {
+        target_chance: true,
+        ..EnvConfig::default()
+    };
+    let err = EnvCore::new(map, bad).unwrap_err().to_string();
+    assert!(err.contains("target_chance"), "{err}");
 }
 
 /// Compass moves, a k x k egocentric window and target waypoints (with

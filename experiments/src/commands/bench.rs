@@ -61,6 +61,10 @@ pub struct EnvBenchArgs {
     /// every reachable cell).
     #[arg(long, requires = "target_waypoints")]
     pub target_likely: bool,
+    /// With each target's estimated chance of dirt (`env.target_chance`:
+    /// the counts are gathered every step).
+    #[arg(long, requires = "target_waypoints")]
+    pub target_chance: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -79,8 +83,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let maps: Vec<_> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     println!(
-        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}",
-        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely
+        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}, target chance {}",
+        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely, a.target_chance
     );
     println!("| observation | obs floats | steps/s | ns/step |");
     println!("|---|---|---|---|");
@@ -90,6 +94,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
             action_set: ActionSet::parse(&a.action_set)?,
             target_waypoints: a.target_waypoints,
             target_likely: a.target_likely,
+            target_chance: a.target_chance,
             ..EnvConfig::default()
         };
         let rate = steps_per_second(&maps, a.envs, config, a.seed, a.seconds)?;
