@@ -85,6 +85,7 @@ impl Policy {
                 ("target_yields", c.target_yields.to_string()),
                 ("target_likely", c.target_likely.to_string()),
                 ("target_chance", c.target_chance.to_string()),
+                ("target_rate", c.target_rate.to_string()),
                 ("summary_regions", c.summary_regions.to_string()),
                 ("mask_actions", c.mask_actions.to_string()),
                 ("observation", c.observation.to_string()),

@@ -60,6 +60,11 @@ pub struct EnvConfig {
     /// heuristic weighs), so a policy need not learn the counting itself.
     /// Default false.
     pub target_chance: bool,
+    /// Not in the paper, with `target_chance` only: one more float per
+    /// rule, its target's expected dirt per second of the way there and
+    /// its sample (chance over time, as `bayes` weighs a cell) over the
+    /// best of the rules' targets, in [0, 1]. Default false.
+    pub target_rate: bool,
     pub reward: RewardConfig,
     pub episode: EpisodeConfig,
     pub sensor: SensorConfig,
@@ -100,6 +105,12 @@ impl EnvConfig {
             return Err(EnvError::config(
                 "target_chance",
                 "needs target_waypoints = true (it is one more float per target)",
+            ));
+        }
+        if self.target_rate && !self.target_chance {
+            return Err(EnvError::config(
+                "target_rate",
+                "needs target_chance = true (the rate is the chance over the time to it)",
             ));
         }
         if self.summary_regions > 16 {
@@ -153,7 +164,8 @@ impl EnvConfig {
     /// Floats of the target waypoints' features (0 without them).
     pub fn targets_len(&self) -> usize {
         if self.target_waypoints {
-            self.target_rules() * (TARGET_FEATURES + self.target_chance as usize)
+            self.target_rules()
+                * (TARGET_FEATURES + self.target_chance as usize + self.target_rate as usize)
                 + if self.target_yields {
                     YIELD_FEATURES
                 } else {
@@ -189,6 +201,7 @@ impl Default for EnvConfig {
             target_yields: false,
             target_likely: false,
             target_chance: false,
+            target_rate: false,
             reward: RewardConfig::default(),
             episode: EpisodeConfig::default(),
             sensor: SensorConfig::default(),

@@ -146,8 +146,13 @@ impl BestRate {
         )
     }
 
+    /// Expected dirt per second of a cell `moves` away with `chance`.
+    pub fn rate(&self, moves: u32, chance: f32) -> f32 {
+        chance / (moves as f32 * self.move_seconds + self.sample_seconds)
+    }
+
     pub fn offer(&mut self, c: Cell, moves: u32, chance: f32) {
-        let rate = chance / (moves as f32 * self.move_seconds + self.sample_seconds);
+        let rate = self.rate(moves, chance);
         if self.best.is_none_or(|(r, _, _)| rate > r) {
             self.best = Some((rate, c, moves));
         }

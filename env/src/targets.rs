@@ -308,12 +308,15 @@ impl Seen<'_> {
 
 /// Writes the features of the `config.target_rules()` rules' targets into
 /// `out`: [`TARGET_FEATURES`] floats each, then with
-/// `config.target_chance` one float each, then with `config.target_yields`
-/// the [`YIELD_FEATURES`]. A rule's features: present (1, else all 0),
+/// `config.target_chance` one float each (and with `config.target_rate`
+/// one more each), then with `config.target_yields` the
+/// [`YIELD_FEATURES`]. A rule's features: present (1, else all 0),
 /// moves away / (rows + cols), the row and column offset / rows and /
 /// cols, obstacles among its 4 neighbours / 4, and of its 8 neighbours the
 /// share sampled dirty and the share sampled; its chance is the estimated
-/// chance of dirt of its cell ([`DirtEstimate::chance`], 0 if none).
+/// chance of dirt of its cell ([`DirtEstimate::chance`], 0 if none); its
+/// rate the expected dirt per second of the way there and its sample
+/// ([`BestRate::rate`]) over the best of the targets' (0 if none).
 pub fn write_features(
     targets: &Targets,
     config: &EnvConfig,
@@ -325,14 +328,30 @@ pub fn write_features(
     let (rules, sensor) = (config.target_rules(), &config.sensor);
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
     let (per_rule, rest) = out.split_at_mut(rules * TARGET_FEATURES);
-    let (chances, yields) = rest.split_at_mut(if config.target_chance { rules } else { 0 });
+    let per_target = config.target_chance as usize + config.target_rate as usize;
+    let (estimated, yields) = rest.split_at_mut(per_target * rules);
     if config.target_yields {
         write_yields(map, sampled, sensor, yields);
     }
     if config.target_chance {
+        let (chances, rates) = estimated.split_at_mut(rules);
         let estimate = DirtEstimate::new(map, sampled, sensor);
         for (t, f) in targets[..rules].iter().zip(chances.iter_mut()) {
             *f = t.map_or(0.0, |t| estimate.chance(t.cell));
+        }
+        if config.target_rate {
+            let timing = BestRate::for_robot(config, map.cell_size);
+            for ((t, &chance), f) in targets[..rules]
+                .iter()
+                .zip(chances.iter())
+                .zip(rates.iter_mut())
+            {
+                *f = t.map_or(0.0, |t| timing.rate(t.moves, chance));
+            }
+            let best = rates.iter().copied().fold(0.0, f32::max);
+            if best > 0.0 {
+                rates.iter_mut().for_each(|r| *r /= best);
+            }
         }
     }
     for (t, f) in targets[..rules]

@@ -743,6 +743,7 @@ fn target_features_stay_exact_through_steps_relocations_and_shared_samples() {
             robots_channel: true,
             target_likely: likely,
             target_chance: chance,
+            target_rate: chance,
             ..target_config(5, yields)
         };
         let mut e = EnvCore::new(map.clone(), c).unwrap();
@@ -910,6 +911,38 @@ fn target_chance_shows_each_targets_estimated_chance_of_dirt() {
     // The wall target (1, 6) is likelier than the nearest (open floor
     // (2, 5), by a clean find).
     assert!(chances[1] > chances[0], "{chances:?}");
+    // With the rates too: each target's chance over its time (4 s a move,
+    // 5 s a sample) over the best of them, after the chances.
+    let with_rate = EnvConfig {
+        target_rate: true,
+        ..c
+    };
+    let mut r = EnvCore::new(map.clone(), with_rate).unwrap();
+    let mut rate_obs = vec![0.0; r.obs_dim()];
+    assert_eq!(rate_obs.len(), obs.len() + BASE_RULES);
+    r.restore(&e.snapshot(), &mut rate_obs).unwrap();
+    let rate_end = rate_obs.len() - 2 - YIELD_FEATURES;
+    let rates = &rate_obs[rate_end - BASE_RULES..rate_end];
+    assert_eq!(
+        &rate_obs[rate_end - 2 * BASE_RULES..rate_end - BASE_RULES],
+        chances
+    );
+    let raw: Vec<f32> = e.targets()[..BASE_RULES]
+        .iter()
+        .zip(chances)
+        .map(|(t, &p)| p / (4.0 * t.unwrap().moves as f32 + 5.0))
+        .collect();
+    let best = raw.iter().copied().fold(0.0, f32::max);
+    for (&got, &want) in rates.iter().zip(&raw) {
+        assert!((got - want / best).abs() < 1e-6, "{rates:?}");
+    }
+    assert!(rates.contains(&1.0));
+    let bad = EnvConfig {
+        target_chance: false,
+        ..with_rate
+    };
+    let err = EnvCore::new(map.clone(), bad).unwrap_err().to_string();
+    assert!(err.contains("target_rate"), "{err}");
     // The rules' own features are the plain env's on the same state.
     let mut p = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
     let mut plain_obs = vec![0.0; p.obs_dim()];

@@ -65,6 +65,10 @@ pub struct EnvBenchArgs {
     /// the counts are gathered every step).
     #[arg(long, requires = "target_waypoints")]
     pub target_chance: bool,
+    /// With each target's rate over the best target's too
+    /// (`env.target_rate`).
+    #[arg(long, requires = "target_chance")]
+    pub target_rate: bool,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
 }
@@ -95,6 +99,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
             target_waypoints: a.target_waypoints,
             target_likely: a.target_likely,
             target_chance: a.target_chance,
+            target_rate: a.target_rate,
             ..EnvConfig::default()
         };
         let rate = steps_per_second(&maps, a.envs, config, a.seed, a.seconds)?;

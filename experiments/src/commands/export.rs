@@ -72,6 +72,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         ("target_yields".into(), env.target_yields.to_string()),
         ("target_likely".into(), env.target_likely.to_string()),
         ("target_chance".into(), env.target_chance.to_string()),
+        ("target_rate".into(), env.target_rate.to_string()),
         ("map_size".into(), map_size),
         ("mask_actions".into(), env.mask_actions.to_string()),
         ("summary_regions".into(), env.summary_regions.to_string()),
