@@ -161,11 +161,16 @@ impl EnvConfig {
         BASE_RULES + self.target_likely as usize
     }
 
+    /// Floats per target after its [`TARGET_FEATURES`]: its chance with
+    /// `target_chance`, its rate with `target_rate`.
+    pub fn estimate_features(&self) -> usize {
+        self.target_chance as usize + self.target_rate as usize
+    }
+
     /// Floats of the target waypoints' features (0 without them).
     pub fn targets_len(&self) -> usize {
         if self.target_waypoints {
-            self.target_rules()
-                * (TARGET_FEATURES + self.target_chance as usize + self.target_rate as usize)
+            self.target_rules() * (TARGET_FEATURES + self.estimate_features())
                 + if self.target_yields {
                     YIELD_FEATURES
                 } else {

@@ -328,8 +328,7 @@ pub fn write_features(
     let (rules, sensor) = (config.target_rules(), &config.sensor);
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
     let (per_rule, rest) = out.split_at_mut(rules * TARGET_FEATURES);
-    let per_target = config.target_chance as usize + config.target_rate as usize;
-    let (estimated, yields) = rest.split_at_mut(per_target * rules);
+    let (estimated, yields) = rest.split_at_mut(config.estimate_features() * rules);
     if config.target_yields {
         write_yields(map, sampled, sensor, yields);
     }
