@@ -25,14 +25,13 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use auditrl_env::vec_env::VecEnvSnapshot;
-use auditrl_env::VecEnv;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::learner::Learner;
 use crate::network::ActorCritic;
-use crate::trainer::{load_maps, TrainConfig, TrainState, Trainer};
+use crate::trainer::{training_envs, TrainConfig, TrainState, Trainer};
 
 pub const FORMAT: &str = "auditrl-checkpoint";
 pub const VERSION: u32 = 1;
@@ -352,8 +351,7 @@ pub fn resume(path: &Path) -> Result<Trainer> {
     let config = read_config(&dir)?;
     let net = load_network(&dir, &config)?;
     let train = config.train.clone();
-    let maps = load_maps(&train.maps)?;
-    let mut venv = VecEnv::new_fleet(&maps, train.num_envs, train.robots, train.env)?;
+    let mut venv = training_envs(&train)?;
     if venv.obs_dim() != config.obs_dim || venv.num_actions() != config.num_actions {
         return Err(AgentError::checkpoint(
             &dir,

@@ -24,6 +24,7 @@ use crate::error::{AgentError, Result};
 use crate::learner::Learner;
 use crate::network::{ActorCritic, NetworkConfig};
 use crate::optim::AdamConfig;
+use crate::territory::territories;
 
 /// The `mission` profile's training maps: 30 seeds of eight generated
 /// families, every dirt model and layout, at sizes and densities the
@@ -66,6 +67,22 @@ pub struct TrainConfig {
     /// network, optimiser, rollout buffer and update), instead of one
     /// shared policy. Default false.
     pub separate_policies: bool,
+    /// Not in the paper: with `robots` above 1 and target waypoints, each
+    /// robot's target waypoints keep to its territory of the fleet's split
+    /// (`crate::territory::territories`) until it is done, as they do in a
+    /// fleet mission sharing its samples, so a policy trains on the fleets
+    /// it will run in. Default false (every robot's rules see the whole
+    /// map).
+    pub territories: bool,
+    /// Not in the paper: with `robots` above 1, the robots of a training
+    /// fleet pass through each other instead of blocking, and each sample
+    /// is shared as soon as it is taken (`VecEnv::set_pass_through`).
+    /// Missions still block. Without it a policy that does not see the
+    /// others (no robots channel) learns, in lockstep, to stand in
+    /// deadlocks: two robots each moving into the other's cell for the
+    /// rest of the episode (session 19, with `territories`: episodes of
+    /// -1,000 and the policy's entropy near 0). Default false.
+    pub pass_through: bool,
     /// Steps per env per rollout; a rollout is `num_envs * num_steps`
     /// transitions. Default 64: a few episodes of at most 35 steps per env.
     pub num_steps: usize,
@@ -115,6 +132,8 @@ impl Default for TrainConfig {
             num_envs: 20,
             robots: 1,
             separate_policies: false,
+            territories: false,
+            pass_through: false,
             num_steps: 64,
             learning_rate: 5e-4,
             anneal_lr: true,
@@ -262,6 +281,18 @@ impl TrainConfig {
             return Err(AgentError::config(
                 "separate_policies",
                 "needs robots of 2 or more (one policy per robot of a fleet)",
+            ));
+        }
+        if self.territories && (self.robots < 2 || !self.env.target_waypoints) {
+            return Err(AgentError::config(
+                "territories",
+                "needs robots of 2 or more and env.target_waypoints",
+            ));
+        }
+        if self.pass_through && self.robots < 2 {
+            return Err(AgentError::config(
+                "pass_through",
+                "needs robots of 2 or more (a fleet)",
             ));
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
@@ -412,12 +443,25 @@ pub fn load_maps(specs: &[String]) -> Result<Vec<Arc<GridMap>>> {
     Ok(maps)
 }
 
+/// The envs of a run: `num_envs` fleets of `robots` on its maps, passing
+/// through each other with `pass_through`, each robot kept to its
+/// territory with `territories`.
+pub(crate) fn training_envs(config: &TrainConfig) -> Result<VecEnv> {
+    let maps = load_maps(&config.maps)?;
+    let mut venv = VecEnv::new_fleet(&maps, config.num_envs, config.robots, config.env)?;
+    venv.set_pass_through(config.pass_through);
+    if config.territories {
+        let splits: Vec<_> = maps.iter().map(|m| territories(m, config.robots)).collect();
+        venv.set_territories(&splits)?;
+    }
+    Ok(venv)
+}
+
 impl Trainer {
     /// A fresh run.
     pub fn new(config: TrainConfig) -> Result<Self> {
         config.validate()?;
-        let maps = load_maps(&config.maps)?;
-        let mut venv = VecEnv::new_fleet(&maps, config.num_envs, config.robots, config.env)?;
+        let mut venv = training_envs(&config)?;
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
         let bias = &config.initial_logit_bias;

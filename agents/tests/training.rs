@@ -373,3 +373,59 @@ fn an_initial_logit_bias_starts_the_policy_near_that_action_and_a_wrong_length_i
         "{err}"
     );
 }
+
+#[test]
+fn fleets_kept_to_territories_train_and_resume_exactly() {
+    // Two robots per fleet whose target waypoints keep to their halves of
+    // the map, as in a fleet mission: a resumed run (its envs restored
+    // with the split) ends with the weights of an unbroken one, and the
+    // split changes what is learned.
+    let mut cfg = tiny_config(12, 2048);
+    cfg.maps = vec!["gen:8x8:floor:open:seed=1".into()];
+    cfg.robots = 2;
+    cfg.num_envs = 4;
+    cfg.env.target_waypoints = true;
+    cfg.territories = true;
+    let train = |cfg: &TrainConfig| {
+        let mut t = Trainer::new(cfg.clone()).unwrap();
+        while !t.is_done() {
+            t.run_update().unwrap();
+        }
+        t.learners()[0].net.flat_parameters().unwrap()
+    };
+    let unbroken = train(&cfg);
+    let run = temp_run("territories");
+    let mut first = Trainer::new(cfg.clone()).unwrap();
+    for _ in 0..3 {
+        first.run_update().unwrap();
+    }
+    checkpoint::save(&first, &run).unwrap();
+    drop(first);
+    let mut resumed = checkpoint::resume(&run).unwrap();
+    while !resumed.is_done() {
+        resumed.run_update().unwrap();
+    }
+    assert_eq!(
+        resumed.learners()[0].net.flat_parameters().unwrap(),
+        unbroken
+    );
+    std::fs::remove_dir_all(&run).unwrap();
+
+    let mut whole_map = cfg.clone();
+    whole_map.territories = false;
+    assert_ne!(train(&whole_map), unbroken);
+    for (robots, waypoints) in [(1, true), (2, false)] {
+        let mut bad = cfg.clone();
+        (bad.robots, bad.env.target_waypoints) = (robots, waypoints);
+        let e = Trainer::new(bad).err().unwrap().to_string();
+        assert!(e.contains("territories"), "{e}");
+    }
+    // Robots passing through each other train too; a lone robot has no
+    // one to pass.
+    let mut pass = cfg.clone();
+    pass.pass_through = true;
+    assert_ne!(train(&pass), unbroken);
+    (pass.robots, pass.territories) = (1, false);
+    let e = Trainer::new(pass).err().unwrap().to_string();
+    assert!(e.contains("pass_through"), "{e}");
+}

@@ -354,4 +354,120 @@ mod tests {
             }
         }
     }
+
+    /// Whether every target of `env` is in `mine`, or `mine` has no
+    /// unsampled cell left (then its targets are anywhere).
+    fn targets_keep_to(env: &crate::audit_env::EnvCore, mine: &[bool]) -> bool {
+        let map = env.map();
+        let done = map
+            .free_cells()
+            .all(|c| !mine[map.index(c)] || env.is_sampled(c));
+        done || env
+            .targets()
+            .iter()
+            .flatten()
+            .all(|t| mine[map.index(t.cell)])
+    }
+
+    #[test]
+    fn fleet_robots_keep_to_their_territories_across_resets_and_restores() {
+        let text = "##########\n#S.......#\n#........#\n#........#\n##########\n";
+        let maps = [
+            Arc::new(GridMap::parse("a", text).unwrap()),
+            Arc::new(GridMap::parse("b", &text.replace("S.", ".S")).unwrap()),
+        ];
+        let cfg = EnvConfig {
+            target_waypoints: true,
+            mask_actions: true,
+            episode: crate::EpisodeConfig {
+                max_steps: 7,
+                ..crate::EpisodeConfig::unlimited()
+            },
+            ..compass()
+        };
+        // Robot 0 owns the west half, robot 1 the east.
+        let owner: Vec<usize> = (0..maps[0].len())
+            .map(|i| usize::from(i % maps[0].cols() >= maps[0].cols() / 2))
+            .collect();
+        let mine = |r: usize| owner.iter().map(|&o| o == r).collect::<Vec<_>>();
+        // One fleet on two maps: it switches map at every reset.
+        let mut v = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+        v.reset(3);
+        v.set_territories(&[owner.clone(), owner.clone()]).unwrap();
+        let mut x = 5u64;
+        let mut resets = 0;
+        for step in 0..60 {
+            for (r, env) in v.envs().iter().enumerate() {
+                assert!(targets_keep_to(env, &mine(r)), "robot {r}, step {step}");
+            }
+            if step == 30 {
+                // A restored batch keeps to the territories too, exactly.
+                let mut w = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+                w.set_territories(&[owner.clone(), owner.clone()]).unwrap();
+                w.restore(&v.snapshot()).unwrap();
+                assert_eq!(w.observations(), v.observations());
+            }
+            let acts = random_actions(&mut x, 2, v.num_actions());
+            v.step(&acts).unwrap();
+            resets += usize::from(v.truncated()[0]);
+        }
+        assert!(resets >= 5, "the episodes ended and reset: {resets}");
+        // Without the split the west robot's nearest target can be east.
+        let mut free = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+        free.reset(3);
+        assert_ne!(free.observations(), {
+            let mut kept = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+            kept.reset(3);
+            kept.set_territories(&[owner.clone(), owner.clone()])
+                .unwrap();
+            kept.observations().to_vec()
+        });
+    }
+
+    #[test]
+    fn territories_that_do_not_fit_are_refused_by_name() {
+        let maps = [Arc::new(load_map("paper-1").unwrap())];
+        let owner = vec![0; maps[0].len()];
+        let cfg = EnvConfig {
+            target_waypoints: true,
+            ..compass()
+        };
+        let err = |v: &mut VecEnv, o: &[Vec<usize>]| v.set_territories(o).unwrap_err().to_string();
+        let mut lone = VecEnv::new_fleet(&maps, 2, 1, cfg).unwrap();
+        assert!(err(&mut lone, &[owner.clone()]).contains("territories"));
+        let mut plain = VecEnv::new_fleet(&maps, 1, 2, compass()).unwrap();
+        assert!(err(&mut plain, &[owner.clone()]).contains("target waypoints"));
+        let mut v = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+        assert!(err(&mut v, &[owner.clone(), owner.clone()]).contains("2 splits for 1 maps"));
+        assert!(err(&mut v, &[vec![0; 3]]).contains("its split 3"));
+        v.set_territories(&[owner]).unwrap();
+    }
+
+    #[test]
+    fn robots_passing_through_each_other_never_sample_one_cell_twice() {
+        let maps = [Arc::new(load_map("paper-1").unwrap())];
+        let cfg = compass();
+        let set = cfg.action_set;
+        let mut v = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+        v.set_pass_through(true);
+        v.reset(0);
+        let [p0, p1] = [v.envs()[0].position(), v.envs()[1].position()];
+        let (dr, dc) = (p0.row as i32 - p1.row as i32, p0.col as i32 - p1.col as i32);
+        // Robot 0 samples where it stands; robot 1 moves onto it and
+        // samples the same cell in the same step.
+        v.step(&[act(set, 0, 0, true), act(set, dr, dc, true)])
+            .unwrap();
+        let [i0, i1] = [v.infos()[0].unwrap(), v.infos()[1].unwrap()];
+        assert!(i0.unique && !i0.collided);
+        assert!(!i1.collided, "robots pass through each other");
+        assert_eq!(v.envs()[1].position(), p0);
+        assert!(!i1.unique, "robot 0's sample is shared at once");
+        // Blocking (the default) keeps robot 1 where it was.
+        let mut b = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
+        b.reset(0);
+        b.step(&[act(set, 0, 0, true), act(set, dr, dc, true)])
+            .unwrap();
+        assert!(b.infos()[1].unwrap().collided);
+        assert_eq!(b.envs()[1].position(), p1);
+    }
 }

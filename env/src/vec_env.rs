@@ -48,6 +48,11 @@ pub struct VecEnv {
     fleet_episode: EpisodeConfig,
     /// Per map: where a fleet's robots start.
     starts: Vec<Vec<Cell>>,
+    /// Per map, per robot of a fleet: the cells its target waypoints keep
+    /// to (`set_territories`); empty: none.
+    territories: Vec<Vec<Vec<bool>>>,
+    /// Robots of a fleet pass through each other (`set_pass_through`).
+    pass_through: bool,
     /// Scratch: the other robots' cells.
     occupied: Vec<Cell>,
 }
@@ -149,6 +154,8 @@ impl VecEnv {
             robots,
             fleet_episode: config.episode,
             starts: Vec::new(),
+            territories: Vec::new(),
+            pass_through: false,
             occupied: Vec::with_capacity(robots),
         };
         Ok(v)
@@ -171,6 +178,7 @@ impl VecEnv {
             let m = self.map_index[i];
             let start = self.starts[m][i % self.robots];
             env.reset_at(Some(env_seed(seed, i)), start, row);
+            keep_to_territory(env, &self.territories, m, i % self.robots, row);
         }
         self.refresh_robots();
         self.rewards.fill(0.0);
@@ -229,8 +237,9 @@ impl VecEnv {
     }
 
     /// One lockstep of every fleet: robots move in id order (a move into a
-    /// cell another robot stands on is a collision), then every unique sample
-    /// is shared with the fleet's other robots; the fleet's episode ends when
+    /// cell another robot stands on is a collision, unless they pass
+    /// through), then every unique sample is shared with the fleet's other
+    /// robots; the fleet's episode ends when
     /// its robots' rewards sum to `max_reward` per robot (terminated) or after
     /// `max_steps` (truncated), for all its robots at once.
     fn step_fleets(&mut self, actions: &[usize]) -> Result<(), EnvError> {
@@ -238,29 +247,26 @@ impl VecEnv {
         for lo in (0..self.envs.len()).step_by(n) {
             for (r, &action) in actions.iter().enumerate().skip(lo).take(n) {
                 self.occupied.clear();
-                self.occupied.extend(
-                    (lo..lo + n)
-                        .filter(|&q| q != r)
-                        .map(|q| self.envs[q].position()),
-                );
+                if !self.pass_through {
+                    self.occupied.extend(
+                        (lo..lo + n)
+                            .filter(|&q| q != r)
+                            .map(|q| self.envs[q].position()),
+                    );
+                }
                 let row = &mut self.obs[r * d..(r + 1) * d];
                 let info = self.envs[r].step_among(action, row, &self.occupied)?;
                 self.rewards[r] = info.reward;
                 self.infos[r] = Some(info);
+                if self.pass_through {
+                    // Two robots may stand on one cell: share at once, so
+                    // the later one's sample of it is a repeat.
+                    self.share(lo, r);
+                }
             }
-            for r in lo..lo + n {
-                let Some(StepInfo {
-                    unique: true,
-                    score: Some(score),
-                    waypoint,
-                    ..
-                }) = self.infos[r]
-                else {
-                    continue;
-                };
-                for q in (lo..lo + n).filter(|&q| q != r) {
-                    let row = &mut self.obs[q * d..(q + 1) * d];
-                    self.envs[q].mark_sampled(waypoint, score, row);
+            if !self.pass_through {
+                for r in lo..lo + n {
+                    self.share(lo, r);
                 }
             }
             let total: f32 = self.envs[lo..lo + n]
@@ -305,11 +311,100 @@ impl VecEnv {
                 for r in lo..lo + n {
                     let row = &mut self.obs[r * d..(r + 1) * d];
                     self.envs[r].reset_at(None, self.starts[m][r - lo], row);
+                    keep_to_territory(&mut self.envs[r], &self.territories, m, r - lo, row);
                 }
             }
             self.refresh_group(lo);
         }
         Ok(())
+    }
+
+    /// Keeps every fleet robot's target waypoints to its territory, from
+    /// now on and after every reset, as a fleet mission does
+    /// (`EnvCore::set_territory`): `owners[m][c]` is the robot (0 to
+    /// robots - 1) owning cell `c` of map `m` (the maps given to
+    /// `new_fleet`, in order), any other value a cell of no robot. Refused
+    /// without target waypoints, for a lone robot, or when the owners do
+    /// not fit the maps.
+    pub fn set_territories(&mut self, owners: &[Vec<usize>]) -> Result<(), EnvError> {
+        let bad = |m: String| Err(EnvError::config("territories", m));
+        if self.robots < 2 || !self.envs[0].config().target_waypoints {
+            return bad("need fleets of 2 or more robots with target waypoints".into());
+        }
+        if owners.len() != self.starts.len() {
+            return bad(format!(
+                "{} splits for {} maps",
+                owners.len(),
+                self.starts.len()
+            ));
+        }
+        let mut territories = Vec::with_capacity(owners.len());
+        for (m, owner) in owners.iter().enumerate() {
+            let cells = self.map_len(m);
+            if owner.len() != cells {
+                return bad(format!(
+                    "map {m} has {cells} cells, its split {}",
+                    owner.len()
+                ));
+            }
+            territories.push(
+                (0..self.robots)
+                    .map(|r| owner.iter().map(|&o| o == r).collect())
+                    .collect(),
+            );
+        }
+        self.territories = territories;
+        let d = self.obs_dim;
+        for (i, (env, row)) in self
+            .envs
+            .iter_mut()
+            .zip(self.obs.chunks_exact_mut(d))
+            .enumerate()
+        {
+            let m = self.map_index[i];
+            keep_to_territory(env, &self.territories, m, i % self.robots, row);
+        }
+        Ok(())
+    }
+
+    /// Cells of map `m` (of the maps given to `new_fleet`).
+    fn map_len(&self, m: usize) -> usize {
+        match self.pool.get(m) {
+            Some(proto) => proto.map().len(),
+            // Without a pool, fleet m is on map m (there are no more maps
+            // than fleets).
+            None => self.envs[m * self.robots].map().len(),
+        }
+    }
+
+    /// Shares robot `r`'s sample of this step, if unique, with the other
+    /// robots of fleet `lo`.
+    fn share(&mut self, lo: usize, r: usize) {
+        let Some(StepInfo {
+            unique: true,
+            score: Some(score),
+            waypoint,
+            ..
+        }) = self.infos[r]
+        else {
+            return;
+        };
+        let d = self.obs_dim;
+        for q in (lo..lo + self.robots).filter(|&q| q != r) {
+            let row = &mut self.obs[q * d..(q + 1) * d];
+            self.envs[q].mark_sampled(waypoint, score, row);
+        }
+    }
+
+    /// Robots of a fleet pass through each other (`true`) instead of
+    /// blocking: a move into another robot's cell is made, not a
+    /// collision, and each sample is shared as soon as it is taken (so no
+    /// two robots sample one cell). Training only: a policy that does not
+    /// see the others (no robots channel) learns, in lockstep, to stand in
+    /// deadlocks of two robots each moving into the other's cell. Default
+    /// false.
+    pub fn set_pass_through(&mut self, pass: bool) {
+        self.pass_through = pass;
     }
 
     /// Rewrites the robots channel (if the config has one) of fleet `lo`'s
@@ -416,6 +511,7 @@ impl VecEnv {
                 index: i,
                 message: e.to_string(),
             })?;
+            keep_to_territory(env, &self.territories, m, i % self.robots, row);
         }
         self.map_index.clone_from(&snapshot.map_index);
         self.episodes.clone_from(&snapshot.episodes);
@@ -447,4 +543,18 @@ pub fn env_seed(seed: u64, i: usize) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// Sets robot `r`'s territory on map `m` (none set: nothing) and rewrites
+/// its targets in `row`.
+fn keep_to_territory(
+    env: &mut EnvCore,
+    territories: &[Vec<Vec<bool>>],
+    m: usize,
+    r: usize,
+    row: &mut [f32],
+) {
+    if let Some(t) = territories.get(m) {
+        env.set_territory(Some(t[r].clone()), row);
+    }
 }
