@@ -434,9 +434,9 @@ mod tests {
         };
         let err = |v: &mut VecEnv, o: &[Vec<usize>]| v.set_territories(o).unwrap_err().to_string();
         let mut lone = VecEnv::new_fleet(&maps, 2, 1, cfg).unwrap();
-        assert!(err(&mut lone, &[owner.clone()]).contains("territories"));
+        assert!(err(&mut lone, std::slice::from_ref(&owner)).contains("territories"));
         let mut plain = VecEnv::new_fleet(&maps, 1, 2, compass()).unwrap();
-        assert!(err(&mut plain, &[owner.clone()]).contains("target waypoints"));
+        assert!(err(&mut plain, std::slice::from_ref(&owner)).contains("target waypoints"));
         let mut v = VecEnv::new_fleet(&maps, 1, 2, cfg).unwrap();
         assert!(err(&mut v, &[owner.clone(), owner.clone()]).contains("2 splits for 1 maps"));
         assert!(err(&mut v, &[vec![0; 3]]).contains("its split 3"));
