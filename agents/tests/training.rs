@@ -42,6 +42,27 @@ fn tiny_config(seed: u64, total_steps: u64) -> TrainConfig {
     c
 }
 
+/// Updates `t` until its run is done.
+fn run_to_end(t: &mut Trainer) {
+    while !t.is_done() {
+        t.run_update().unwrap();
+    }
+}
+
+/// A run of `cfg` broken once: `updates` updates, a checkpoint in `run`,
+/// then resumed from it and trained to the end.
+fn resumed_after(cfg: &TrainConfig, updates: usize, run: &std::path::Path) -> Trainer {
+    let mut first = Trainer::new(cfg.clone()).unwrap();
+    for _ in 0..updates {
+        first.run_update().unwrap();
+    }
+    checkpoint::save(&first, run).unwrap();
+    drop(first);
+    let mut resumed = checkpoint::resume(run).unwrap();
+    run_to_end(&mut resumed);
+    resumed
+}
+
 fn temp_run(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("auditrl-run-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -77,9 +98,7 @@ fn reward_clearly_rises_on_a_tiny_map() {
 fn resumed_run_ends_with_the_same_weights_as_an_unbroken_one() {
     let cfg = tiny_config(7, 2048);
     let mut unbroken = Trainer::new(cfg.clone()).unwrap();
-    while !unbroken.is_done() {
-        unbroken.run_update().unwrap();
-    }
+    run_to_end(&mut unbroken);
     let run = temp_run("resume");
     let mut first = Trainer::new(cfg).unwrap();
     for _ in 0..3 {
@@ -89,9 +108,7 @@ fn resumed_run_ends_with_the_same_weights_as_an_unbroken_one() {
     drop(first);
     let mut resumed = checkpoint::resume(&run).unwrap();
     assert_eq!(resumed.state.update, 3);
-    while !resumed.is_done() {
-        resumed.run_update().unwrap();
-    }
+    run_to_end(&mut resumed);
     assert_eq!(
         resumed.learner().net.flat_parameters().unwrap(),
         unbroken.learner().net.flat_parameters().unwrap()
@@ -207,9 +224,7 @@ fn separate_policies_train_and_resume_exactly() {
     cfg.separate_policies = true;
     let mut unbroken = Trainer::new(cfg.clone()).unwrap();
     assert_eq!(unbroken.learners().len(), 2);
-    while !unbroken.is_done() {
-        unbroken.run_update().unwrap();
-    }
+    run_to_end(&mut unbroken);
     let weights = |t: &Trainer, g: usize| t.learners()[g].net.flat_parameters().unwrap();
     assert_ne!(weights(&unbroken, 0), weights(&unbroken, 1));
     // Both learners took every update.
@@ -217,16 +232,7 @@ fn separate_policies_train_and_resume_exactly() {
     assert!(unbroken.learners()[1].adam.t > 0);
 
     let run = temp_run("separate");
-    let mut first = Trainer::new(cfg.clone()).unwrap();
-    for _ in 0..2 {
-        first.run_update().unwrap();
-    }
-    checkpoint::save(&first, &run).unwrap();
-    drop(first);
-    let mut resumed = checkpoint::resume(&run).unwrap();
-    while !resumed.is_done() {
-        resumed.run_update().unwrap();
-    }
+    let resumed = resumed_after(&cfg, 2, &run);
     for g in 0..2 {
         assert_eq!(weights(&resumed, g), weights(&unbroken, g), "robot {g}");
         assert_eq!(resumed.learners()[g].adam, unbroken.learners()[g].adam);
@@ -388,23 +394,12 @@ fn fleets_kept_to_territories_train_and_resume_exactly() {
     cfg.territories = true;
     let train = |cfg: &TrainConfig| {
         let mut t = Trainer::new(cfg.clone()).unwrap();
-        while !t.is_done() {
-            t.run_update().unwrap();
-        }
+        run_to_end(&mut t);
         t.learners()[0].net.flat_parameters().unwrap()
     };
     let unbroken = train(&cfg);
     let run = temp_run("territories");
-    let mut first = Trainer::new(cfg.clone()).unwrap();
-    for _ in 0..3 {
-        first.run_update().unwrap();
-    }
-    checkpoint::save(&first, &run).unwrap();
-    drop(first);
-    let mut resumed = checkpoint::resume(&run).unwrap();
-    while !resumed.is_done() {
-        resumed.run_update().unwrap();
-    }
+    let resumed = resumed_after(&cfg, 3, &run);
     assert_eq!(
         resumed.learners()[0].net.flat_parameters().unwrap(),
         unbroken
