@@ -34,6 +34,12 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     assert!(ok, "{err}");
     assert!(stdout.contains("not in"), "{stdout}");
     assert!(!d.join("s/summary.md").exists());
+    // A report of half a study is refused, naming what is missing.
+    let (ok, _, err) = auditrl(&["study", "--report-only", "--out", &out]);
+    assert!(
+        !ok && err.contains("missing") && err.contains("study.json"),
+        "{err}"
+    );
     let (ok, _, err) = study(&out, &["--shard", "1/2", "--jobs", "2"]);
     assert!(ok, "{err}");
     let (ok, stdout, err) = study(&out, &[]);
@@ -77,6 +83,37 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     std::fs::write(&plan, json.to_string()).unwrap();
     let (ok, _, err) = study(&out, &[]);
     assert!(!ok && err.contains("code"), "{err}");
+    // Their summary can still be written again by this build's report,
+    // which says so, from the plan in the directory (no flags). The
+    // missions' records name their plan's hash, which names the code.
+    let old: auditrl_experiments::study::StudyPlan =
+        serde_json::from_value(json["plan"].clone()).unwrap();
+    rehash_records(&d.join("s/missions"), &old.hash());
+    std::fs::remove_file(d.join("s/summary.md")).unwrap();
+    let (ok, stdout, err) = auditrl(&["study", "--report-only", "--out", &out]);
+    assert!(ok, "{err}");
+    let again = std::fs::read_to_string(d.join("s/summary.md")).unwrap();
+    assert!(stdout.contains(&again) && again.contains("0.0.1 (an older commit)"));
+    assert!(
+        again.contains("This summary was written by code"),
+        "{again}"
+    );
+    assert_eq!(walk(&d.join("s/missions")), missions);
+    let fleet = again
+        .lines()
+        .find(|l| l.starts_with("| 2 | coverage | over Zenoh |"))
+        .unwrap();
+    assert!(
+        fleet.contains("x [") && fleet.contains(", 2 maps)"),
+        "{fleet}"
+    );
+    let (ok, _, err) = auditrl(&[
+        "study",
+        "--report-only",
+        "--out",
+        &d.join("none").display().to_string(),
+    ]);
+    assert!(!ok && err.contains("study.json"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
 
@@ -119,6 +156,21 @@ fn per_map_ratios_are_the_fleet_tables(summary: &str, csv: &std::path::Path) {
         }
     }
     assert_eq!(shown, 2 * 2);
+}
+
+/// Every mission record below `dir` as if its plan's hash were `hash`.
+fn rehash_records(dir: &std::path::Path, hash: &str) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            rehash_records(&p, hash);
+            continue;
+        }
+        let mut r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        r["plan_hash"] = hash.into();
+        std::fs::write(&p, r.to_string()).unwrap();
+    }
 }
 
 fn walk(dir: &std::path::Path) -> usize {

@@ -3,7 +3,7 @@
 //! checkpoints), runs every controller's missions on the held-out suite and
 //! writes `summary.md`, the plots and one JSON file per mission.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use auditrl_agents::baselines::BASELINES;
@@ -79,6 +79,11 @@ pub struct StudyArgs {
     /// only use checkpoints, they never train).
     #[arg(long, conflicts_with = "shard")]
     pub train_only: bool,
+    /// Write the summary of the missions in OUT again, with this build's
+    /// report: the plan is OUT's `study.json`, no mission runs (missions of
+    /// other code are read, not resumed), and every mission must be there.
+    #[arg(long, conflicts_with_all = ["shard", "train_only"])]
+    pub report_only: bool,
 }
 
 fn parse_shard(s: &str) -> anyhow::Result<(usize, usize)> {
@@ -209,6 +214,9 @@ fn plan(a: &StudyArgs) -> anyhow::Result<StudyPlan> {
 pub fn run(a: StudyArgs) -> anyhow::Result<()> {
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     anyhow::ensure!(a.jobs >= 1, "--jobs 0: at least one mission at a time");
+    if a.report_only {
+        return report_only(&a.out);
+    }
     let plan = plan(&a)?;
     if a.train_only {
         println!("trained: {:?}", plan.learned);
@@ -240,8 +248,25 @@ pub fn run(a: StudyArgs) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let summary = study::summary::write(&a.out, &plan, &records)?;
+    summarise(&a.out, &plan, &records)
+}
+
+fn summarise(out: &Path, plan: &StudyPlan, records: &[study::MissionRecord]) -> anyhow::Result<()> {
+    let summary = study::summary::write(out, plan, records)?;
     println!("{summary}");
-    println!("summary: {}", a.out.join("summary.md").display());
+    println!("summary: {}", out.join("summary.md").display());
     Ok(())
+}
+
+/// `--report-only`: the summary of OUT's missions, by this build.
+fn report_only(out: &Path) -> anyhow::Result<()> {
+    let plan = study::read_plan(out)?;
+    let (records, missing) = study::read_records(out, &plan)?;
+    anyhow::ensure!(
+        missing == 0,
+        "{missing} of {} missions of {} are missing: run the study to the end first",
+        plan.missions().len(),
+        out.join("study.json").display()
+    );
+    summarise(out, &plan, &records)
 }

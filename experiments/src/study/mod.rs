@@ -286,6 +286,17 @@ pub fn coverage_time(map: &Arc<GridMap>, env: &EnvConfig) -> anyhow::Result<f64>
         .with_context(|| format!("coverage took no sample on {}", map.name))
 }
 
+/// The plan of the study in `out` (its `study.json`).
+pub fn read_plan(out: &Path) -> anyhow::Result<StudyPlan> {
+    let path = out.join("study.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    let json: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{} is not a study plan", path.display()))?;
+    serde_json::from_value(json["plan"].clone())
+        .with_context(|| format!("{}: field `plan` is not a study plan", path.display()))
+}
+
 /// Reads `study.json` in `out` or writes it; a different plan is refused.
 pub fn open_or_check(out: &Path, plan: &StudyPlan) -> anyhow::Result<()> {
     let path = out.join("study.json");

@@ -8,7 +8,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::{MissionRecord, StudyPlan};
@@ -49,22 +49,22 @@ impl<'a> Cell<'a> {
         self.matrix(plan, |r| r.recall_at(plan.budget * r.t_cov))
     }
 
-    /// Per map, the median over seeds of the time to 90 % recall (None on a
-    /// map where fewer than half the seeds reached it).
-    fn t90_by_map(&self, plan: &StudyPlan) -> Vec<Option<f64>> {
+    /// Per map, every seed's time to 90 % recall (None: not reached).
+    fn t90_runs_by_map(&self, plan: &StudyPlan) -> Vec<Vec<Option<f64>>> {
         (0..plan.maps.len())
             .map(|m| {
-                let v: Vec<Option<f64>> = self
-                    .records
-                    .iter()
-                    .filter(|r| r.key.map == m)
-                    .map(|r| r.time_to_90)
-                    .collect();
-                let reached: Vec<f64> = v.iter().flatten().copied().collect();
-                (!v.is_empty() && 2 * reached.len() >= v.len()).then(|| stats::median(&reached))
+                let on_map = self.records.iter().filter(|r| r.key.map == m);
+                on_map.map(|r| r.time_to_90).collect()
             })
             .collect()
     }
+}
+
+/// The median over seeds of the time to 90 % recall of the seeds that
+/// reached it; None where fewer than half of them did.
+fn median_reached(runs: &[Option<f64>]) -> Option<f64> {
+    let reached: Vec<f64> = runs.iter().flatten().copied().collect();
+    (!runs.is_empty() && 2 * reached.len() >= runs.len()).then(|| stats::median(&reached))
 }
 
 fn est(e: Estimate, scale: f64, digits: usize) -> String {
@@ -87,6 +87,44 @@ fn spread_text(maps: &[MapScaling], ratio: impl Fn(&MapScaling) -> Option<f64>) 
     r.map_or("-".into(), |(m, lo, hi, k)| {
         format!("{m:.2}x ({lo:.2}-{hi:.2}, {k} maps)")
     })
+}
+
+/// A fleet's ratio to the same controller alone, map by map: "median x
+/// [95 % CI] (min-max, maps)". The interval is a stratified bootstrap as
+/// rliable's: each resample draws every map's seeds again, on both sides,
+/// and takes the median over maps of the ratios of their medians.
+fn vs_alone_text(maps: &[MapScaling], rng: &mut ChaCha8Rng) -> String {
+    let ratios = maps.iter().filter_map(MapScaling::vs_alone).collect();
+    let Some((median, min, max, k)) = stats::ratio_spread(ratios) else {
+        return "-".into();
+    };
+    let (mut buf, mut ratios) = (Vec::new(), Vec::with_capacity(maps.len()));
+    let mut medians: Vec<f64> = (0..REPS)
+        .filter_map(|_| {
+            ratios.clear();
+            for [fleet, alone] in maps.iter().map(|m| &m.runs) {
+                let fleet = resampled_median(fleet, rng, &mut buf);
+                let alone = resampled_median(alone, rng, &mut buf).filter(|&a| a > 0.0);
+                if let (Some(f), Some(a)) = (fleet, alone) {
+                    ratios.push(f / a);
+                }
+            }
+            (!ratios.is_empty()).then(|| stats::median(&ratios))
+        })
+        .collect();
+    let (lo, hi) = stats::percentile_interval(&mut medians);
+    format!("{median:.3}x [{lo:.3}, {hi:.3}] ({min:.2}-{max:.2}, {k} maps)")
+}
+
+/// [`median_reached`] of `runs` drawn again with replacement.
+fn resampled_median(
+    runs: &[Option<f64>],
+    rng: &mut ChaCha8Rng,
+    buf: &mut Vec<Option<f64>>,
+) -> Option<f64> {
+    buf.clear();
+    buf.extend((0..runs.len()).map(|_| runs[rng.random_range(0..runs.len())]));
+    median_reached(buf)
 }
 
 /// IQM(x) / IQM(y) with a 95 % interval, both sides resampled per map.
@@ -151,6 +189,9 @@ fn header(plan: &StudyPlan, all: &[MissionRecord]) -> String {
         all.len(),
         plan.code
     );
+    if plan.code != crate::CODE {
+        let _ = writeln!(s, "This summary was written by code `{}`.\n", crate::CODE);
+    }
     s.push_str(
         "T_cov is the mission time one coverage robot needs to sample every free cell of \
          the map (0.25 m/s, 5 s per sample). Intervals are 95 % stratified bootstrap \
@@ -343,10 +384,15 @@ fn fleets(
     if sizes.is_empty() {
         return;
     }
+    // Its own stream, so the recall intervals are those the summary had
+    // before the ratios had intervals.
+    let mut ratio_rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0x5ca1e);
     s.push_str(
         "## Fleets\n\nTime to 90 % recall is compared map by map (the median over seeds on each map, \
-         maps where both reached it), not as a ratio of means over different map sets.\n\n\
-         | robots | controller | sharing | recall at the budget, IQM [95 % CI] | time to 90 %, median over maps (maps reaching it) | against the same controller alone | against the coverage fleet of the same size | duplicate samples per mission |\n|---|---|---|---|---|---|---|---|\n",
+         maps where both reached it), not as a ratio of means over different map sets; against the \
+         same controller alone, the median over maps with its 95 % stratified bootstrap interval \
+         (every map's seeds drawn again, on both sides), then the smallest and largest ratio.\n\n\
+         | robots | controller | sharing | recall at the budget, IQM [95 % CI] | time to 90 %, median over maps (maps reaching it) | against the same controller alone, median [95 % CI] (min-max, maps) | against the coverage fleet of the same size | duplicate samples per mission |\n|---|---|---|---|---|---|---|---|\n",
     );
     for &n in &sizes {
         for c in plan.controllers() {
@@ -382,7 +428,7 @@ fn fleets(
                             plan.maps.len()
                         )
                     },
-                    spread_text(maps, MapScaling::vs_alone),
+                    vs_alone_text(maps, &mut ratio_rng),
                 );
             }
         }
@@ -396,6 +442,9 @@ struct MapScaling {
     t90: Option<f64>,
     alone: Option<f64>,
     coverage: Option<f64>,
+    /// Every seed's time, for the bootstrap: the fleet's, the same
+    /// controller's alone.
+    runs: [Vec<Option<f64>>; 2],
 }
 
 impl MapScaling {
@@ -407,14 +456,17 @@ impl MapScaling {
         n: usize,
         share: bool,
     ) -> Vec<Self> {
-        let t90 = Cell::of(all, controller, n, share).t90_by_map(plan);
-        let alone = Cell::of(all, controller, 1, true).t90_by_map(plan);
-        let coverage = Cell::of(all, "coverage", n, share).t90_by_map(plan);
-        (0..plan.maps.len())
-            .map(|m| Self {
-                t90: t90[m],
-                alone: alone[m],
-                coverage: coverage[m],
+        let t90 = Cell::of(all, controller, n, share).t90_runs_by_map(plan);
+        let alone = Cell::of(all, controller, 1, true).t90_runs_by_map(plan);
+        let coverage = Cell::of(all, "coverage", n, share).t90_runs_by_map(plan);
+        t90.into_iter()
+            .zip(alone)
+            .zip(&coverage)
+            .map(|((t90, alone), coverage)| Self {
+                t90: median_reached(&t90),
+                alone: median_reached(&alone),
+                coverage: median_reached(coverage),
+                runs: [t90, alone],
             })
             .collect()
     }
@@ -596,5 +648,45 @@ mod tests {
         );
         let m = vec![vec![1.0, 2.0, 3.0], vec![4.0, 5.0, 6.0]];
         assert_eq!(columns(&m, &[0, 2]), vec![vec![1.0, 3.0], vec![4.0, 6.0]]);
+    }
+
+    fn scaling(fleet: &[Option<f64>], alone: &[Option<f64>]) -> MapScaling {
+        MapScaling {
+            t90: median_reached(fleet),
+            alone: median_reached(alone),
+            coverage: None,
+            runs: [fleet.to_vec(), alone.to_vec()],
+        }
+    }
+
+    #[test]
+    fn a_fleet_ratio_has_the_interval_its_seeds_allow() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        // Every seed alike: nothing to resample, the interval is the point.
+        let same = [scaling(&[Some(100.0); 3], &[Some(400.0); 3])];
+        assert_eq!(
+            vs_alone_text(&same, &mut rng),
+            "0.250x [0.250, 0.250] (0.25-0.25, 1 maps)"
+        );
+        // Seeds that differ: the interval holds the point and is no wider
+        // than the ratios a resample can make; a map where fewer than half
+        // the seeds reached 90 % has no ratio.
+        let maps = [
+            scaling(&[Some(100.0), Some(140.0), Some(120.0)], &[Some(400.0); 3]),
+            scaling(&[Some(90.0); 2], &[Some(300.0), Some(360.0)]),
+            scaling(&[None, None, Some(50.0)], &[Some(100.0); 3]),
+        ];
+        let text = vs_alone_text(&maps, &mut rng);
+        let (point, rest) = text.split_once("x [").unwrap();
+        let (lo, rest) = rest.split_once(", ").unwrap();
+        let (hi, spread) = rest.split_once("] ").unwrap();
+        let [point, lo, hi]: [f64; 3] = [point, lo, hi].map(|v| v.parse().unwrap());
+        assert!(
+            0.25 <= lo && lo <= point && point <= hi && hi <= 0.35,
+            "{text}"
+        );
+        assert_eq!(spread, "(0.27-0.30, 2 maps)", "{text}");
+        let none = [scaling(&[None, None, Some(50.0)], &[Some(100.0); 3])];
+        assert_eq!(vs_alone_text(&none, &mut rng), "-");
     }
 }
