@@ -217,6 +217,11 @@ impl TrainConfig {
     /// - **Target yields** (`target_yields`): what open floor, wall cells and
     ///   corners have yielded so far, beside the targets (validation maps:
     ///   40.4 % against 38.4 % without, the same 2 seeds; since session 11).
+    /// - **Network** two tanh layers of 256 for 6 M steps (since session
+    ///   20; until then three of 512 for 2 M, the paper's Fig. 3): they
+    ///   train about 4x faster per step, and on the validation maps the
+    ///   longer run found more (44.6 % against 41.1 %, five seeds each;
+    ///   session 18, README).
     pub fn mission() -> Self {
         let mut env = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,
@@ -241,8 +246,11 @@ impl TrainConfig {
         };
         Self {
             maps: MISSION_MAPS.iter().map(|m| m.to_string()).collect(),
-            total_steps: 2_000_000,
+            total_steps: 6_000_000,
             discount_seconds: Some(4.0),
+            network: NetworkConfig {
+                hidden: vec![256, 256],
+            },
             env,
             ..Self::default()
         }

@@ -32,9 +32,9 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 10)]
     pub episodes: usize,
     /// Env steps of the audit policy's training (the `mission` profile,
-    /// three layers of 512; the study's configuration trains 6 M steps of
-    /// two layers of 256).
-    #[arg(long, default_value_t = 300_000)]
+    /// whose own run, and the study's, is 6 M steps; 2 M take about 2
+    /// minutes here).
+    #[arg(long, default_value_t = 2_000_000)]
     pub mission_steps: u64,
     /// Robots of the demo's fleet.
     #[arg(long, default_value_t = 4)]
@@ -157,8 +157,8 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
          audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
          masked actions, choosing the next cell to sample among target waypoints that simple \
          rules propose, seeing what open floor, walls and corners have yielded so far, trained \
-         on maps of other sizes and densities; {} env steps, where the study's configuration \
-         trains 6 M of a smaller network), acting \
+         on maps of other sizes and densities; {} env steps, where the profile and the study \
+         train 6 M), acting \
          greedily as in deployment, beside the heuristics, alone and as a \
          fleet of {} sharing over Zenoh or not, at a time budget of a third of what one \
          coverage robot needs to sample every free cell.\n",
