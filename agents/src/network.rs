@@ -25,12 +25,17 @@ use crate::parallel::{matmul, Operand};
 pub struct NetworkConfig {
     /// Widths of the tanh hidden layers. Default `[512, 512, 512]` (Fig. 3).
     pub hidden: Vec<usize>,
+    /// The value gets a network of its own, of the same widths (CleanRL's
+    /// and SB3's PPO), instead of a row of the policy's head (Fig. 3: one
+    /// trunk for both). Default false.
+    pub separate_critic: bool,
 }
 
 impl Default for NetworkConfig {
     fn default() -> Self {
         Self {
             hidden: vec![512, 512, 512],
+            separate_critic: false,
         }
     }
 }
@@ -58,17 +63,20 @@ impl NetworkConfig {
     /// `parameter_count`, or None where the count overflows (sizes read
     /// from a file that nothing has checked yet).
     pub fn checked_parameter_count(&self, obs_dim: usize, num_actions: usize) -> Option<usize> {
-        let mut n = 0usize;
-        let mut prev = obs_dim;
-        for &w in self
-            .hidden
-            .iter()
-            .chain(std::iter::once(&num_actions.checked_add(1)?))
-        {
-            n = n.checked_add(prev.checked_mul(w)?.checked_add(w)?)?;
-            prev = w;
+        let mlp = |outputs: usize| {
+            let mut n = 0usize;
+            let mut prev = obs_dim;
+            for &w in self.hidden.iter().chain(std::iter::once(&outputs)) {
+                n = n.checked_add(prev.checked_mul(w)?.checked_add(w)?)?;
+                prev = w;
+            }
+            Some(n)
+        };
+        if self.separate_critic {
+            mlp(num_actions)?.checked_add(mlp(1)?)
+        } else {
+            mlp(num_actions.checked_add(1)?)
         }
-        Some(n)
     }
 }
 
@@ -80,9 +88,10 @@ struct Dense {
 }
 
 /// Activations kept by `forward_train` for `backward`: the input and the
-/// output of every hidden layer.
+/// output of every hidden layer (of the critic's too, when it has its own).
 pub struct Activations {
     hs: Vec<Tensor>,
+    critic: Vec<Tensor>,
 }
 
 /// The actor-critic network.
@@ -91,7 +100,11 @@ pub struct ActorCritic {
     obs_dim: usize,
     num_actions: usize,
     varmap: VarMap,
+    /// The policy's layers; without a critic of its own, the head's row 0
+    /// is the value.
     layers: Vec<Dense>,
+    /// The critic's own layers (`separate_critic`), else none.
+    critic: Vec<Dense>,
     device: Device,
 }
 
@@ -118,32 +131,22 @@ impl ActorCritic {
         config.validate()?;
         let device = Device::Cpu;
         let varmap = VarMap::new();
-        let mut layers = Vec::new();
-        let mut prev = obs_dim;
         let mut data = varmap.data().lock().expect("fresh VarMap");
-        for (i, &width) in config.hidden.iter().enumerate() {
-            let w = orthogonal(width, prev, 2f32.sqrt(), rng);
-            layers.push(Self::dense(
-                &mut data,
-                &format!("hidden.{i}"),
-                w,
-                width,
-                prev,
-                &device,
-            )?);
-            prev = width;
-        }
-        // Head: row 0 is the value (gain 1), rows 1.. the logits (gain 0.01).
-        let mut w = orthogonal(1, prev, 1.0, rng);
+        let (mut layers, prev) = Self::hidden(config, obs_dim, "", &mut data, &device, rng)?;
+        // Head: row 0 is the value (gain 1) unless the critic has its own
+        // network, then the logits (gain 0.01).
+        let value_row = !config.separate_critic as usize;
+        let mut w = orthogonal(value_row, prev, 1.0, rng);
         w.extend(orthogonal(num_actions, prev, 0.01, rng));
-        layers.push(Self::dense(
-            &mut data,
-            "head",
-            w,
-            num_actions + 1,
-            prev,
-            &device,
-        )?);
+        let head_rows = num_actions + value_row;
+        layers.push(Self::dense(&mut data, "head", w, head_rows, prev, &device)?);
+        let mut critic = Vec::new();
+        if config.separate_critic {
+            let prev;
+            (critic, prev) = Self::hidden(config, obs_dim, "critic.", &mut data, &device, rng)?;
+            let w = orthogonal(1, prev, 1.0, rng);
+            critic.push(Self::dense(&mut data, "critic.head", w, 1, prev, &device)?);
+        }
         drop(data);
         Ok(Self {
             config: config.clone(),
@@ -151,8 +154,30 @@ impl ActorCritic {
             num_actions,
             varmap,
             layers,
+            critic,
             device,
         })
+    }
+
+    /// The hidden layers `{prefix}hidden.{i}` (orthogonal, gain sqrt(2))
+    /// and the width of the last.
+    fn hidden<R: Rng + ?Sized>(
+        config: &NetworkConfig,
+        obs_dim: usize,
+        prefix: &str,
+        data: &mut std::collections::HashMap<String, Var>,
+        device: &Device,
+        rng: &mut R,
+    ) -> Result<(Vec<Dense>, usize)> {
+        let mut layers = Vec::new();
+        let mut prev = obs_dim;
+        for (i, &width) in config.hidden.iter().enumerate() {
+            let w = orthogonal(width, prev, 2f32.sqrt(), rng);
+            let name = format!("{prefix}hidden.{i}");
+            layers.push(Self::dense(data, &name, w, width, prev, device)?);
+            prev = width;
+        }
+        Ok((layers, prev))
     }
 
     fn dense(
@@ -173,10 +198,10 @@ impl ActorCritic {
     /// Sets the head's logit biases (one per action; the value's stays).
     pub fn set_logit_bias(&self, bias: &[f32]) -> Result<()> {
         let head = self.layers.last().expect("a head");
-        let mut b = vec![0.0f32];
+        let mut b = vec![0.0f32; !self.config.separate_critic as usize];
         b.extend_from_slice(bias);
-        head.b
-            .set(&Tensor::from_vec(b, self.num_actions + 1, &self.device)?)?;
+        let rows = b.len();
+        head.b.set(&Tensor::from_vec(b, rows, &self.device)?)?;
         Ok(())
     }
 
@@ -196,27 +221,39 @@ impl ActorCritic {
         &self.varmap
     }
 
-    /// The parameters in a fixed order: each layer's weight, then its bias.
+    /// The parameters in a fixed order: each layer's weight, then its bias,
+    /// the policy's layers first, then the critic's own.
     pub fn parameters(&self) -> Vec<Var> {
         self.layers
             .iter()
+            .chain(&self.critic)
             .flat_map(|l| [l.w.clone(), l.b.clone()])
             .collect()
     }
 
     /// Parameter names, in the order of `parameters`.
     pub fn parameter_names(&self) -> Vec<String> {
-        let n = self.layers.len();
-        (0..n)
-            .flat_map(|i| {
-                let base = if i + 1 == n {
-                    "head".to_string()
-                } else {
-                    format!("hidden.{i}")
-                };
-                [format!("{base}.weight"), format!("{base}.bias")]
-            })
-            .collect()
+        let names = |prefix: &str, n: usize| {
+            (0..n)
+                .flat_map(|i| {
+                    let base = if i + 1 == n {
+                        format!("{prefix}head")
+                    } else {
+                        format!("{prefix}hidden.{i}")
+                    };
+                    [format!("{base}.weight"), format!("{base}.bias")]
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut out = names("", self.layers.len());
+        out.extend(names("critic.", self.critic.len()));
+        out
+    }
+
+    /// How many of `parameters` are the policy's layers' (the rest, if
+    /// any, the critic's own).
+    pub fn policy_parameter_count(&self) -> usize {
+        2 * self.layers.len()
     }
 
     /// A tensor of `rows` observations of `obs_dim` floats.
@@ -225,75 +262,35 @@ impl ActorCritic {
     }
 
     /// The forward pass with fused kernels, keeping activations for
-    /// `backward`. Returns `B x (1 + |A|)`. Each product runs on
-    /// [`crate::parallel`]'s threads, its bias and tanh applied block by
-    /// block as it is made.
+    /// `backward`. Returns `B x (1 + |A|)`: `[:, 0]` the value, `[:, 1..]`
+    /// the logits. Each product runs on [`crate::parallel`]'s threads, its
+    /// bias and tanh applied block by block as it is made.
     pub fn forward_train(&self, x: &Tensor) -> Result<(Tensor, Activations)> {
-        let rows = x.dim(0)?;
-        let mut hs = Vec::with_capacity(self.layers.len());
-        let mut h = x.detach();
-        let last = self.layers.len() - 1;
-        for (i, l) in self.layers.iter().enumerate() {
-            let (out, inp) = l.w.dims2()?;
-            let z = with_slice(&h, |hv| {
-                with_slice(l.w.as_tensor(), |w| {
-                    with_slice(l.b.as_tensor(), |b| {
-                        let lhs = Operand::rows(hv, inp);
-                        matmul(
-                            rows,
-                            inp,
-                            out,
-                            lhs,
-                            Operand::transposed(w, inp),
-                            |z, r, c| bias_act_block(z, out, r.len(), &b[c], i < last),
-                        )
-                    })
-                })
-            })???;
-            hs.push(h);
-            h = Tensor::from_vec(z, (rows, out), &self.device)?;
+        let (out, hs) = mlp_forward(&self.layers, x, &self.device)?;
+        if self.critic.is_empty() {
+            return Ok((out, Activations { hs, critic: vec![] }));
         }
-        Ok((h, Activations { hs }))
+        let (value, critic) = mlp_forward(&self.critic, x, &self.device)?;
+        Ok((Tensor::cat(&[&value, &out], 1)?, Activations { hs, critic }))
     }
 
     /// Gradients of the loss with respect to every parameter (in the order
     /// of `parameters`), given its gradient `d_out` (`B x (1 + |A|)`) with
     /// respect to the network's output.
     pub fn backward(&self, acts: &Activations, d_out: Tensor) -> Result<Vec<Tensor>> {
-        let n = self.layers.len();
-        let rows = d_out.dim(0)?;
-        let mut grads = vec![None; 2 * n];
-        let mut d = d_out;
-        for i in (0..n).rev() {
-            let h_prev = &acts.hs[i];
-            let (out, inp) = self.layers[i].w.dims2()?;
-            let (dw, db, dh) = with_slice(&d, |dv| {
-                with_slice(h_prev, |hv| {
-                    // dW = d^T h_prev; db = column sums of d.
-                    let lhs = Operand::transposed(dv, out);
-                    let dw = matmul(out, rows, inp, lhs, Operand::rows(hv, inp), |_, _, _| {});
-                    let mut db = vec![0.0f32; out];
-                    column_sums(dv, &mut db);
-                    // dh = (d W) * (1 - h_prev^2), not needed below layer 0.
-                    let dh = (i > 0).then(|| {
-                        with_slice(self.layers[i].w.as_tensor(), |w| {
-                            let lhs = Operand::rows(dv, out);
-                            matmul(rows, out, inp, lhs, Operand::rows(w, inp), |g, r, c| {
-                                let at = r.start * inp + c.start;
-                                tanh_backward_block(g, &hv[at..], inp, r.len(), c.len())
-                            })
-                        })
-                    });
-                    (dw, db, dh)
-                })
-            })??;
-            grads[2 * i] = Some(Tensor::from_vec(dw, (out, inp), &self.device)?);
-            grads[2 * i + 1] = Some(Tensor::from_vec(db, out, &self.device)?);
-            if let Some(dh) = dh {
-                d = Tensor::from_vec(dh?, (rows, inp), &self.device)?;
-            }
+        if self.critic.is_empty() {
+            return mlp_backward(&self.layers, &acts.hs, d_out, &self.device);
         }
-        Ok(grads.into_iter().map(|g| g.expect("every layer")).collect())
+        let d_value = d_out.narrow(1, 0, 1)?.contiguous()?;
+        let d_logits = d_out.narrow(1, 1, self.num_actions)?.contiguous()?;
+        let mut grads = mlp_backward(&self.layers, &acts.hs, d_logits, &self.device)?;
+        grads.extend(mlp_backward(
+            &self.critic,
+            &acts.critic,
+            d_value,
+            &self.device,
+        )?);
+        Ok(grads)
     }
 
     /// Saves the weights as safetensors.
@@ -350,20 +347,104 @@ impl ActorCritic {
     }
 }
 
+/// `layers` (tanh after all but the last) on `x` with the fused kernels;
+/// returns the output and every layer's input.
+fn mlp_forward(layers: &[Dense], x: &Tensor, device: &Device) -> Result<(Tensor, Vec<Tensor>)> {
+    let rows = x.dim(0)?;
+    let mut hs = Vec::with_capacity(layers.len());
+    let mut h = x.detach();
+    let last = layers.len() - 1;
+    for (i, l) in layers.iter().enumerate() {
+        let (out, inp) = l.w.dims2()?;
+        let z = with_slice(&h, |hv| {
+            with_slice(l.w.as_tensor(), |w| {
+                with_slice(l.b.as_tensor(), |b| {
+                    let lhs = Operand::rows(hv, inp);
+                    matmul(
+                        rows,
+                        inp,
+                        out,
+                        lhs,
+                        Operand::transposed(w, inp),
+                        |z, r, c| bias_act_block(z, out, r.len(), &b[c], i < last),
+                    )
+                })
+            })
+        })???;
+        hs.push(h);
+        h = Tensor::from_vec(z, (rows, out), device)?;
+    }
+    Ok((h, hs))
+}
+
+/// The gradients of `layers`' weights and biases (weight, bias, layer by
+/// layer) given `d_out`, the loss's gradient at their output, and the
+/// inputs `hs` that [`mlp_forward`] kept.
+fn mlp_backward(
+    layers: &[Dense],
+    hs: &[Tensor],
+    d_out: Tensor,
+    device: &Device,
+) -> Result<Vec<Tensor>> {
+    let n = layers.len();
+    let rows = d_out.dim(0)?;
+    let mut grads = vec![None; 2 * n];
+    let mut d = d_out;
+    for i in (0..n).rev() {
+        let h_prev = &hs[i];
+        let (out, inp) = layers[i].w.dims2()?;
+        let (dw, db, dh) = with_slice(&d, |dv| {
+            with_slice(h_prev, |hv| {
+                // dW = d^T h_prev; db = column sums of d.
+                let lhs = Operand::transposed(dv, out);
+                let dw = matmul(out, rows, inp, lhs, Operand::rows(hv, inp), |_, _, _| {});
+                let mut db = vec![0.0f32; out];
+                column_sums(dv, &mut db);
+                // dh = (d W) * (1 - h_prev^2), not needed below layer 0.
+                let dh = (i > 0).then(|| {
+                    with_slice(layers[i].w.as_tensor(), |w| {
+                        let lhs = Operand::rows(dv, out);
+                        matmul(rows, out, inp, lhs, Operand::rows(w, inp), |g, r, c| {
+                            let at = r.start * inp + c.start;
+                            tanh_backward_block(g, &hv[at..], inp, r.len(), c.len())
+                        })
+                    })
+                });
+                (dw, db, dh)
+            })
+        })??;
+        grads[2 * i] = Some(Tensor::from_vec(dw, (out, inp), device)?);
+        grads[2 * i + 1] = Some(Tensor::from_vec(db, out, device)?);
+        if let Some(dh) = dh {
+            d = Tensor::from_vec(dh?, (rows, inp), device)?;
+        }
+    }
+    Ok(grads.into_iter().map(|g| g.expect("every layer")).collect())
+}
+
+/// The plain candle forward pass of `layers` (tanh after all but the last).
+fn candle_forward(layers: &[Dense], x: &Tensor) -> candle_core::Result<Tensor> {
+    let mut h = x.clone();
+    let last = layers.len() - 1;
+    for (i, l) in layers.iter().enumerate() {
+        h = h
+            .matmul(&l.w.as_tensor().t()?)?
+            .broadcast_add(l.b.as_tensor())?;
+        if i < last {
+            h = h.tanh()?;
+        }
+    }
+    Ok(h)
+}
+
 impl Module for ActorCritic {
     /// The plain candle forward pass, `B x (1 + |A|)`: `[:, 0]` the value,
     /// `[:, 1..]` the logits.
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let mut h = x.clone();
-        let last = self.layers.len() - 1;
-        for (i, l) in self.layers.iter().enumerate() {
-            h = h
-                .matmul(&l.w.as_tensor().t()?)?
-                .broadcast_add(l.b.as_tensor())?;
-            if i < last {
-                h = h.tanh()?;
-            }
+        let out = candle_forward(&self.layers, x)?;
+        if self.critic.is_empty() {
+            return Ok(out);
         }
-        Ok(h)
+        Tensor::cat(&[&candle_forward(&self.critic, x)?, &out], 1)
     }
 }

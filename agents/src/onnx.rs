@@ -3,7 +3,9 @@
 //!
 //! The graph: `obs [N, obs_dim]` -> per hidden layer `Gemm(transB=1)` and
 //! `Tanh` -> the head's `Gemm` -> `Slice` into `value [N, 1]` (output 0 of
-//! the head) and `logits [N, |A|]` (the rest), opset 13. The model's
+//! the head) and `logits [N, |A|]` (the rest), opset 13; with a critic of
+//! its own (`NetworkConfig::separate_critic`) two such chains from `obs`,
+//! the policy's head giving `logits` and the critic's `value`. The model's
 //! metadata records what a caller needs to build the observation and read
 //! the action (observation layout, action set, map size, masking).
 //!
@@ -78,60 +80,25 @@ fn value_info(name: &str, width: usize) -> Msg {
 /// The ONNX model of `net`, with `metadata` as its metadata properties.
 pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8>> {
     let params = net.parameters();
-    let layers = params.len() / 2;
+    let (policy, critic) = params.split_at(net.policy_parameter_count());
     let mut graph = Msg::default();
-    let mut input = "obs".to_string();
-    for l in 0..layers {
-        let (w, b) = (&params[2 * l], &params[2 * l + 1]);
-        let (out, inp) = w.dims2()?;
-        let (wn, bn) = (format!("layer{l}.weight"), format!("layer{l}.bias"));
-        let wt = with_slice(w.as_tensor(), |d| float_tensor(&wn, &[out, inp], d))?;
-        let bt = with_slice(b.as_tensor(), |d| float_tensor(&bn, &[out], d))?;
-        graph = graph.msg(5, wt).msg(5, bt);
-        let z = format!("layer{l}.z");
-        graph = graph.msg(
-            1,
-            node(
-                "Gemm",
-                &format!("gemm{l}"),
-                &[&input, &wn, &bn],
-                &[&z],
-                vec![int_attr("transB", 1)],
-            ),
-        );
-        input = if l + 1 < layers {
-            let h = format!("layer{l}.h");
-            graph = graph.msg(1, node("Tanh", &format!("tanh{l}"), &[&z], &[&h], vec![]));
-            h
-        } else {
-            z
-        };
+    if critic.is_empty() {
+        // One trunk: its head's output 0 is the value, the rest the logits.
+        let head;
+        (graph, head) = chain(graph, policy, "layer", "head")?;
+        let na = net.num_actions() as i64;
+        for (name, v) in [("zero", 0), ("one", 1), ("end", 1 + na), ("axis", 1)] {
+            graph = graph.msg(5, int_tensor(name, &[v]));
+        }
+        for (out, from, to) in [("value", "zero", "one"), ("logits", "one", "end")] {
+            let slice = node("Slice", out, &[&head, from, to, "axis"], &[out], vec![]);
+            graph = graph.msg(1, slice);
+        }
+    } else {
+        (graph, _) = chain(graph, policy, "layer", "logits")?;
+        (graph, _) = chain(graph, critic, "critic", "value")?;
     }
-    let na = net.num_actions() as i64;
-    for (name, v) in [("zero", 0), ("one", 1), ("end", 1 + na), ("axis", 1)] {
-        graph = graph.msg(5, int_tensor(name, &[v]));
-    }
-    graph = graph
-        .msg(
-            1,
-            node(
-                "Slice",
-                "value",
-                &[&input, "zero", "one", "axis"],
-                &["value"],
-                vec![],
-            ),
-        )
-        .msg(
-            1,
-            node(
-                "Slice",
-                "logits",
-                &[&input, "one", "end", "axis"],
-                &["logits"],
-                vec![],
-            ),
-        )
+    let graph = graph
         .str(2, "auditrl_actor_critic")
         .msg(11, value_info("obs", net.obs_dim()))
         .msg(12, value_info("logits", net.num_actions()))
@@ -146,6 +113,51 @@ pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8
         model = model.msg(14, Msg::default().str(1, k).str(2, v));
     }
     Ok(model.0)
+}
+
+/// The layers of `params` (weight, bias, ...) from `obs` as `Gemm` and
+/// `Tanh` nodes named `{name}{l}`, the last one's output called `output`.
+fn chain(
+    mut graph: Msg,
+    params: &[candle_core::Var],
+    name: &str,
+    output: &str,
+) -> Result<(Msg, String)> {
+    let layers = params.len() / 2;
+    let mut input = "obs".to_string();
+    for l in 0..layers {
+        let (w, b) = (&params[2 * l], &params[2 * l + 1]);
+        let (out, inp) = w.dims2()?;
+        let (wn, bn) = (format!("{name}{l}.weight"), format!("{name}{l}.bias"));
+        let wt = with_slice(w.as_tensor(), |d| float_tensor(&wn, &[out, inp], d))?;
+        let bt = with_slice(b.as_tensor(), |d| float_tensor(&bn, &[out], d))?;
+        graph = graph.msg(5, wt).msg(5, bt);
+        let last = l + 1 == layers;
+        let z = if last {
+            output.to_string()
+        } else {
+            format!("{name}{l}.z")
+        };
+        let gemm = node(
+            "Gemm",
+            &format!("gemm.{name}{l}"),
+            &[&input, &wn, &bn],
+            &[&z],
+            vec![int_attr("transB", 1)],
+        );
+        graph = graph.msg(1, gemm);
+        input = if last {
+            z
+        } else {
+            let h = format!("{name}{l}.h");
+            graph = graph.msg(
+                1,
+                node("Tanh", &format!("tanh.{name}{l}"), &[&z], &[&h], vec![]),
+            );
+            h
+        };
+    }
+    Ok((graph, input))
 }
 
 /// Observations of real episodes with what candle computes of them: the

@@ -250,6 +250,7 @@ impl TrainConfig {
             discount_seconds: Some(4.0),
             network: NetworkConfig {
                 hidden: vec![256, 256],
+                ..NetworkConfig::default()
             },
             env,
             ..Self::default()

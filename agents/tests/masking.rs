@@ -64,7 +64,10 @@ fn every_algorithm_acts_and_learns_only_among_allowed_actions() {
 #[test]
 fn masked_logits_get_zero_gradient_whatever_the_loss_writes() {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let cfg = NetworkConfig { hidden: vec![16] };
+    let cfg = NetworkConfig {
+        hidden: vec![16],
+        ..NetworkConfig::default()
+    };
     let net = ActorCritic::new(&cfg, 6, 4, &mut rng).unwrap();
     let copy =
         ActorCritic::new(&cfg, 6, 4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)).unwrap();

@@ -7,8 +7,23 @@ use candle_core::{Module, Tensor};
 use rand::SeedableRng;
 
 fn net(hidden: Vec<usize>, obs: usize, actions: usize, seed: u64) -> ActorCritic {
+    net_with(hidden, false, obs, actions, seed)
+}
+
+/// A network, the critic with its own layers or not.
+fn net_with(
+    hidden: Vec<usize>,
+    separate_critic: bool,
+    obs: usize,
+    actions: usize,
+    seed: u64,
+) -> ActorCritic {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    ActorCritic::new(&NetworkConfig { hidden }, obs, actions, &mut rng).unwrap()
+    let config = NetworkConfig {
+        hidden,
+        separate_critic,
+    };
+    ActorCritic::new(&config, obs, actions, &mut rng).unwrap()
 }
 
 fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
@@ -23,7 +38,13 @@ fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
 
 #[test]
 fn fused_forward_equals_candle_forward() {
-    let n = net(vec![32, 16], 10, 4, 1);
+    for separate_critic in [false, true] {
+        fused_forward_equals_candle_forward_with(separate_critic);
+    }
+}
+
+fn fused_forward_equals_candle_forward_with(separate_critic: bool) {
+    let n = net_with(vec![32, 16], separate_critic, 10, 4, 1);
     let x: Vec<f32> = (0..70)
         .map(|i| ((i * 37 % 23) as f32 - 11.0) / 7.0)
         .collect();
@@ -47,7 +68,14 @@ fn fused_forward_equals_candle_forward() {
 
 #[test]
 fn fused_backward_equals_candle_autograd() {
-    let n = net(vec![24, 24, 12], 9, 3, 2);
+    for separate_critic in [false, true] {
+        fused_backward_equals_candle_autograd_with(separate_critic);
+    }
+}
+
+/// Every parameter's gradient (the critic's own layers' too), named.
+fn fused_backward_equals_candle_autograd_with(separate_critic: bool) {
+    let n = net_with(vec![24, 24, 12], separate_critic, 9, 3, 2);
     // Orthogonal init makes biases zero; give them values so their
     // gradients are tested on a general point.
     for p in n.parameters() {
@@ -161,6 +189,16 @@ fn weights_save_and_load_exactly_and_refuse_other_shapes() {
     let mut c = net(vec![8, 8], 6, 4, 8);
     let e = c.load(&path).unwrap_err().to_string();
     assert!(e.contains("hidden.0.weight") && e.contains("shape"), "{e}");
+    // A critic of its own is its own tensors: saved and loaded exactly, and
+    // missing from a one-trunk checkpoint by name.
+    let mut d = net_with(vec![8, 8], true, 5, 4, 9);
+    let e = d.load(&path).unwrap_err().to_string();
+    assert!(e.contains("head.weight") && e.contains("shape"), "{e}");
+    let own = dir.join("critic.safetensors");
+    net_with(vec![8, 8], true, 5, 4, 10).save(&own).unwrap();
+    d.load(&own).unwrap();
+    let e = b.load(&own).unwrap_err().to_string();
+    assert!(e.contains("head.weight") && e.contains("shape"), "{e}");
     std::fs::write(&path, b"not a safetensors file").unwrap();
     let e = b.load(&path).unwrap_err().to_string();
     assert!(e.contains("model.safetensors"), "{e}");
@@ -175,4 +213,20 @@ fn paper_network_has_582k_parameters() {
         100 * 512 + 512 + 2 * (512 * 512 + 512) + 512 * 9 + 9
     );
     assert_eq!(c.parameter_count(100, 8), 581_641); // about 582k: the paper's Fig. 3 network on 100 floats and 8 actions
+    let separate = NetworkConfig {
+        hidden: vec![16, 8],
+        separate_critic: true,
+    };
+    let trunk = 10 * 16 + 16 + 16 * 8 + 8;
+    assert_eq!(
+        separate.parameter_count(10, 4),
+        trunk + 8 * 4 + 4 + trunk + 8 + 1
+    );
+    let n = net_with(vec![16, 8], true, 10, 4, 3);
+    assert_eq!(
+        n.flat_parameters().unwrap().len(),
+        separate.parameter_count(10, 4)
+    );
+    assert_eq!(n.policy_parameter_count(), 6);
+    assert_eq!(n.parameter_names()[6], "critic.hidden.0.weight");
 }

@@ -28,6 +28,7 @@ fn tiny_config(seed: u64, total_steps: u64) -> TrainConfig {
         learning_rate: 1e-3,
         network: NetworkConfig {
             hidden: vec![64, 64],
+            ..NetworkConfig::default()
         },
         algorithm: AlgorithmConfig::Ppo(PpoConfig {
             minibatch_size: 64,

@@ -26,6 +26,7 @@ pub fn tiny_config(algo: &str, seed: u64, total_steps: u64) -> TrainConfig {
     }
     c.network = NetworkConfig {
         hidden: vec![64, 64],
+        ..NetworkConfig::default()
     };
     c.checkpoint_every = 0;
     c.env.episode.max_reward = 6.0;

@@ -23,13 +23,15 @@ def cli(*args):
     return run
 
 
-@pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
+@pytest.fixture(scope="module", params=[False, True], ids=["one-trunk", "separate-critic"])
+def run_dir(request, tmp_path_factory):
+    """A trained run, the value a row of the policy's head or a network of its own."""
     d = tmp_path_factory.mktemp("onnx")
     run = cli(
         "train", "--maps", "gen:9x9:floor:rooms:dirt=0.2:seed=1,gen:11x11:clusters:seed=2",
         "--steps", "2048", "--out", str(d / "run"), "--quiet",
         "--set", "network.hidden=[64, 48]", "--set", "num_envs=4", "--set", "num_steps=64",
+        "--set", f"network.separate_critic={str(request.param).lower()}",
         "--set", 'env.action_set="compass"', "--set", 'env.observation="egocentric:7"',
         "--set", "env.mask_actions=true", "--set", "env.summary_regions=2",
     )
