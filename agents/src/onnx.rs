@@ -84,19 +84,18 @@ pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8
     let mut graph = Msg::default();
     if critic.is_empty() {
         // One trunk: its head's output 0 is the value, the rest the logits.
-        let head;
-        (graph, head) = chain(graph, policy, "layer", "head")?;
+        graph = chain(graph, policy, "layer", "head")?;
         let na = net.num_actions() as i64;
         for (name, v) in [("zero", 0), ("one", 1), ("end", 1 + na), ("axis", 1)] {
             graph = graph.msg(5, int_tensor(name, &[v]));
         }
         for (out, from, to) in [("value", "zero", "one"), ("logits", "one", "end")] {
-            let slice = node("Slice", out, &[&head, from, to, "axis"], &[out], vec![]);
+            let slice = node("Slice", out, &["head", from, to, "axis"], &[out], vec![]);
             graph = graph.msg(1, slice);
         }
     } else {
-        (graph, _) = chain(graph, policy, "layer", "logits")?;
-        (graph, _) = chain(graph, critic, "critic", "value")?;
+        graph = chain(graph, policy, "layer", "logits")?;
+        graph = chain(graph, critic, "critic", "value")?;
     }
     let graph = graph
         .str(2, "auditrl_actor_critic")
@@ -115,14 +114,10 @@ pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8
     Ok(model.0)
 }
 
-/// The layers of `params` (weight, bias, ...) from `obs` as `Gemm` and
-/// `Tanh` nodes named `{name}{l}`, the last one's output called `output`.
-fn chain(
-    mut graph: Msg,
-    params: &[candle_core::Var],
-    name: &str,
-    output: &str,
-) -> Result<(Msg, String)> {
+/// The layers of `params` (weight, bias, ...) from `obs` as `Gemm` nodes
+/// named `{name}{l}`, `Tanh` after all but the last, whose output is
+/// called `output`.
+fn chain(mut graph: Msg, params: &[candle_core::Var], name: &str, output: &str) -> Result<Msg> {
     let layers = params.len() / 2;
     let mut input = "obs".to_string();
     for l in 0..layers {
@@ -138,26 +133,22 @@ fn chain(
         } else {
             format!("{name}{l}.z")
         };
-        let gemm = node(
-            "Gemm",
-            &format!("gemm.{name}{l}"),
-            &[&input, &wn, &bn],
-            &[&z],
-            vec![int_attr("transB", 1)],
+        let inputs = [input.as_str(), &wn, &bn];
+        let transb = vec![int_attr("transB", 1)];
+        graph = graph.msg(
+            1,
+            node("Gemm", &format!("gemm.{name}{l}"), &inputs, &[&z], transb),
         );
-        graph = graph.msg(1, gemm);
-        input = if last {
-            z
-        } else {
+        if !last {
             let h = format!("{name}{l}.h");
             graph = graph.msg(
                 1,
                 node("Tanh", &format!("tanh.{name}{l}"), &[&z], &[&h], vec![]),
             );
-            h
-        };
+            input = h;
+        }
     }
-    Ok((graph, input))
+    Ok(graph)
 }
 
 /// Observations of real episodes with what candle computes of them: the
