@@ -60,7 +60,7 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     }
     assert!(d.join("s/recall-2-robots.png").is_file());
     per_map_ratios_are_the_fleet_tables(&summary, &d.join("s/per-map.csv"));
-    let missions = walk(&d.join("s/missions"));
+    let missions = files(&d.join("s/missions")).len();
     assert_eq!(missions, 3 * 3 * 2 * 2);
 
     // Other flags on the same directory are refused by name.
@@ -98,7 +98,7 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         again.contains("This summary was written by code"),
         "{again}"
     );
-    assert_eq!(walk(&d.join("s/missions")), missions);
+    assert_eq!(files(&d.join("s/missions")).len(), missions);
     let fleet = again
         .lines()
         .find(|l| l.starts_with("| 2 | coverage | over Zenoh |"))
@@ -160,12 +160,7 @@ fn per_map_ratios_are_the_fleet_tables(summary: &str, csv: &std::path::Path) {
 
 /// Every mission record below `dir` as if its plan's hash were `hash`.
 fn rehash_records(dir: &std::path::Path, hash: &str) {
-    for e in std::fs::read_dir(dir).unwrap() {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            rehash_records(&p, hash);
-            continue;
-        }
+    for p in files(dir) {
         let mut r: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
         r["plan_hash"] = hash.into();
@@ -173,18 +168,18 @@ fn rehash_records(dir: &std::path::Path, hash: &str) {
     }
 }
 
-fn walk(dir: &std::path::Path) -> usize {
-    std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                walk(&p)
-            } else {
-                1
-            }
-        })
-        .sum()
+/// Every file below `dir`.
+fn files(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            out.extend(files(&p));
+        } else {
+            out.push(p);
+        }
+    }
+    out
 }
 
 #[test]
