@@ -304,6 +304,23 @@ pub fn read_config(dir: &Path) -> Result<CheckpointConfig> {
     Ok(c)
 }
 
+/// What a checkpoint holds ([`auditrl_env::Fnv1a`] over `config.json` and every
+/// policy's weights file, in order): the checkpoint a path names changes
+/// when the run is trained further or again in place, and a study that
+/// records this tells it from the one it started with.
+pub fn digest(path: &Path) -> Result<String> {
+    let dir = resolve(path)?;
+    let config = read_config(&dir)?;
+    let files = std::iter::once("config.json".to_string())
+        .chain((0..config.train.policies()).map(model_file));
+    let mut h = auditrl_env::Fnv1a::default();
+    for name in files {
+        let file = dir.join(name);
+        h = h.update(&std::fs::read(&file).map_err(io(&file))?);
+    }
+    Ok(h.hex())
+}
+
 /// Builds the network a checkpoint describes and loads its (shared, or
 /// robot 0's) weights.
 pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic> {

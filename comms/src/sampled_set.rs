@@ -240,13 +240,8 @@ impl SampledSet {
     /// order): two replicas with the same digest hold the same samples, so
     /// processes can compare sets by printing one number.
     pub fn digest(&self) -> u64 {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        let mut eat = |x: u64| {
-            for b in x.to_le_bytes() {
-                h ^= b as u64;
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-        };
+        let mut h = auditrl_env::Fnv1a::default();
+        let mut eat = |x: u64| h = h.update(&x.to_le_bytes());
         for (&(robot, epoch, seq), s) in &self.samples {
             eat(robot as u64);
             eat(epoch);
@@ -255,7 +250,7 @@ impl SampledSet {
             eat(s.score.to_bits() as u64);
             eat(s.time.to_bits());
         }
-        h
+        h.value()
     }
 
     /// The highest epoch of `robot` seen, if any.

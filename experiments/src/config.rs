@@ -12,12 +12,7 @@ use serde::de::DeserializeOwned;
 /// never mixes results made with other settings.
 pub fn json_hash<T: serde::Serialize + ?Sized>(value: &T) -> String {
     let json = serde_json::to_string(value).expect("a plan serialises");
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in json.bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    auditrl_env::Fnv1a::default().update(json.as_bytes()).hex()
 }
 
 /// Reads a TOML file into `T`, refusing unknown fields where `T` does.

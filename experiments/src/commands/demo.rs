@@ -186,7 +186,7 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     if a.robots > 1 {
         robots.push(a.robots);
     }
-    let plan = StudyPlan {
+    let mut plan = StudyPlan {
         maps_spec: a
             .maps
             .clone()
@@ -205,8 +205,10 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         seed: a.seed,
         env: EnvConfig::default(),
         code: crate::CODE.into(),
+        checkpoints: Vec::new(),
     };
     plan.check()?;
+    plan.record_checkpoints()?;
     let out = a.out.join("study");
     // A demo run is not resumed: its missions are made anew.
     let _ = std::fs::remove_dir_all(&out);

@@ -204,10 +204,12 @@ fn plan(a: &StudyArgs) -> anyhow::Result<StudyPlan> {
         seed: a.seed,
         env,
         code: crate::CODE.into(),
+        checkpoints: Vec::new(),
     };
     p.check()?;
     p.learned.extend(train_all(a)?);
     p.check()?;
+    p.record_checkpoints()?;
     Ok(p)
 }
 

@@ -44,6 +44,13 @@ pub struct StudyPlan {
     pub maps: Vec<String>,
     /// Learned configurations: name and one checkpoint per training seed.
     pub learned: Vec<(String, Vec<PathBuf>)>,
+    /// What each of those checkpoints held when the study began
+    /// ([`auditrl_agents::checkpoint::digest`], as `learned` lists them):
+    /// a run trained further or again in place keeps its path, and its
+    /// missions must not be merged with the old one's. Plans written
+    /// before session 21 have none (and keep their hash).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub checkpoints: Vec<Vec<String>>,
     pub heuristics: Vec<String>,
     pub robots: Vec<usize>,
     /// Mission seeds per controller (a learned configuration's k-th seed
@@ -190,6 +197,40 @@ impl StudyPlan {
         Ok(())
     }
 
+    /// Records what every learned checkpoint holds now.
+    pub fn record_checkpoints(&mut self) -> anyhow::Result<()> {
+        self.checkpoints = self
+            .learned
+            .iter()
+            .map(|(name, dirs)| {
+                dirs.iter()
+                    .map(|d| {
+                        auditrl_agents::checkpoint::digest(d)
+                            .with_context(|| format!("--learned {name}: {}", d.display()))
+                    })
+                    .collect()
+            })
+            .collect::<anyhow::Result<_>>()?;
+        Ok(())
+    }
+
+    /// The checkpoints whose digests differ between `self` and `old`.
+    fn changed_checkpoints(&self, old: &StudyPlan) -> Vec<String> {
+        let was = |i: usize, k: usize| old.checkpoints.get(i).and_then(|d| d.get(k));
+        self.learned
+            .iter()
+            .zip(&self.checkpoints)
+            .enumerate()
+            .flat_map(|(i, ((_, dirs), now))| {
+                dirs.iter()
+                    .zip(now)
+                    .enumerate()
+                    .filter(move |&(k, (_, d))| was(i, k) != Some(d))
+                    .map(|(_, (dir, _))| dir.display().to_string())
+            })
+            .collect()
+    }
+
     /// The controller `name` runs with in mission seed `seed`.
     fn controller(&self, name: &str, seed: usize) -> anyhow::Result<ControllerSpec> {
         if let Some((_, dirs)) = self.learned.iter().find(|(n, _)| n == name) {
@@ -318,6 +359,16 @@ pub fn open_or_check(out: &Path, plan: &StudyPlan) -> anyhow::Result<()> {
                 "{} holds missions of other {}: resume it with that build, or give another --out",
                 path.display(),
                 crate::code_differs(old["plan"]["code"].as_str())
+            );
+        }
+        if differ == ["checkpoints"] {
+            let old: StudyPlan = serde_json::from_value(old["plan"].clone())
+                .with_context(|| format!("{}: field `plan` is not a study plan", path.display()))?;
+            bail!(
+                "{} holds missions of other checkpoints at the same paths ({} changed since the study began: \
+                 trained further or again); give another --out",
+                path.display(),
+                plan.changed_checkpoints(&old).join(", ")
             );
         }
         if !differ.is_empty() {
