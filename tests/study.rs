@@ -221,42 +221,31 @@ fn a_policy_trained_on_a_map_of_the_study_is_refused() {
     assert!(!ok);
     assert!(err.contains("trained on gen:8x8:floor"), "{err}");
     // On maps it never saw, the same policy is studied.
-    let (ok, stdout, err) = auditrl(&[
-        "study",
-        "--maps",
-        "gen:8x8:floor:dirt=0.2:seed=5",
-        "--learned",
-        &learned,
-        "--seeds",
-        "1",
-        "--baselines",
-        "coverage",
-        "--robots",
-        "1",
-        "--out",
-        &out,
-    ]);
+    let unseen = || {
+        auditrl(&[
+            "study",
+            "--maps",
+            "gen:8x8:floor:dirt=0.2:seed=5",
+            "--learned",
+            &learned,
+            "--seeds",
+            "1",
+            "--baselines",
+            "coverage",
+            "--robots",
+            "1",
+            "--out",
+            &out,
+        ])
+    };
+    let (ok, stdout, err) = unseen();
     assert!(ok, "{err}");
     assert!(stdout.contains("| tiny | coverage |"), "{stdout}");
     // Trained further in place, the run keeps its path but not its
     // weights: a resume of the study on it is refused, naming the run.
     let (ok, _, err) = auditrl(&["train", "--resume", &run, "--steps", "512", "--quiet"]);
     assert!(ok, "{err}");
-    let (ok, _, err) = auditrl(&[
-        "study",
-        "--maps",
-        "gen:8x8:floor:dirt=0.2:seed=5",
-        "--learned",
-        &learned,
-        "--seeds",
-        "1",
-        "--baselines",
-        "coverage",
-        "--robots",
-        "1",
-        "--out",
-        &out,
-    ]);
+    let (ok, _, err) = unseen();
     assert!(
         !ok && err.contains("other checkpoints") && err.contains(&run),
         "{err}"
