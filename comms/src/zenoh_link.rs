@@ -780,6 +780,10 @@ impl FleetLink for ZenohLink {
 /// closing at once made Zenoh log "Received Data for unknown key_expr"
 /// errors for data that raced the close (2-3 per 24 missions of 4 and 8
 /// robots; none with the wait, three runs). Results were not affected.
+/// On a loaded machine the race outlasts the wait (session 21: 2,735 such
+/// lines in bursts at ten mission ends of a study run beside a training
+/// and CI on 2 cores), and the study's results were still exactly
+/// study-v10's.
 const SETTLE: Duration = Duration::from_millis(20);
 
 impl ZenohLink {
