@@ -214,20 +214,16 @@ impl StudyPlan {
         Ok(())
     }
 
-    /// The checkpoints whose digests differ between `self` and `old`.
+    /// The checkpoints whose digests differ between `self` and `old`, a
+    /// plan of the same learned configurations (asked only when the
+    /// digests are all that differ, so both list them in one order).
     fn changed_checkpoints(&self, old: &StudyPlan) -> Vec<String> {
-        let was = |i: usize, k: usize| old.checkpoints.get(i).and_then(|d| d.get(k));
-        self.learned
-            .iter()
-            .zip(&self.checkpoints)
+        let was: Vec<&String> = old.checkpoints.iter().flatten().collect();
+        let dirs = self.learned.iter().flat_map(|(_, dirs)| dirs);
+        dirs.zip(self.checkpoints.iter().flatten())
             .enumerate()
-            .flat_map(|(i, ((_, dirs), now))| {
-                dirs.iter()
-                    .zip(now)
-                    .enumerate()
-                    .filter(move |&(k, (_, d))| was(i, k) != Some(d))
-                    .map(|(_, (dir, _))| dir.display().to_string())
-            })
+            .filter(|&(k, (_, now))| was.get(k) != Some(&now))
+            .map(|(_, (dir, _))| dir.display().to_string())
             .collect()
     }
 
