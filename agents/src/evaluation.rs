@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use auditrl_env::{AuditEnv, EnvConfig, GridMap, Trial};
+use auditrl_env::{AuditEnv, EnvConfig, EnvCore, GridMap, Trial};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -35,13 +35,14 @@ impl EvalMode {
         }
     }
 
-    /// The action `policy` takes on `obs` in this mode, never one `mask`
-    /// forbids (empty: none; see `Policy::mask_in`). `guard` keeps the loop
-    /// guard's memory from one decision to the next.
+    /// The action `policy` takes on `obs` in `env` in this mode, never one
+    /// `mask` forbids (empty: none; see `Policy::mask_in`). `guard` keeps
+    /// the loop guard's memory from one decision to the next.
     pub fn choose<R: rand::Rng + ?Sized>(
         &self,
         policy: &Policy,
         guard: &mut LoopGuard,
+        env: &EnvCore,
         obs: &[f32],
         mask: &[bool],
         rng: &mut R,
@@ -50,7 +51,7 @@ impl EvalMode {
         Ok(match (self.act, self.loop_guard) {
             (ActMode::Sample, _) => sample(&logp, rng),
             (ActMode::Greedy, false) => argmax(&logp),
-            (ActMode::Greedy, true) => guard.choose(obs, &logp),
+            (ActMode::Greedy, true) => guard.choose(LoopGuard::situation(env, obs), &logp),
         })
     }
 
@@ -98,7 +99,14 @@ pub fn run_trial(
     let mut overrides = 0;
     let trial = run_episode(map, env_config, seed, |env, rng| {
         let mask = policy.mask_in(env.core());
-        let a = mode.choose(policy, &mut guard, env.observation(), &mask, rng)?;
+        let a = mode.choose(
+            policy,
+            &mut guard,
+            env.core(),
+            env.observation(),
+            &mask,
+            rng,
+        )?;
         overrides += (mode.loop_guard && guard.overriding()) as usize;
         Ok(a)
     })?;

@@ -10,7 +10,7 @@
 
 use std::path::Path;
 
-use auditrl_env::EnvConfig;
+use auditrl_env::{EnvConfig, EnvCore};
 use rand::Rng;
 
 use crate::checkpoint::{self, CheckpointConfig};
@@ -185,39 +185,61 @@ impl Policy {
 /// its observation, so once an observation comes back the robot would do
 /// the same again and again: a stay that changes nothing, or a round trip
 /// between two cells (A -> B -> A). The guard remembers, for every
-/// observation it has seen, the actions taken from it; on seeing an
-/// observation again it takes the most probable action not yet taken from
-/// it (never a masked action, at probability 0), so each return
-/// tries something new until the observation changes for good (a sample,
-/// a new place). Memory is bounded: past [`LoopGuard::MAX_STATES`]
-/// observations it starts afresh.
+/// situation it has seen (a [`LoopGuard::situation`] key), the actions taken
+/// from it; on seeing one again it takes the most probable action not yet
+/// taken from it (never a masked action, at probability 0), so each return
+/// tries something new until the situation changes for good (a sample, a
+/// new place). Memory is bounded: past [`LoopGuard::MAX_STATES`]
+/// situations it starts afresh.
 #[derive(Debug, Clone, Default)]
 pub struct LoopGuard {
-    /// Per observation (by hash of its bits), the actions taken from it.
+    /// Per situation (its key), the actions taken from it.
     tried: std::collections::HashMap<u64, Vec<usize>>,
     /// Whether the last choice was not the plain argmax.
     overrode: bool,
 }
 
 impl LoopGuard {
-    /// Observations remembered before the memory is cleared.
+    /// Situations remembered before the memory is cleared.
     pub const MAX_STATES: usize = 1 << 16;
 
     pub fn new() -> Self {
         Self::default()
     }
 
-    /// The most probable action not yet taken from this observation.
-    pub fn choose(&mut self, obs: &[f32], logp: &[f32]) -> usize {
+    /// The situation a robot in `env` decides in, observing `obs`. With
+    /// target waypoints: where it stands, the cells its rules propose and
+    /// how many samples it took. Between two of its samples a lone robot's
+    /// observation changes only with where it stands, so alone this tells
+    /// apart what the observation does; in a fleet the others' samples change the region
+    /// summary and the yields at every step, and a robot flipping between
+    /// two targets on either side of it never saw the same observation
+    /// twice, so the guard never caught it. A target another robot takes
+    /// changes the targets, so a robot turning back for that is not
+    /// held. Without target waypoints, the observation's bits.
+    pub fn situation(env: &EnvCore, obs: &[f32]) -> u64 {
         use std::hash::{Hash, Hasher};
         let mut h = std::collections::hash_map::DefaultHasher::new();
-        for v in obs {
-            v.to_bits().hash(&mut h);
+        if env.config().target_waypoints {
+            (env.position(), env.own_samples()).hash(&mut h);
+            for t in env.targets() {
+                t.map(|t| t.cell).hash(&mut h);
+            }
+        } else {
+            for v in obs {
+                v.to_bits().hash(&mut h);
+            }
         }
+        h.finish()
+    }
+
+    /// The most probable action not yet taken in `situation` (see
+    /// [`LoopGuard::situation`]), by the log-probabilities `logp`.
+    pub fn choose(&mut self, situation: u64, logp: &[f32]) -> usize {
         if self.tried.len() >= Self::MAX_STATES {
             self.tried.clear();
         }
-        let tried = self.tried.entry(h.finish()).or_default();
+        let tried = self.tried.entry(situation).or_default();
         // Masked actions (probability 0) are never candidates; once every
         // other action was tried from here, start over.
         let possible = |a: usize| logp[a].exp() > 0.0;
@@ -253,19 +275,45 @@ mod tests {
     fn loop_guard_tries_the_next_best_action_while_nothing_changes() {
         let mut g = LoopGuard::new();
         let logp = [-2.0, -0.1, -1.0, -3.0];
-        let obs = [0.0, 1.0];
-        assert_eq!(g.choose(&obs, &logp), 1);
+        let (here, there) = (7, 8);
+        assert_eq!(g.choose(here, &logp), 1);
         assert!(!g.overriding());
-        assert_eq!(g.choose(&obs, &logp), 2);
+        assert_eq!(g.choose(here, &logp), 2);
         assert!(g.overriding());
-        assert_eq!(g.choose(&obs, &logp), 0);
-        // A new observation: argmax again.
-        assert_eq!(g.choose(&[1.0, 1.0], &logp), 1);
+        assert_eq!(g.choose(here, &logp), 0);
+        // A new situation: argmax again.
+        assert_eq!(g.choose(there, &logp), 1);
         assert!(!g.overriding());
-        // Back at the first observation (a round trip): the guard
+        // Back at the first situation (a round trip): the guard
         // remembers what it took there and goes on to the next.
-        assert_eq!(g.choose(&obs, &logp), 3);
+        assert_eq!(g.choose(here, &logp), 3);
         assert!(g.overriding());
-        assert_eq!(g.choose(&[1.0, 1.0], &logp), 2);
+        assert_eq!(g.choose(there, &logp), 2);
+    }
+
+    #[test]
+    fn a_robots_situation_is_where_it_stands_and_what_its_rules_propose() {
+        use auditrl_env::{ActionSet, Cell, GridMap};
+        let map = GridMap::parse("t", "##########\n#S.......#\n#........#\n##########\n").unwrap();
+        let config = EnvConfig {
+            action_set: ActionSet::Compass,
+            target_waypoints: true,
+            ..EnvConfig::default()
+        };
+        let mut core = EnvCore::new(std::sync::Arc::new(map), config).unwrap();
+        let mut obs = vec![0.0; core.obs_dim()];
+        core.reset_into(Some(0), &mut obs);
+        let (seen, here) = (obs.clone(), LoopGuard::situation(&core, &obs));
+        // Another robot samples the far corner, which no rule proposes:
+        // the observation changes, the situation does not.
+        let far = Cell::new(2, 8);
+        assert!(core.targets().iter().flatten().all(|t| t.cell != far));
+        core.mark_sampled(far, 0.0, &mut obs);
+        assert_ne!(obs, seen);
+        assert_eq!(LoopGuard::situation(&core, &obs), here);
+        // It samples a cell a rule proposes: a new situation.
+        let proposed = core.targets()[0].unwrap().cell;
+        core.mark_sampled(proposed, 0.0, &mut obs);
+        assert_ne!(LoopGuard::situation(&core, &obs), here);
     }
 }

@@ -78,6 +78,8 @@ pub struct EnvCore {
     /// The sampled channel, row-major: 0 = not sampled, else `sampled_value`.
     sampled: Vec<f32>,
     steps: u32,
+    /// Samples this robot took in the episode (not the cells others marked).
+    own_samples: u32,
     /// Mission seconds since the episode began.
     elapsed: f32,
     episode_reward: f32,
@@ -116,6 +118,7 @@ impl EnvCore {
             pos: map.start(),
             sampled: vec![0.0; map.len()],
             steps: 0,
+            own_samples: 0,
             elapsed: 0.0,
             episode_reward: 0.0,
             done: false,
@@ -142,6 +145,12 @@ impl EnvCore {
     }
     pub fn steps(&self) -> u32 {
         self.steps
+    }
+
+    /// Samples this robot took in the episode (cells another robot of the
+    /// fleet sampled, `mark_sampled`, are not counted).
+    pub fn own_samples(&self) -> u32 {
+        self.own_samples
     }
     /// Mission seconds since the episode began.
     pub fn elapsed(&self) -> f32 {
@@ -205,6 +214,7 @@ impl EnvCore {
         self.pos = start;
         self.sampled.fill(0.0);
         self.steps = 0;
+        self.own_samples = 0;
         self.elapsed = 0.0;
         self.episode_reward = 0.0;
         self.done = false;
@@ -376,6 +386,7 @@ impl EnvCore {
             .config
             .step_seconds(moved, self.map.cell_size, act.sample);
         self.steps += 1;
+        self.own_samples += act.sample as u32;
         self.elapsed += seconds;
         self.episode_reward += reward;
         let episode = &self.config.episode;
@@ -412,6 +423,10 @@ pub struct EnvSnapshot {
     /// Sampled-channel values of the sampled cells, by row-major index.
     pub sampled: Vec<(u32, f32)>,
     pub steps: u32,
+    /// This robot's samples (absent in snapshots written before it
+    /// existed: 0).
+    #[serde(default)]
+    pub own_samples: u32,
     /// Mission seconds (absent in snapshots written before it existed).
     #[serde(default)]
     pub elapsed: f32,
@@ -446,6 +461,7 @@ impl EnvCore {
                 .map(|(i, &v)| (i as u32, v))
                 .collect(),
             steps: self.steps,
+            own_samples: self.own_samples,
             elapsed: self.elapsed,
             episode_reward: self.episode_reward,
             done: self.done,
@@ -477,6 +493,7 @@ impl EnvCore {
         }
         self.pos = s.position;
         self.steps = s.steps;
+        self.own_samples = s.own_samples;
         self.elapsed = s.elapsed;
         self.episode_reward = s.episode_reward;
         self.done = s.done;

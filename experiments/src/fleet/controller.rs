@@ -152,7 +152,7 @@ impl Controller {
                 ..
             } => {
                 let mask = policy.mask_in(env);
-                let action = mode.choose(policy, guard, obs, &mask, rng)?;
+                let action = mode.choose(policy, guard, env, obs, &mask, rng)?;
                 // A target waypoint becomes its first move here, so every
                 // caller drives moves (see `EnvCore::resolve_action`); its
                 // path ignores the other robots, so the path gives way to
