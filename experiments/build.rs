@@ -14,6 +14,8 @@ fn main() {
         "../agents/src",
         "../comms/src",
         "../.git/HEAD",
+        // A commit moves the branch's ref, not HEAD (nor always the index).
+        "../.git/refs/heads",
         "../.git/index",
     ] {
         println!("cargo:rerun-if-changed={path}");
