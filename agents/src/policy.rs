@@ -211,12 +211,13 @@ impl LoopGuard {
     /// target waypoints: where it stands, the cells its rules propose and
     /// how many samples it took. Between two of its samples a lone robot's
     /// observation changes only with where it stands, so alone this tells
-    /// apart what the observation does; in a fleet the others' samples change the region
-    /// summary and the yields at every step, and a robot flipping between
-    /// two targets on either side of it never saw the same observation
-    /// twice, so the guard never caught it. A target another robot takes
-    /// changes the targets, so a robot turning back for that is not
-    /// held. Without target waypoints, the observation's bits.
+    /// apart what the observation does; in a fleet the others' samples
+    /// change the region summary and the yields at every step, and a robot
+    /// flipping between two targets on either side of it never saw the
+    /// same observation twice, so the guard never caught it. A target
+    /// another robot takes changes the targets, so a robot turning back
+    /// for that is not held. Without target waypoints, the observation's
+    /// bits.
     pub fn situation(env: &EnvCore, obs: &[f32]) -> u64 {
         use std::hash::{Hash, Hasher};
         let mut h = std::collections::hash_map::DefaultHasher::new();

@@ -146,7 +146,6 @@ impl EnvCore {
     pub fn steps(&self) -> u32 {
         self.steps
     }
-
     /// Samples this robot took in the episode (cells another robot of the
     /// fleet sampled, `mark_sampled`, are not counted).
     pub fn own_samples(&self) -> u32 {
