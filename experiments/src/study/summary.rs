@@ -304,6 +304,48 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         s.push('\n');
     }
     s.push('\n');
+    hindsight(s, &plan.heuristics, &names, &mats);
+}
+
+/// How high a probability of improvement over each heuristic goes when,
+/// on every mission (seed, map), the best of all the other controllers is
+/// picked after the fact: a ceiling for what choosing among them could
+/// reach, so a target such as P >= 0.9 can be read against it.
+fn hindsight(s: &mut String, heuristics: &[String], names: &[String], mats: &[Vec<Vec<f64>>]) {
+    if names.len() < 3 || heuristics.is_empty() {
+        return;
+    }
+    s.push_str(
+        "### In hindsight: P(the best of all other controllers, mission by mission > heuristic)\n\n\
+         | heuristic | P(best of the others > heuristic) | P(best of the other heuristics > heuristic) |\n|---|---|---|\n",
+    );
+    let best_of = |keep: &dyn Fn(usize) -> bool| -> Option<Vec<Vec<f64>>> {
+        let mut picked = mats.iter().enumerate().filter(|(i, _)| keep(*i));
+        let mut best = picked.next()?.1.clone();
+        for (_, m) in picked {
+            for (b, row) in best.iter_mut().zip(m) {
+                for (x, &y) in b.iter_mut().zip(row) {
+                    *x = x.max(y);
+                }
+            }
+        }
+        Some(best)
+    };
+    let p_text = |best: Option<Vec<Vec<f64>>>, y: &[Vec<f64>]| {
+        best.map_or("-".into(), |b| {
+            format!("{:.2}", stats::probability_of_improvement(&b, y))
+        })
+    };
+    for h in heuristics {
+        let Some(j) = names.iter().position(|c| c == h) else {
+            continue;
+        };
+        let is_heuristic = |i: usize| heuristics.contains(&names[i]);
+        let all = p_text(best_of(&|i| i != j), &mats[j]);
+        let rules = p_text(best_of(&|i| i != j && is_heuristic(i)), &mats[j]);
+        let _ = writeln!(s, "| {h} | {all} | {rules} |");
+    }
+    s.push('\n');
 }
 
 /// A map's family: its spec without the seed (the seeds of one generator
@@ -634,6 +676,21 @@ mod tests {
     fn csv_fields_are_quoted_with_their_quotes_doubled() {
         assert_eq!(csv_field("gen:8x8:floor"), "\"gen:8x8:floor\"");
         assert_eq!(csv_field("maps/a,\"b\".yaml"), "\"maps/a,\"\"b\"\".yaml\"");
+    }
+
+    #[test]
+    fn the_hindsight_ceiling_takes_the_best_other_controller_on_each_mission() {
+        // Two maps, two seeds: the learned policy beats `a` on map 0 only,
+        // `b` beats it on map 1 only, so the best of them beats it on both.
+        let names: Vec<String> = ["learned", "a", "b"].map(String::from).into();
+        let learned = vec![vec![0.6, 0.1], vec![0.6, 0.1]];
+        let a = vec![vec![0.5, 0.5], vec![0.5, 0.5]];
+        let b = vec![vec![0.2, 0.9], vec![0.2, 0.9]];
+        let mut s = String::new();
+        hindsight(&mut s, &names[1..], &names, &[learned, a, b]);
+        assert!(s.contains("| a | 1.00 | 0.50 |"), "{s}");
+        // Against b: map 0 is won (by either), map 1 by neither.
+        assert!(s.contains("| b | 0.50 | 0.50 |"), "{s}");
     }
 
     #[test]
