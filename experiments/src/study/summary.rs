@@ -215,7 +215,7 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     let _ = writeln!(
         s,
         "## One robot: recall at the budget ({:.3} x T_cov)\n\n\
-         | controller | recall, IQM [95 % CI] | mean | samples per dirty cell found | Type-I errors per mission | time to 90 % recall, median (missions reaching it) |\n|---|---|---|---|---|---|",
+         | controller | recall, IQM [95 % CI] | mean | samples per dirty cell found | samples per minute | Type-I errors per mission | time to 90 % recall, median (missions reaching it) |\n|---|---|---|---|---|---|---|",
         plan.budget
     );
     let names = plan.controllers();
@@ -223,17 +223,18 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         let cell = Cell::of(all, c, 1, true);
         let m = cell.recall(plan);
         let flat: Vec<f64> = m.iter().flatten().copied().collect();
-        let (mut samples, mut clean, mut finds) = (0usize, 0usize, 0f64);
+        let (mut samples, mut clean, mut finds, mut seconds) = (0usize, 0usize, 0f64, 0f64);
         for r in &cell.records {
             let (n, cl) = r.samples_at(plan.budget * r.t_cov);
             samples += n;
             clean += cl;
             finds += r.recall_at(plan.budget * r.t_cov) * r.dirty_cells as f64;
+            seconds += plan.budget * r.t_cov;
         }
         let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
         let _ = writeln!(
             s,
-            "| {c} | {} | {:.1} % | {} | {:.1} | {} |",
+            "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} |",
             est(stats::bootstrap(&m, stats::iqm, REPS, rng), 100.0, 1),
             100.0 * stats::mean(&flat),
             if finds > 0.0 {
@@ -241,6 +242,7 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
             } else {
                 "-".into()
             },
+            60.0 * samples as f64 / seconds.max(1.0),
             clean as f64 / cell.records.len().max(1) as f64,
             if t90.is_empty() {
                 format!("not reached (0/{})", cell.records.len())
