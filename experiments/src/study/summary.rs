@@ -225,11 +225,12 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         let flat: Vec<f64> = m.iter().flatten().copied().collect();
         let (mut samples, mut clean, mut finds, mut seconds) = (0usize, 0usize, 0f64, 0f64);
         for r in &cell.records {
-            let (n, cl) = r.samples_at(plan.budget * r.t_cov);
+            let budget = plan.budget * r.t_cov;
+            let (n, cl) = r.samples_at(budget);
             samples += n;
             clean += cl;
-            finds += r.recall_at(plan.budget * r.t_cov) * r.dirty_cells as f64;
-            seconds += plan.budget * r.t_cov;
+            finds += r.recall_at(budget) * r.dirty_cells as f64;
+            seconds += budget;
         }
         let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
         let _ = writeln!(
@@ -338,11 +339,11 @@ fn hindsight(s: &mut String, heuristics: &[String], names: &[String], mats: &[Ve
             format!("{:.2}", stats::probability_of_improvement(&b, y))
         })
     };
+    let is_heuristic = |i: usize| heuristics.contains(&names[i]);
     for h in heuristics {
         let Some(j) = names.iter().position(|c| c == h) else {
             continue;
         };
-        let is_heuristic = |i: usize| heuristics.contains(&names[i]);
         let all = p_text(best_of(&|i| i != j), &mats[j]);
         let rules = p_text(best_of(&|i| i != j && is_heuristic(i)), &mats[j]);
         let _ = writeln!(s, "| {h} | {all} | {rules} |");
