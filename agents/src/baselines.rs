@@ -15,7 +15,7 @@
 //!   unsampled cells around it (8-neighbours, nearest first), so it follows
 //!   a patch of dirt to its edge; once every probe is taken it sweeps what
 //!   is left. S = [`ADAPTIVE_SPACING`] by default, chosen on training maps
-//!   only (see the README);
+//!   only (see experiments/results/HISTORY.md, "Heuristics and territories");
 //! - `bayes`: each time the unsampled cell with the most expected dirt per
 //!   second of the way there and its sample, the chance of dirt counted
 //!   from what the samples so far found by kind of cell (open floor, by a

@@ -13,7 +13,8 @@
 //! maze between the pieces of its own band. Until session 15 the work was
 //! estimated (cells x 2.25 moves plus the walk to the region's nearest
 //! cell), which misses a sweep's back-tracking out of dead ends and rooms
-//! (measured in the README, "Territories balanced by sweep time").
+//! (measured in experiments/results/HISTORY.md, "Territories balanced by
+//! sweep time").
 
 use std::collections::VecDeque;
 

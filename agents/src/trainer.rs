@@ -221,7 +221,7 @@ impl TrainConfig {
     ///   20; until then three of 512 for 2 M, the paper's Fig. 3): they
     ///   train about 4x faster per step, and on the validation maps the
     ///   longer run found more (44.6 % against 41.1 %, five seeds each;
-    ///   session 18, README).
+    ///   session 18, experiments/results/HISTORY.md).
     pub fn mission() -> Self {
         let mut env = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,
