@@ -259,3 +259,36 @@ fn fleet_flags_that_do_not_parse_are_named() {
     ]);
     assert!(!ok && err.contains("--kill"), "{err}");
 }
+
+/// `--algo` holds with every profile: `--profile mission --algo a2c` once
+/// trained PPO and wrote PPO into the run's config.
+#[test]
+fn train_with_a_profile_trains_the_algorithm_it_is_given() {
+    let dir = std::env::temp_dir().join(format!("auditrl-algo-{}", std::process::id()));
+    let out = dir.display().to_string();
+    let (ok, _, err) = auditrl(&[
+        "--threads",
+        "1",
+        "train",
+        "--profile",
+        "mission",
+        "--algo",
+        "a2c",
+        "--maps",
+        "gen:8x8:floor:dirt=0.2:seed=1",
+        "--steps",
+        "200",
+        "--set",
+        "num_envs=2",
+        "--quiet",
+        "--no-tensorboard",
+        "--out",
+        &out,
+    ]);
+    assert!(ok, "{err}");
+    let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
+    assert!(config.contains("name = \"a2c\""), "{config}");
+    assert!(config.contains("num_steps = 5"), "{config}");
+    assert!(config.contains("target_waypoints = true"), "{config}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

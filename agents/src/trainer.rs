@@ -166,14 +166,36 @@ impl TrainConfig {
     }
 
     /// The default profile with an algorithm's own defaults, shared fields
-    /// included: `a2c` takes SB3's lr 7e-4 (constant), 5 steps per rollout
-    /// and n-step returns (gae_lambda 1); `vpg` Monte-Carlo returns
-    /// (gae_lambda 1) and lr 1e-3 (constant); `ppo` and `ppo-kl` the defaults.
+    /// included (see [`Self::using_algorithm`]).
     pub fn with_algorithm(name: &str) -> Result<Self> {
-        let algorithm = AlgorithmConfig::by_name(name)?;
+        Self::default().using_algorithm(name)
+    }
+
+    /// A named profile trained by algorithm `algo`: the profile's maps, env,
+    /// network and steps with the algorithm's update and its own defaults
+    /// of the shared fields. `ppo` keeps the profile as it is; the `paper`
+    /// profile is PPO's (Table 2) and takes no other.
+    pub fn profile_with_algorithm(profile: &str, algo: &str) -> Result<Self> {
+        match (profile, algo) {
+            ("paper", "ppo") => Ok(Self::paper()),
+            ("paper", other) => Err(AgentError::config(
+                "algorithm",
+                format!("the paper profile is PPO's (Table 2); {other} takes another profile"),
+            )),
+            (p, "ppo") => Self::profile(p),
+            (p, other) => Self::profile(p)?.using_algorithm(other),
+        }
+    }
+
+    /// This config with algorithm `name` and its own defaults of the shared
+    /// fields: `a2c` takes SB3's lr 7e-4 (constant), 5 steps per rollout
+    /// and n-step returns (gae_lambda 1); `vpg` Monte-Carlo returns
+    /// (gae_lambda 1) and lr 1e-3 (constant); `ppo` and `ppo-kl` keep
+    /// this config's.
+    pub fn using_algorithm(self, name: &str) -> Result<Self> {
         let base = Self {
-            algorithm,
-            ..Self::default()
+            algorithm: AlgorithmConfig::by_name(name)?,
+            ..self
         };
         Ok(match name {
             "a2c" => Self {

@@ -104,3 +104,29 @@ fn unknown_algorithm_is_named() {
         .to_string();
     assert!(e.contains("dqn") && e.contains("ppo-kl"), "{e}");
 }
+
+/// `train --profile mission --algo a2c` once trained PPO without a word: a
+/// profile other than the default dropped the algorithm.
+#[test]
+fn a_profile_keeps_the_algorithm_it_is_given() {
+    let mission = TrainConfig::mission();
+    let a2c = TrainConfig::profile_with_algorithm("mission", "a2c").unwrap();
+    assert_eq!(a2c.algorithm.name(), "a2c");
+    assert_eq!((a2c.num_steps, a2c.gae_lambda), (5, 1.0));
+    assert_eq!(a2c.maps, mission.maps);
+    assert_eq!(a2c.total_steps, mission.total_steps);
+    assert_eq!(a2c.env.target_waypoints, mission.env.target_waypoints);
+    let kl = TrainConfig::profile_with_algorithm("mission", "ppo-kl").unwrap();
+    assert_eq!(kl.algorithm.name(), "ppo-kl");
+    assert_eq!(kl.learning_rate, mission.learning_rate);
+    let ppo = TrainConfig::profile_with_algorithm("mission", "ppo").unwrap();
+    assert_eq!(
+        serde_json::to_string(&ppo).unwrap(),
+        serde_json::to_string(&mission).unwrap()
+    );
+    let e = TrainConfig::profile_with_algorithm("paper", "vpg")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("paper profile is PPO's"), "{e}");
+}

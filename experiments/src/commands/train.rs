@@ -68,14 +68,8 @@ pub struct TrainArgs {
 
 /// The config the flags describe.
 pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
-    let base = match (a.profile.as_str(), a.algo.as_str()) {
-        ("paper", "ppo") => TrainConfig::paper(),
-        ("paper", other) => anyhow::bail!(
-            "the paper profile is PPO's (Table 2); --algo {other} takes --profile default"
-        ),
-        ("default", algo) => TrainConfig::with_algorithm(algo)?,
-        (other, _) => TrainConfig::profile(other)?,
-    };
+    let base = TrainConfig::profile_with_algorithm(&a.profile, &a.algo)
+        .with_context(|| format!("--profile {} --algo {}", a.profile, a.algo))?;
     let mut table = toml::Table::try_from(&base).context("config as TOML")?;
     if let Some(p) = &a.config {
         let over: toml::Table = read_toml(p)?;
