@@ -290,5 +290,40 @@ fn train_with_a_profile_trains_the_algorithm_it_is_given() {
     assert!(config.contains("name = \"a2c\""), "{config}");
     assert!(config.contains("num_steps = 5"), "{config}");
     assert!(config.contains("target_waypoints = true"), "{config}");
+    // A config file (as a study's `--train NAME=FILE`) or `--set` naming
+    // another algorithm starts from its defaults, not from PPO's keys.
+    let file = dir.join("a2c.toml");
+    std::fs::write(&file, "[algorithm]\nname = \"a2c\"\nent_coef = 0.01\n").unwrap();
+    let file = file.display().to_string();
+    let tiny = ["--maps", "gen:8x8:floor:dirt=0.2:seed=1", "--steps", "128"];
+    for (flag, value, name) in [
+        ("--config", file.as_str(), "a2c"),
+        ("--set", "algorithm.name=vpg", "vpg"),
+    ] {
+        let run = dir.join(name).display().to_string();
+        let mut args = vec![
+            "--threads",
+            "1",
+            "train",
+            "--profile",
+            "mission",
+            flag,
+            value,
+        ];
+        args.extend(tiny);
+        args.extend([
+            "--set",
+            "num_envs=2",
+            "--quiet",
+            "--no-tensorboard",
+            "--out",
+            &run,
+        ]);
+        let (ok, _, err) = auditrl(&args);
+        assert!(ok, "{flag} {value}: {err}");
+        let config = std::fs::read_to_string(dir.join(name).join("config.toml")).unwrap();
+        assert!(config.contains(&format!("name = \"{name}\"")), "{config}");
+        assert!(config.contains("num_steps = 64"), "{config}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }

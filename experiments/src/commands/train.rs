@@ -73,9 +73,18 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let mut table = toml::Table::try_from(&base).context("config as TOML")?;
     if let Some(p) = &a.config {
         let over: toml::Table = read_toml(p)?;
+        let named = over.get("algorithm").and_then(|t| t.get("name"));
+        if let Some(name) = named.and_then(toml::Value::as_str) {
+            switch_algorithm(&mut table, name)
+                .with_context(|| format!("{}: [algorithm] name", p.display()))?;
+        }
         merge(&mut table, over);
     }
     for s in &a.set {
+        if let Some(name) = s.trim().strip_prefix("algorithm.name=") {
+            switch_algorithm(&mut table, name.trim().trim_matches('"'))
+                .with_context(|| format!("--set {s}"))?;
+        }
         set_dotted(&mut table, s)?;
     }
     if let Some(m) = &a.maps {
@@ -116,6 +125,23 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
         .map_err(|e: toml::de::Error| anyhow::anyhow!("{what}: {e}"))?;
     config.validate().with_context(|| what.clone())?;
     Ok(config)
+}
+
+/// A file or `--set` that names another algorithm than the profile's
+/// starts its `[algorithm]` table from that algorithm's defaults (the
+/// shared fields, rollout length and learning rate, stay the profile's;
+/// `--algo` takes the algorithm's own): merged over the profile's PPO
+/// table, PPO's keys would be unknown fields of the other algorithm.
+fn switch_algorithm(table: &mut toml::Table, name: &str) -> anyhow::Result<()> {
+    let current = table
+        .get("algorithm")
+        .and_then(|t| t.get("name"))
+        .and_then(toml::Value::as_str);
+    if current != Some(name) {
+        let defaults = auditrl_agents::algorithm::AlgorithmConfig::by_name(name)?;
+        table.insert("algorithm".into(), toml::Value::try_from(defaults)?);
+    }
+    Ok(())
 }
 
 /// A resumed run keeps its own config (in the checkpoint); flags that
