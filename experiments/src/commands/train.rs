@@ -81,9 +81,12 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
         merge(&mut table, over);
     }
     for s in &a.set {
-        if let Some(name) = s.trim().strip_prefix("algorithm.name=") {
-            switch_algorithm(&mut table, name.trim().trim_matches('"'))
-                .with_context(|| format!("--set {s}"))?;
+        match s.split_once('=') {
+            Some((key, name)) if key.trim() == "algorithm.name" => {
+                switch_algorithm(&mut table, name.trim().trim_matches('"'))
+                    .with_context(|| format!("--set {s}"))?;
+            }
+            _ => {}
         }
         set_dotted(&mut table, s)?;
     }
