@@ -62,10 +62,7 @@ pub fn set_dotted(root: &mut toml::Table, assignment: &str) -> anyhow::Result<()
         .split_once('=')
         .ok_or_else(|| anyhow::anyhow!("--set {assignment:?}: expected key=value"))?;
     let key = key.trim();
-    let value: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
-        Ok(mut t) => t.remove("v").expect("parsed"),
-        Err(_) => toml::Value::String(raw.trim().to_string()),
-    };
+    let value = set_value(raw);
     let mut parts: Vec<&str> = key.split('.').collect();
     let last = parts
         .pop()
@@ -82,6 +79,15 @@ pub fn set_dotted(root: &mut toml::Table, assignment: &str) -> anyhow::Result<()
     }
     table.insert(last.to_string(), value);
     Ok(())
+}
+
+/// The value of a `--set key=value`: a TOML value, or else the text as a
+/// string.
+pub fn set_value(raw: &str) -> toml::Value {
+    match toml::from_str::<toml::Table>(&format!("v = {}", raw.trim())) {
+        Ok(mut t) => t.remove("v").expect("parsed"),
+        Err(_) => toml::Value::String(raw.trim().to_string()),
+    }
 }
 
 /// Merges `over` into `base`, table by table.

@@ -16,7 +16,7 @@ use auditrl_agents::trainer::{TrainConfig, Trainer, UpdateRecord};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::config::{merge, read_toml, set_dotted};
+use crate::config::{merge, read_toml, set_dotted, set_value};
 use crate::report::plots::{line_chart, Series};
 use crate::report::tensorboard::{hparams_of, update_scalars, EventWriter};
 
@@ -81,12 +81,10 @@ pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
         merge(&mut table, over);
     }
     for s in &a.set {
-        match s.split_once('=') {
-            Some((key, name)) if key.trim() == "algorithm.name" => {
-                switch_algorithm(&mut table, name.trim().trim_matches('"'))
-                    .with_context(|| format!("--set {s}"))?;
+        if let Some((key, raw)) = s.split_once('=') {
+            if let (true, Some(name)) = (key.trim() == "algorithm.name", set_value(raw).as_str()) {
+                switch_algorithm(&mut table, name).with_context(|| format!("--set {s}"))?;
             }
-            _ => {}
         }
         set_dotted(&mut table, s)?;
     }
