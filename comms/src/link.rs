@@ -64,13 +64,25 @@ pub struct Traffic {
     pub queries_answered: u64,
 }
 
+/// Mission seconds after which an unchanged pose is sent again. A robot
+/// that stays put (one control period after another, e.g. a heuristic
+/// robot with nothing left in its territory) would otherwise send a pose
+/// a second that tells nothing new: in a study's 8-robot missions that
+/// was 32,000 messages a mission, and their backlog racing the sessions'
+/// close made Zenoh log thousands of errors. The heartbeat still carries
+/// the sample count (a receiver that lost the last samples asks for them)
+/// and the cell to a member that joined since.
+pub const POSE_HEARTBEAT: f64 = 10.0;
+
 pub trait FleetLink: Send {
     /// This member's id.
     fn robot(&self) -> RobotId;
     /// Records a sample this robot took in the fleet's set and publishes
     /// it; returns it with the epoch and sequence number the link gave it.
     fn publish_sample(&mut self, cell: Cell, score: f32, time: f64) -> Result<Sample, LinkError>;
-    /// Publishes this robot's pose (cell and metric x, y, yaw).
+    /// Publishes this robot's pose (cell and metric x, y, yaw), unless it
+    /// says nothing new: a pose equal to the last one sent (time aside) goes
+    /// again only once [`POSE_HEARTBEAT`] seconds have passed.
     fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError>;
     /// What the fleet sent since the last call, in arrival order, already
     /// validated and merged into the set.
@@ -114,6 +126,8 @@ pub(crate) struct MemberState {
     pub drops: BTreeMap<DropReason, u64>,
     pub traffic: Traffic,
     warned: BTreeSet<DropReason>,
+    /// The last pose published, to skip those that say nothing new.
+    last_pose: Option<Pose>,
     /// Set once a session that started before this one was heard using
     /// this member's robot id: this member is the duplicate and must stop.
     pub duplicate_of: Option<u64>,
@@ -131,6 +145,7 @@ impl MemberState {
             drops: BTreeMap::new(),
             traffic: Traffic::default(),
             warned: BTreeSet::new(),
+            last_pose: None,
             duplicate_of: None,
         }
     }
@@ -166,8 +181,10 @@ impl MemberState {
         sample
     }
 
-    pub fn own_pose(&self, cell: Cell, [x, y, yaw]: [f32; 3], time: f64) -> Pose {
-        Pose {
+    /// Our pose, ready to publish, or `None` when it is the last one sent
+    /// (time aside) and less than [`POSE_HEARTBEAT`] seconds old.
+    pub fn own_pose(&mut self, cell: Cell, [x, y, yaw]: [f32; 3], time: f64) -> Option<Pose> {
+        let pose = Pose {
             cell,
             x,
             y,
@@ -175,7 +192,15 @@ impl MemberState {
             time,
             epoch: self.epoch,
             samples: self.next_seq,
+        };
+        let unchanged = self
+            .last_pose
+            .is_some_and(|l| Pose { time, ..l } == pose && time - l.time < POSE_HEARTBEAT);
+        if unchanged {
+            return None;
         }
+        self.last_pose = Some(pose);
+        Some(pose)
     }
 
     /// Our whole set as `SetChunk` payloads.

@@ -130,8 +130,10 @@ impl FleetLink for LocalLink {
     fn publish_pose(&mut self, cell: Cell, xyyaw: [f32; 3], time: f64) -> Result<(), LinkError> {
         let bytes = {
             let mut st = lock(&self.state);
-            let pose = st.own_pose(cell, xyyaw, time);
-            st.outgoing(Body::Pose(pose))
+            match st.own_pose(cell, xyyaw, time) {
+                Some(pose) => st.outgoing(Body::Pose(pose)),
+                None => return Ok(()),
+            }
         };
         self.hub.publish(self.robot, bytes)
     }
@@ -177,6 +179,7 @@ impl Drop for LocalLink {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::link::POSE_HEARTBEAT;
     use crate::message::{encode, Envelope, PROTOCOL_VERSION};
 
     fn hub() -> LocalHub {
@@ -227,6 +230,38 @@ mod tests {
         assert_eq!((s.epoch, s.seq), (1, 0));
         assert_eq!(links[0].receive().len(), 1);
         assert_eq!(links[0].sampled_set().sample_count(), 1001);
+    }
+
+    #[test]
+    fn a_pose_that_says_nothing_new_waits_for_the_heartbeat() {
+        let h = hub();
+        let (mut a, mut b) = (h.join(0).unwrap(), h.join(1).unwrap());
+        let here = Cell::new(2, 3);
+        let pose_times = |b: &mut LocalLink| -> Vec<f64> {
+            let heard = b.receive().into_iter();
+            heard
+                .filter_map(|x| match x {
+                    Heard::Pose { pose, .. } => Some(pose.time),
+                    Heard::Sample { .. } => None,
+                })
+                .collect()
+        };
+        // Staying put one second after another: the first pose, then one a
+        // heartbeat later.
+        for t in 0..=10 {
+            a.publish_pose(here, [2.5, 3.5, 0.0], t as f64).unwrap();
+        }
+        assert_eq!(pose_times(&mut b), vec![0.0, POSE_HEARTBEAT]);
+        // A move, a turn or a new sample (its count) is news at once.
+        a.publish_pose(Cell::new(2, 4), [2.5, 4.5, 0.0], 11.0)
+            .unwrap();
+        a.publish_pose(Cell::new(2, 4), [2.5, 4.5, 1.0], 12.0)
+            .unwrap();
+        a.publish_sample(Cell::new(2, 4), 0.5, 13.0).unwrap();
+        a.publish_pose(Cell::new(2, 4), [2.5, 4.5, 1.0], 13.0)
+            .unwrap();
+        assert_eq!(pose_times(&mut b), vec![11.0, 12.0, 13.0]);
+        assert_eq!(a.traffic().messages, 6, "2 + 3 poses and the sample");
     }
 
     #[test]

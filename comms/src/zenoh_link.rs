@@ -748,8 +748,10 @@ impl FleetLink for ZenohLink {
         let bytes = {
             let mut inner = self.shared.lock();
             inner.member.check_unique()?;
-            let pose = inner.member.own_pose(cell, xyyaw, time);
-            inner.member.outgoing(Body::Pose(pose))
+            match inner.member.own_pose(cell, xyyaw, time) {
+                Some(pose) => inner.member.outgoing(Body::Pose(pose)),
+                None => return Ok(()),
+            }
         };
         self.pose_pub.put(bytes).wait().map_err(zerr)
     }
@@ -783,7 +785,10 @@ impl FleetLink for ZenohLink {
 /// On a loaded machine the race outlasts the wait (session 21: 2,735 such
 /// lines in bursts at ten mission ends of a study run beside a training
 /// and CI on 2 cores), and the study's results were still exactly
-/// study-v10's.
+/// study-v10's. The backlog was idle robots' poses, one a second each
+/// (study-v12-a2c logged 349,039 such lines); since poses that say
+/// nothing new wait for the heartbeat ([`crate::link::POSE_HEARTBEAT`])
+/// the same missions log none.
 const SETTLE: Duration = Duration::from_millis(20);
 
 impl ZenohLink {
