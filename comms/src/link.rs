@@ -128,6 +128,10 @@ pub(crate) struct MemberState {
     warned: BTreeSet<DropReason>,
     /// The last pose published, to skip those that say nothing new.
     last_pose: Option<Pose>,
+    /// Payloads taken in (valid or not): a fleet closing at once waits
+    /// until no member's count moves, so nothing is in flight to a
+    /// closing session.
+    pub payloads_in: u64,
     /// Set once a session that started before this one was heard using
     /// this member's robot id: this member is the duplicate and must stop.
     pub duplicate_of: Option<u64>,
@@ -146,6 +150,7 @@ impl MemberState {
             traffic: Traffic::default(),
             warned: BTreeSet::new(),
             last_pose: None,
+            payloads_in: 0,
             duplicate_of: None,
         }
     }
@@ -242,6 +247,7 @@ impl MemberState {
         key_robot: Option<RobotId>,
         bytes: &[u8],
     ) -> Option<RobotId> {
+        self.payloads_in += 1;
         let e = match decode(bytes, &self.validator) {
             Ok(e) => e,
             Err(reason) => {

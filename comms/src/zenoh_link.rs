@@ -788,8 +788,14 @@ impl FleetLink for ZenohLink {
 /// study-v10's. The backlog was idle robots' poses, one a second each
 /// (study-v12-a2c logged 349,039 such lines); since poses that say
 /// nothing new wait for the heartbeat ([`crate::link::POSE_HEARTBEAT`])
-/// the same missions log none.
+/// the same missions log none. Robots that move every step (random, in
+/// 8-robot missions to the horizon) still left a backlog that outlasted
+/// one wait (2,244 such lines in 54 missions), so a fleet closing at once
+/// waits until nothing reaches any member for one settle time: none.
 const SETTLE: Duration = Duration::from_millis(20);
+
+/// The longest a closing fleet waits for its members to go quiet.
+pub const QUIET_MAX: Duration = Duration::from_secs(1);
 
 impl ZenohLink {
     /// Leaves the fleet: the token is undeclared (the others see it go at
@@ -806,12 +812,29 @@ impl ZenohLink {
         }
     }
 
-    /// Closes several members at once (a mission's end), waiting the
-    /// settle time once for all of them rather than once each.
+    /// Closes several members at once (a mission's end): once all have
+    /// left, waits until no payload has reached any of them for a settle
+    /// time (at most [`QUIET_MAX`]), so that none closes while the
+    /// others' last messages are still on their way to it.
     pub fn close_all(links: impl IntoIterator<Item = ZenohLink>) {
         let mut links: Vec<ZenohLink> = links.into_iter().collect();
         links.iter_mut().for_each(Self::leave);
-        std::thread::sleep(SETTLE);
+        let heard = |links: &[ZenohLink]| -> u64 {
+            links
+                .iter()
+                .map(|l| l.shared.lock().member.payloads_in)
+                .sum()
+        };
+        let deadline = Instant::now() + QUIET_MAX;
+        let mut before = heard(&links);
+        loop {
+            std::thread::sleep(SETTLE);
+            let now = heard(&links);
+            if now == before || Instant::now() >= deadline {
+                break;
+            }
+            before = now;
+        }
         for l in &mut links {
             l.settled = true;
         }
