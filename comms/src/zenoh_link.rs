@@ -125,11 +125,15 @@ impl Default for ZenohOptions {
 /// range, free when checked, can be taken as the local end of an outgoing
 /// connection (another session's `connect`) before our session binds it,
 /// which was seen here ("Address already in use" in a 20-map mission
-/// study). A port is handed out once per process.
+/// study). A port is not handed out twice in [`PORT_REUSE_AFTER`] by one
+/// process (two of its missions opening at once cannot draw the same
+/// one). Before session 26 a port was handed out once per process, so a
+/// study with 24,000 fleet sessions used up the 22,768 ports below the
+/// range, fell back to the ephemeral range and lost that race.
 pub fn free_port() -> Result<u16, LinkError> {
-    use std::collections::HashSet;
+    use std::collections::HashMap;
     use std::sync::OnceLock;
-    static GIVEN: OnceLock<Mutex<(u64, HashSet<u16>)>> = OnceLock::new();
+    static GIVEN: OnceLock<Mutex<(u64, HashMap<u16, Instant>)>> = OnceLock::new();
     let lo = ephemeral_low().unwrap_or(32768);
     let (first, last) = (10_000u16, lo.saturating_sub(1));
     if last > first + 1000 {
@@ -138,9 +142,13 @@ pub fn free_port() -> Result<u16, LinkError> {
                 .duration_since(UNIX_EPOCH)
                 .map_or(1, |d| d.as_nanos() as u64)
                 ^ ((std::process::id() as u64) << 32);
-            Mutex::new((seed | 1, HashSet::new()))
+            Mutex::new((seed | 1, HashMap::new()))
         });
         let mut g = given.lock().unwrap_or_else(|e| e.into_inner());
+        let now = Instant::now();
+        if g.1.len() > 4096 {
+            g.1.retain(|_, at| now.duration_since(*at) < PORT_REUSE_AFTER);
+        }
         for _ in 0..200 {
             // xorshift64: spread over the range, different per process.
             let x = &mut g.0;
@@ -148,11 +156,14 @@ pub fn free_port() -> Result<u16, LinkError> {
             *x ^= *x >> 7;
             *x ^= *x << 17;
             let port = first + (*x % (last - first) as u64) as u16;
-            if g.1.contains(&port) {
+            if g.1
+                .get(&port)
+                .is_some_and(|at| now.duration_since(*at) < PORT_REUSE_AFTER)
+            {
                 continue;
             }
             if TcpListener::bind(("127.0.0.1", port)).is_ok() {
-                g.1.insert(port);
+                g.1.insert(port, now);
                 return Ok(port);
             }
         }
@@ -162,6 +173,10 @@ pub fn free_port() -> Result<u16, LinkError> {
         .map(|a| a.port())
         .map_err(|e| LinkError::Zenoh(e.to_string()))
 }
+
+/// How long [`free_port`] keeps a port it handed out from handing it out
+/// again: by then the session it was for has bound it or failed.
+pub const PORT_REUSE_AFTER: Duration = Duration::from_secs(60);
 
 /// The first port of the kernel's ephemeral range (Linux).
 fn ephemeral_low() -> Option<u16> {
@@ -849,6 +864,22 @@ impl Drop for ZenohLink {
         }
         if let Err(e) = self.session.close().wait() {
             tracing::warn!("closing the zenoh session: {e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn free_ports_are_not_handed_out_twice_and_stay_below_the_ephemeral_range() {
+        let lo = ephemeral_low().unwrap_or(32768);
+        let ports: Vec<u16> = (0..2000).map(|_| free_port().unwrap()).collect();
+        let distinct: std::collections::HashSet<u16> = ports.iter().copied().collect();
+        assert_eq!(distinct.len(), ports.len(), "a port was handed out twice");
+        if lo > 11_000 {
+            assert!(ports.iter().all(|&p| (10_000..lo).contains(&p)));
         }
     }
 }

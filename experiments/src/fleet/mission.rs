@@ -189,10 +189,30 @@ pub fn default_budget(map: &GridMap) -> u32 {
     2 * map.free_cells().count() as u32
 }
 
+/// Attempts at opening a mission's sessions: a port found free can be
+/// taken by another process before Zenoh binds it, and one such race
+/// should not end a study of thousands of missions.
+const OPEN_ATTEMPTS: usize = 3;
+
+/// [`try_open_links`], again on fresh ports if it fails.
+fn open_links(map: &GridMap, n: usize) -> anyhow::Result<Vec<Option<ZenohLink>>> {
+    let mut attempt = 1;
+    loop {
+        match try_open_links(map, n) {
+            Ok(links) => return Ok(links),
+            Err(e) if attempt < OPEN_ATTEMPTS => {
+                tracing::warn!(attempt, "opening the mission's sessions again: {e:#}");
+                attempt += 1;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
 /// One Zenoh session per robot on loopback, each connected to all before
 /// it, all members seen and the join syncs done (so that what is sent does
 /// not depend on the network's timing).
-fn open_links(map: &GridMap, n: usize) -> anyhow::Result<Vec<Option<ZenohLink>>> {
+fn try_open_links(map: &GridMap, n: usize) -> anyhow::Result<Vec<Option<ZenohLink>>> {
     let ports: Vec<u16> = (0..n).map(|_| free_port()).collect::<Result<_, _>>()?;
     let validator = Validator {
         fleet: format!("mission-{}", ports[0]),
