@@ -65,13 +65,11 @@ pub struct Traffic {
 }
 
 /// Mission seconds after which an unchanged pose is sent again. A robot
-/// that stays put (one control period after another, e.g. a heuristic
-/// robot with nothing left in its territory) would otherwise send a pose
-/// a second that tells nothing new: in a study's 8-robot missions that
-/// was 32,000 messages a mission, and their backlog racing the sessions'
-/// close made Zenoh log thousands of errors. The heartbeat still carries
-/// the sample count (a receiver that lost the last samples asks for them)
-/// and the cell to a member that joined since.
+/// that stays put (e.g. a heuristic with nothing left in its territory)
+/// would otherwise send one a second that tells nothing new, flooding an
+/// 8-robot mission. The heartbeat still carries the sample count (a
+/// receiver that lost the last samples asks for them) and the cell to a
+/// member that joined since.
 pub const POSE_HEARTBEAT: f64 = 10.0;
 
 pub trait FleetLink: Send {

@@ -237,9 +237,9 @@ mod tests {
         let h = hub();
         let (mut a, mut b) = (h.join(0).unwrap(), h.join(1).unwrap());
         let here = Cell::new(2, 3);
-        let pose_times = |b: &mut LocalLink| -> Vec<f64> {
-            let heard = b.receive().into_iter();
-            heard
+        let pose_times = |link: &mut LocalLink| -> Vec<f64> {
+            link.receive()
+                .into_iter()
                 .filter_map(|x| match x {
                     Heard::Pose { pose, .. } => Some(pose.time),
                     Heard::Sample { .. } => None,

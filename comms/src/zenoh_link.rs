@@ -794,19 +794,11 @@ impl FleetLink for ZenohLink {
 
 /// How long a leaving member waits between undeclaring its token and
 /// closing its session, for what is in flight to it or from it to arrive:
-/// closing at once made Zenoh log "Received Data for unknown key_expr"
-/// errors for data that raced the close (2-3 per 24 missions of 4 and 8
-/// robots; none with the wait, three runs). Results were not affected.
-/// On a loaded machine the race outlasts the wait (session 21: 2,735 such
-/// lines in bursts at ten mission ends of a study run beside a training
-/// and CI on 2 cores), and the study's results were still exactly
-/// study-v10's. The backlog was idle robots' poses, one a second each
-/// (study-v12-a2c logged 349,039 such lines); since poses that say
-/// nothing new wait for the heartbeat ([`crate::link::POSE_HEARTBEAT`])
-/// the same missions log none. Robots that move every step (random, in
-/// 8-robot missions to the horizon) still left a backlog that outlasted
-/// one wait (2,244 such lines in 54 missions), so a fleet closing at once
-/// waits until nothing reaches any member for one settle time: none.
+/// a session that closes while data still reaches it makes Zenoh log
+/// "Received Data for unknown key_expr" (results are not affected). A
+/// fleet closing at once ([`ZenohLink::close_all`]) waits until nothing
+/// has reached any member for this long; one fixed wait was outlasted by
+/// the backlog of 8-robot missions (figures: HISTORY.md, session 26).
 const SETTLE: Duration = Duration::from_millis(20);
 
 /// The longest a closing fleet waits for its members to go quiet.
