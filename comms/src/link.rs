@@ -300,6 +300,8 @@ impl MemberState {
     }
 
     /// Refuses to publish once this member is known to be a duplicate.
+    /// Only a Zenoh member can learn that it is one.
+    #[cfg(feature = "zenoh")]
     pub fn check_unique(&self) -> Result<(), LinkError> {
         match self.duplicate_of {
             Some(_) => Err(LinkError::DuplicateId(self.robot)),
