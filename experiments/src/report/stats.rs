@@ -148,26 +148,64 @@ pub fn percentile_interval(v: &mut [f64]) -> (f64, f64) {
     (at(0.025), at(0.975))
 }
 
+/// How runs of X fare against runs of Y: the shares of (run of X, run of
+/// Y) pairs on a task that X wins, ties and loses, averaged over tasks,
+/// so that P(X > Y) is `wins + ties / 2`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcomes {
+    pub wins: f64,
+    pub ties: f64,
+    pub losses: f64,
+}
+
+pub fn outcomes(x: &[Vec<f64>], y: &[Vec<f64>]) -> Outcomes {
+    let tasks = x.first().map_or(0, Vec::len);
+    let pairs = (x.len() * y.len()) as f64;
+    let mut o = Outcomes {
+        wins: 0.0,
+        ties: 0.0,
+        losses: 0.0,
+    };
+    for t in 0..tasks {
+        let (w, d, l) = pair_counts(x, y, t);
+        o.wins += w / pairs;
+        o.ties += d / pairs;
+        o.losses += l / pairs;
+    }
+    let n = tasks.max(1) as f64;
+    Outcomes {
+        wins: o.wins / n,
+        ties: o.ties / n,
+        losses: o.losses / n,
+    }
+}
+
+/// Task `t`'s pairs that X wins, ties and loses (counts, as floats).
+fn pair_counts(x: &[Vec<f64>], y: &[Vec<f64>], t: usize) -> (f64, f64, f64) {
+    let (mut w, mut d, mut l) = (0.0, 0.0, 0.0);
+    for xr in x {
+        for yr in y {
+            let (a, b) = (xr[t], yr[t]);
+            if a > b {
+                w += 1.0;
+            } else if a == b {
+                d += 1.0;
+            } else {
+                l += 1.0;
+            }
+        }
+    }
+    (w, d, l)
+}
+
 /// P(X > Y): the chance that a run of X beats a run of Y on a task, ties
 /// counting half (the Mann-Whitney statistic), averaged over tasks.
 pub fn probability_of_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
     let tasks = x.first().map_or(0, Vec::len);
     let mut total = 0.0;
     for t in 0..tasks {
-        let mut s = 0.0;
-        for xr in x {
-            for yr in y {
-                let (a, b) = (xr[t], yr[t]);
-                s += if a > b {
-                    1.0
-                } else if a == b {
-                    0.5
-                } else {
-                    0.0
-                };
-            }
-        }
-        total += s / (x.len() * y.len()) as f64;
+        let (w, d, _) = pair_counts(x, y, t);
+        total += (w + 0.5 * d) / (x.len() * y.len()) as f64;
     }
     total / tasks.max(1) as f64
 }
@@ -237,6 +275,8 @@ mod tests {
         let y = vec![vec![2.0], vec![1.0]];
         // pairs: 3>2, 3>1, 1<2, 1=1 -> (1 + 1 + 0 + 0.5) / 4.
         assert_eq!(probability_of_improvement(&x, &y), 0.625);
+        let o = outcomes(&x, &y);
+        assert_eq!((o.wins, o.ties, o.losses), (0.5, 0.25, 0.25));
     }
 
     /// The 95 % interval of the IQM of a known distribution covers the

@@ -261,21 +261,25 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     if !plan.learned.is_empty() && !plan.heuristics.is_empty() {
         s.push_str(
             "### Learned against each heuristic (one robot, recall at the budget)\n\n\
-             | learned | heuristic | IQM ratio [95 % CI] | P(learned > heuristic) [95 % CI] |\n|---|---|---|---|\n",
+             | learned | heuristic | IQM ratio [95 % CI] | P(learned > heuristic) [95 % CI] | wins / ties / losses |\n|---|---|---|---|---|\n",
         );
         for (l, _) in &plan.learned {
             let x = Cell::of(all, l, 1, true).recall(plan);
             for h in &plan.heuristics {
                 let y = Cell::of(all, h, 1, true).recall(plan);
+                let o = stats::outcomes(&x, &y);
                 let _ = writeln!(
                     s,
-                    "| {l} | {h} | {} | {} |",
+                    "| {l} | {h} | {} | {} | {:.2} / {:.2} / {:.2} |",
                     est(iqm_ratio(&x, &y, rng), 1.0, 2),
                     est(
                         stats::probability_of_improvement_ci(&x, &y, REPS, rng),
                         1.0,
                         2
-                    )
+                    ),
+                    o.wins,
+                    o.ties,
+                    o.losses
                 );
             }
         }
