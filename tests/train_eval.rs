@@ -148,6 +148,46 @@ fn eval_prints_trial_tables_and_a_summary() {
 }
 
 #[test]
+fn an_ensemble_of_two_seeds_evaluates_like_a_checkpoint_and_is_not_exported() {
+    let d = scratch("ensemble");
+    let map = tiny_map(&d);
+    let mut runs = Vec::new();
+    for seed in ["1", "2"] {
+        let run = d.join(format!("run-{seed}")).display().to_string();
+        let mut args = vec![
+            "train", "--maps", &map, "--steps", "512", "--seed", seed, "--out", &run,
+        ];
+        args.extend_from_slice(SMALL);
+        let (ok, _, err) = auditrl(&args);
+        assert!(ok, "{err}");
+        runs.push(run);
+    }
+    let ens = d.join("ens").display().to_string();
+    let members = runs.join(",");
+    let (ok, out, err) = auditrl(&["ensemble", "--members", &members, "--out", &ens]);
+    assert!(ok, "{err}");
+    assert!(out.contains("2 members, digest"), "{out}");
+    let cfg = std::fs::read_to_string(d.join("ens/config.json")).unwrap();
+    assert!(
+        cfg.contains("\"ensemble\"") && cfg.contains(&runs[1]),
+        "{cfg}"
+    );
+    let (ok, out, err) = auditrl(&["eval", "--checkpoint", &ens, "--episodes", "1", "--greedy"]);
+    assert!(ok, "{err}");
+    assert!(out.contains("decision accuracy"), "{out}");
+    let onnx = d.join("ens.onnx").display().to_string();
+    let (ok, _, err) = auditrl(&["export", "--checkpoint", &ens, "--onnx", &onnx]);
+    assert!(!ok);
+    assert!(err.contains("an ensemble of 2 networks"), "{err}");
+    assert!(!d.join("ens.onnx").exists());
+    // Written once: the same directory again is refused, and kept.
+    let (ok, _, err) = auditrl(&["ensemble", "--members", &members, "--out", &ens]);
+    assert!(!ok && err.contains("exists"), "{err}");
+    assert!(d.join("ens/config.json").is_file());
+    std::fs::remove_dir_all(&d).unwrap();
+}
+
+#[test]
 fn bad_train_config_names_the_field() {
     let d = scratch("badcfg");
     let cfg = d.join("train.toml");

@@ -17,6 +17,11 @@
 //! loads one policy gets robot 0's) and robot r's in
 //! `model-robot<r>.safetensors` / `optimizer-robot<r>.safetensors`.
 //!
+//! An ensemble (`auditrl ensemble`, [`crate::ensemble`]) is a checkpoint
+//! directory without optimizer or env state: member 0's `config.json`
+//! naming every member, and member k's weights in
+//! `model-member<k>.safetensors` (member 0's in `model.safetensors`).
+//!
 //! A checkpoint is written into `update-N.tmp/` and renamed into place only
 //! when complete, and `latest` is replaced by rename, so a crash mid-write
 //! leaves the last good checkpoint in force.
@@ -49,6 +54,11 @@ pub struct CheckpointConfig {
     pub algorithm: String,
     pub state: TrainState,
     pub train: TrainConfig,
+    /// An ensemble's members, in order (empty for a trained run's
+    /// checkpoint; see [`crate::ensemble`]): member 0's weights are
+    /// `model.safetensors`, member k's [`member_file`]`(k)`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ensemble: Vec<crate::ensemble::Member>,
 }
 
 /// `state.json` of a checkpoint.
@@ -63,6 +73,26 @@ struct ResumeState {
     /// Robots 1.. of a run with separate policies: (adam_t, algorithm).
     #[serde(default)]
     more_learners: Vec<(u64, serde_json::Value)>,
+}
+
+/// The weights file of an ensemble's member `k` (member 0's is
+/// `model.safetensors`).
+pub fn member_file(k: usize) -> String {
+    if k == 0 {
+        model_file(0)
+    } else {
+        format!("model-member{k}.safetensors")
+    }
+}
+
+/// Every weights file of a checkpoint, in order: each policy's, or each
+/// ensemble member's.
+pub fn weight_files(config: &CheckpointConfig) -> Vec<String> {
+    if config.ensemble.is_empty() {
+        (0..config.train.policies()).map(model_file).collect()
+    } else {
+        (0..config.ensemble.len()).map(member_file).collect()
+    }
 }
 
 /// The weights file of learner `g` (robot g's policy, or the shared one).
@@ -82,7 +112,7 @@ fn optimizer_file(g: usize) -> String {
     }
 }
 
-fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {
+pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> AgentError + '_ {
     move |e| AgentError::io(path, e)
 }
 
@@ -125,7 +155,7 @@ fn sync_parent(path: &Path) -> Result<()> {
 /// the same name already there (a run saved twice at one update) is moved
 /// aside first and removed only once the new one is in place; `resolve`
 /// falls back to it if a crash comes in between.
-fn put_in_place(tmp: &Path, dir: &Path) -> Result<()> {
+pub(crate) fn put_in_place(tmp: &Path, dir: &Path) -> Result<()> {
     for entry in std::fs::read_dir(tmp).map_err(io(tmp))? {
         sync_file(&entry.map_err(io(tmp))?.path())?;
     }
@@ -201,6 +231,7 @@ pub fn save(trainer: &Trainer, run_dir: &Path) -> Result<PathBuf> {
             ..trainer.state.clone()
         },
         train: trainer.config.clone(),
+        ensemble: Vec::new(),
     };
     let json = serde_json::to_vec_pretty(&config).expect("config serialises");
     std::fs::write(tmp.join("config.json"), json).map_err(io(&tmp))?;
@@ -305,14 +336,13 @@ pub fn read_config(dir: &Path) -> Result<CheckpointConfig> {
 }
 
 /// What a checkpoint holds ([`auditrl_env::Fnv1a`] over `config.json` and every
-/// policy's weights file, in order): the checkpoint a path names changes
+/// weights file, each policy's or each ensemble member's, in order): the checkpoint a path names changes
 /// when the run is trained further or again in place, and a study that
 /// records this tells it from the one it started with.
 pub fn digest(path: &Path) -> Result<String> {
     let dir = resolve(path)?;
     let config = read_config(&dir)?;
-    let files = std::iter::once("config.json".to_string())
-        .chain((0..config.train.policies()).map(model_file));
+    let files = std::iter::once("config.json".to_string()).chain(weight_files(&config));
     let mut h = auditrl_env::Fnv1a::default();
     for name in files {
         let file = dir.join(name);
@@ -330,10 +360,15 @@ pub fn load_network(dir: &Path, config: &CheckpointConfig) -> Result<ActorCritic
 /// Robot `g`'s network of a checkpoint with separate policies (learner 0,
 /// the shared one, otherwise).
 pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Result<ActorCritic> {
+    load_weights(dir, config, &model_file(g))
+}
+
+/// The network `config` describes with the weights of `dir/name`.
+pub fn load_weights(dir: &Path, config: &CheckpointConfig, name: &str) -> Result<ActorCritic> {
     // config.json's sizes decide what is allocated: check them against the
     // weight file first (a tampered or corrupt config must not allocate
     // gigabytes before the weights are read).
-    let file = dir.join(model_file(g));
+    let file = dir.join(name);
     let bytes = std::fs::metadata(&file).map_err(io(&file))?.len();
     let params = config
         .train
@@ -358,7 +393,7 @@ pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Resul
         config.num_actions,
         &mut init,
     )?;
-    net.load(&dir.join(model_file(g)))?;
+    net.load(&file)?;
     Ok(net)
 }
 
@@ -366,6 +401,15 @@ pub fn load_network_of(dir: &Path, config: &CheckpointConfig, g: usize) -> Resul
 pub fn resume(path: &Path) -> Result<Trainer> {
     let dir = resolve(path)?;
     let config = read_config(&dir)?;
+    if !config.ensemble.is_empty() {
+        return Err(AgentError::checkpoint(
+            &dir,
+            format!(
+                "is an ensemble of {} trained policies; it acts, it cannot be trained further (resume a member's run instead)",
+                config.ensemble.len()
+            ),
+        ));
+    }
     let net = load_network(&dir, &config)?;
     let train = config.train.clone();
     let mut venv = training_envs(&train)?;

@@ -12,6 +12,7 @@ pub mod baselines;
 pub mod buffer;
 pub mod checkpoint;
 pub mod distribution;
+pub mod ensemble;
 pub mod error;
 pub mod evaluation;
 pub mod init;

@@ -28,8 +28,12 @@ pub enum ActMode {
 }
 
 pub struct Policy {
+    /// The network, or an ensemble's member 0.
     pub net: ActorCritic,
     pub config: CheckpointConfig,
+    /// An ensemble's members 1.. (empty for one trained policy): the
+    /// policy acts on the product of all members' distributions.
+    pub others: Vec<ActorCritic>,
 }
 
 /// One decision: the action, its probability and the state's value.
@@ -43,10 +47,7 @@ pub struct Decision {
 impl Policy {
     /// Loads a checkpoint directory or a run directory's latest checkpoint.
     pub fn load(path: &Path) -> Result<Self> {
-        let dir = checkpoint::resolve(path)?;
-        let config = checkpoint::read_config(&dir)?;
-        let net = checkpoint::load_network(&dir, &config)?;
-        Ok(Self { net, config })
+        Self::load_robot(path, 0)
     }
 
     /// Robot `robot`'s policy of a fleet checkpoint: its own if the run
@@ -57,7 +58,17 @@ impl Policy {
         let config = checkpoint::read_config(&dir)?;
         let g = robot % config.train.policies();
         let net = checkpoint::load_network_of(&dir, &config, g)?;
-        Ok(Self { net, config })
+        let others = crate::ensemble::load_others(&dir, &config)?;
+        Ok(Self {
+            net,
+            config,
+            others,
+        })
+    }
+
+    /// Whether this policy is an ensemble of several networks.
+    pub fn is_ensemble(&self) -> bool {
+        !self.others.is_empty()
     }
 
     /// The env settings the policy was trained with.
@@ -141,23 +152,21 @@ impl Policy {
                 ),
             ));
         }
-        let x = self.net.batch(obs, 1)?;
-        let (out, _) = self.net.forward_train(&x)?;
-        let mut out = out.flatten_all()?.to_vec1::<f32>()?;
-        if !mask.is_empty() && mask.len() != out.len() - 1 {
-            return Err(AgentError::config(
-                "action_mask",
-                format!(
-                    "{} entries, the policy has {} actions",
-                    mask.len(),
-                    out.len() - 1
-                ),
-            ));
+        let (mut logp, mut value) = masked_log_probs(&self.net, obs, mask)?;
+        if self.others.is_empty() {
+            return Ok((logp, value));
         }
-        mask_logits(&mut out[1..], mask);
-        let mut logp = vec![0.0; out.len() - 1];
-        log_softmax(&out[1..], &mut logp);
-        Ok((logp, out[0]))
+        // The product of the members' distributions, normalised again.
+        for net in &self.others {
+            let (lp, v) = masked_log_probs(net, obs, mask)?;
+            for (a, b) in logp.iter_mut().zip(&lp) {
+                *a += b;
+            }
+            value += v;
+        }
+        let sum = logp.clone();
+        log_softmax(&sum, &mut logp);
+        Ok((logp, value / (1 + self.others.len()) as f32))
     }
 
     /// One action for one observation.
@@ -179,6 +188,28 @@ impl Policy {
             value,
         })
     }
+}
+
+/// One network's log-probabilities (the actions `mask` forbids at
+/// probability 0) and value of one observation.
+fn masked_log_probs(net: &ActorCritic, obs: &[f32], mask: &[bool]) -> Result<(Vec<f32>, f32)> {
+    let x = net.batch(obs, 1)?;
+    let (out, _) = net.forward_train(&x)?;
+    let mut out = out.flatten_all()?.to_vec1::<f32>()?;
+    if !mask.is_empty() && mask.len() != out.len() - 1 {
+        return Err(AgentError::config(
+            "action_mask",
+            format!(
+                "{} entries, the policy has {} actions",
+                mask.len(),
+                out.len() - 1
+            ),
+        ));
+    }
+    mask_logits(&mut out[1..], mask);
+    let mut logp = vec![0.0; out.len() - 1];
+    log_softmax(&out[1..], &mut logp);
+    Ok((logp, out[0]))
 }
 
 /// Breaks the loops of a greedy policy. A greedy policy is a function of

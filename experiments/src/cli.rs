@@ -74,6 +74,10 @@ pub enum Command {
     /// Drive one robot (real, bridged or `sim-robot`) with a trained
     /// policy over Zenoh: the paper's Algorithm 2 and its trial report.
     Deploy(commands::deploy::DeployArgs),
+    /// Policies trained with one configuration and several seeds as one
+    /// policy (the product of their distributions): a checkpoint like
+    /// any other.
+    Ensemble(commands::ensemble::EnsembleArgs),
     /// A trained policy as an ONNX model (observation in; logits and value
     /// out), optionally with reference observations to check a runtime.
     Export(commands::export::ExportArgs),
@@ -112,6 +116,7 @@ pub fn main() -> ExitCode {
         Command::Bench(c) => commands::bench::run(c),
         Command::Study(a) => commands::study::run(a),
         Command::Deploy(a) => commands::deploy::run(a),
+        Command::Ensemble(a) => commands::ensemble::run(a),
         Command::Export(a) => commands::export::run(a),
         Command::SimRobot(a) => commands::sim_robot::run(a),
     };

@@ -37,6 +37,13 @@ pub struct ExportArgs {
 
 pub fn run(a: ExportArgs) -> anyhow::Result<()> {
     let policy = Policy::load(&a.checkpoint)?;
+    if policy.is_ensemble() {
+        anyhow::bail!(
+            "--checkpoint {}: an ensemble of {} networks acts on the product of their distributions, which one ONNX graph of one network does not hold; export each member (its config.json names them under `ensemble`)",
+            a.checkpoint.display(),
+            policy.config.ensemble.len()
+        );
+    }
     let env = policy.env_config();
     let maps_spec = a
         .maps

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_comms;
 pub mod demo;
 pub mod deploy;
+pub mod ensemble;
 pub mod env;
 pub mod eval;
 pub mod export;
