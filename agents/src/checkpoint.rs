@@ -335,10 +335,11 @@ pub fn read_config(dir: &Path) -> Result<CheckpointConfig> {
     Ok(c)
 }
 
-/// What a checkpoint holds ([`auditrl_env::Fnv1a`] over `config.json` and every
-/// weights file, each policy's or each ensemble member's, in order): the checkpoint a path names changes
-/// when the run is trained further or again in place, and a study that
-/// records this tells it from the one it started with.
+/// What a checkpoint holds ([`auditrl_env::Fnv1a`] over `config.json` and
+/// every weights file, each policy's or each ensemble member's, in order):
+/// the checkpoint a path names changes when the run is trained further or
+/// again in place, and a study that records this tells it from the one it
+/// started with.
 pub fn digest(path: &Path) -> Result<String> {
     let dir = resolve(path)?;
     let config = read_config(&dir)?;

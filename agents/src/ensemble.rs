@@ -111,10 +111,17 @@ pub fn write(members: &[PathBuf], out: &Path) -> Result<PathBuf> {
 /// trained run's checkpoint).
 pub fn load_others(dir: &Path, config: &CheckpointConfig) -> Result<Vec<ActorCritic>> {
     let n = config.ensemble.len();
+    let file = dir.join("config.json");
     if n > MAX_MEMBERS || n == 1 {
         return Err(AgentError::checkpoint(
-            &dir.join("config.json"),
+            &file,
             format!("names {n} ensemble members; an ensemble has 2 to {MAX_MEMBERS}"),
+        ));
+    }
+    if n > 0 && config.train.policies() != 1 {
+        return Err(AgentError::checkpoint(
+            &file,
+            "names ensemble members and a policy per robot; an ensemble's members have one",
         ));
     }
     (1..n)
