@@ -52,6 +52,15 @@ pub fn write(members: &[PathBuf], out: &Path) -> Result<PathBuf> {
             ),
         ));
     }
+    if out.exists() {
+        return Err(AgentError::config(
+            "out",
+            format!(
+                "{} exists; an ensemble is written to a new directory",
+                out.display()
+            ),
+        ));
+    }
     let mut dirs = Vec::new();
     let mut configs: Vec<CheckpointConfig> = Vec::new();
     for m in members {
@@ -73,15 +82,6 @@ pub fn write(members: &[PathBuf], out: &Path) -> Result<PathBuf> {
         load_weights(&dir, &c, &model_file(0))?;
         dirs.push(dir);
         configs.push(c);
-    }
-    if out.exists() {
-        return Err(AgentError::config(
-            "out",
-            format!(
-                "{} exists; an ensemble is written to a new directory",
-                out.display()
-            ),
-        ));
     }
     let mut name = out.file_name().unwrap_or_default().to_os_string();
     name.push(".tmp");

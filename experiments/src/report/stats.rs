@@ -161,22 +161,18 @@ pub struct Outcomes {
 pub fn outcomes(x: &[Vec<f64>], y: &[Vec<f64>]) -> Outcomes {
     let tasks = x.first().map_or(0, Vec::len);
     let pairs = (x.len() * y.len()) as f64;
-    let mut o = Outcomes {
-        wins: 0.0,
-        ties: 0.0,
-        losses: 0.0,
-    };
+    let (mut wins, mut ties, mut losses) = (0.0, 0.0, 0.0);
     for t in 0..tasks {
         let (w, d, l) = pair_counts(x, y, t);
-        o.wins += w / pairs;
-        o.ties += d / pairs;
-        o.losses += l / pairs;
+        wins += w / pairs;
+        ties += d / pairs;
+        losses += l / pairs;
     }
     let n = tasks.max(1) as f64;
     Outcomes {
-        wins: o.wins / n,
-        ties: o.ties / n,
-        losses: o.losses / n,
+        wins: wins / n,
+        ties: ties / n,
+        losses: losses / n,
     }
 }
 
