@@ -31,11 +31,17 @@ fn trained(config: TrainConfig, run: &Path) -> PathBuf {
     run.to_path_buf()
 }
 
-/// Seed `seed` of one masked configuration (the tiny map's file is seed
-/// 1's for every seed, so that the configs differ only in the seed).
-fn masked(seed: u64) -> TrainConfig {
+/// Seed `seed` of one masked configuration on the tiny map written once
+/// in `root` (so that the configs differ only in the seed, and no other
+/// test rewrites the file while this one reads it).
+fn masked(seed: u64, root: &Path) -> TrainConfig {
+    let map = root.join("tiny.map");
+    if !map.is_file() {
+        std::fs::create_dir_all(root).unwrap();
+        std::fs::write(&map, TINY).unwrap();
+    }
     let mut c = tiny_config("ppo", seed, 1024);
-    c.maps = tiny_config("ppo", 1, 1024).maps;
+    c.maps = vec![map.display().to_string()];
     c.env.action_set = auditrl_env::ActionSet::Compass;
     c.env.mask_actions = true;
     c
@@ -44,8 +50,8 @@ fn masked(seed: u64) -> TrainConfig {
 #[test]
 fn an_ensemble_acts_on_the_product_of_its_members_distributions() {
     let root = scratch("product");
-    let a = trained(masked(1), &root.join("a"));
-    let b = trained(masked(2), &root.join("b"));
+    let a = trained(masked(1, &root), &root.join("a"));
+    let b = trained(masked(2, &root), &root.join("b"));
     let out = root.join("ens");
     ensemble::write(&[a.clone(), b.clone()], &out).unwrap();
 
@@ -99,8 +105,8 @@ fn an_ensemble_acts_on_the_product_of_its_members_distributions() {
 #[test]
 fn an_ensemble_of_other_configurations_or_of_one_is_refused_by_name() {
     let root = scratch("refused");
-    let a = trained(masked(1), &root.join("a"));
-    let mut other = masked(2);
+    let a = trained(masked(1, &root), &root.join("a"));
+    let mut other = masked(2, &root);
     other.network = NetworkConfig {
         hidden: vec![32, 32],
         ..NetworkConfig::default()
@@ -123,7 +129,7 @@ fn an_ensemble_of_other_configurations_or_of_one_is_refused_by_name() {
         .to_string();
     assert!(err.contains("exists"), "{err}");
 
-    let c = trained(masked(3), &root.join("c"));
+    let c = trained(masked(3, &root), &root.join("c"));
     let ens = root.join("ens");
     ensemble::write(&[a.clone(), c], &ens).unwrap();
     let err = ensemble::write(&[a, ens.clone()], &root.join("y"))
