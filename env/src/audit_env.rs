@@ -103,12 +103,14 @@ impl EnvCore {
             deltas: config.action_set.deltas(),
             num_actions: config.num_actions(),
             finder: config.target_waypoints.then(|| {
-                let finder = TargetFinder::new(&map, config.target_yields);
+                let mut finder = TargetFinder::new(&map, config.target_yields);
                 if config.target_likely {
-                    finder.with_likely(BestRate::for_robot(&config, map.cell_size))
-                } else {
-                    finder
+                    finder = finder.with_likely(BestRate::for_robot(&config, map.cell_size));
                 }
+                if config.target_fresh {
+                    finder = finder.with_fresh(&map);
+                }
+                finder
             }),
             targets: [None; TARGET_RULES],
             truly_dirty: map

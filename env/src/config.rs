@@ -7,7 +7,7 @@ use crate::error::EnvError;
 use crate::observation::ObservationLayout;
 use crate::reward::{EpisodeConfig, RewardConfig};
 use crate::sensor::SensorConfig;
-use crate::targets::{BASE_RULES, TARGET_FEATURES, YIELD_FEATURES};
+use crate::targets::{BASE_RULES, CLUSTER_FEATURES, TARGET_FEATURES, YIELD_FEATURES};
 
 /// Everything about the MDP except the map. Unknown fields are refused, so a
 /// misspelt key in a config file is an error rather than a silent default.
@@ -48,12 +48,28 @@ pub struct EnvConfig {
     /// one with the most dirt found around it is taken. Default false
     /// (measured on validation maps only so far: see the README).
     pub target_yields: bool,
+    /// Not in the paper, with `target_yields` only: the observation also
+    /// shows whether a dirty find has told of dirt next to it so far
+    /// ([`CLUSTER_FEATURES`] floats, see `targets::write_clustering`): the
+    /// share found dirty of the sampled cells with a dirty find among
+    /// their 8 neighbours, and of those whose sampled neighbours were all
+    /// clean. Where dirt lies in blobs the first is far above the second;
+    /// where it is strewn uniformly they are alike, and following dirt
+    /// gains nothing over the sweep. Default false.
+    pub target_clustering: bool,
     /// Not in the paper, with `target_waypoints` only: a sixth rule,
     /// `likely`, proposes the cell with the most expected dirt per second
     /// of the way there, by counts of what the samples so far found (see
     /// `estimate`; the `bayes` heuristic's choice). One more action and
     /// [`TARGET_FEATURES`] more floats. Default false.
     pub target_likely: bool,
+    /// Not in the paper, with `target_waypoints` only: one more rule,
+    /// `fresh`, proposes the nearest cell of a region where nothing is
+    /// sampled yet (the map cut into 4 x 4), so a policy can leave a part
+    /// of the map that yielded nothing for one it has not tried. One more
+    /// action (after `likely`'s) and [`TARGET_FEATURES`] more floats.
+    /// Default false.
+    pub target_fresh: bool,
     /// Not in the paper, with `target_waypoints` only: one more float per
     /// rule, its target's estimated chance of dirt by the counts of what
     /// the samples so far found (see `estimate`; what the `bayes`
@@ -95,9 +111,21 @@ impl EnvConfig {
                 "needs target_waypoints = true (the yields are shown beside the targets)",
             ));
         }
+        if self.target_clustering && !self.target_yields {
+            return Err(EnvError::config(
+                "target_clustering",
+                "needs target_yields = true (it is shown after the yields)",
+            ));
+        }
         if self.target_likely && !self.target_waypoints {
             return Err(EnvError::config(
                 "target_likely",
+                "needs target_waypoints = true (it is one more target rule)",
+            ));
+        }
+        if self.target_fresh && !self.target_waypoints {
+            return Err(EnvError::config(
+                "target_fresh",
                 "needs target_waypoints = true (it is one more target rule)",
             ));
         }
@@ -155,10 +183,10 @@ impl EnvConfig {
             }
     }
 
-    /// Target rules in use: [`BASE_RULES`], and `likely` with
-    /// `target_likely`.
+    /// Target rules in use: [`BASE_RULES`], `likely` with `target_likely`
+    /// and `fresh` with `target_fresh`.
     pub fn target_rules(&self) -> usize {
-        BASE_RULES + self.target_likely as usize
+        BASE_RULES + self.target_likely as usize + self.target_fresh as usize
     }
 
     /// Floats per target after its [`TARGET_FEATURES`]: its chance with
@@ -173,6 +201,11 @@ impl EnvConfig {
             self.target_rules() * (TARGET_FEATURES + self.estimate_features())
                 + if self.target_yields {
                     YIELD_FEATURES
+                } else {
+                    0
+                }
+                + if self.target_clustering {
+                    CLUSTER_FEATURES
                 } else {
                     0
                 }
@@ -204,7 +237,9 @@ impl Default for EnvConfig {
             summary_regions: 0,
             target_waypoints: false,
             target_yields: false,
+            target_clustering: false,
             target_likely: false,
+            target_fresh: false,
             target_chance: false,
             target_rate: false,
             reward: RewardConfig::default(),

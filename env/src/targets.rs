@@ -21,7 +21,15 @@
 //!   block ([`probe_cells`]);
 //! - `likely` (with `EnvConfig::target_likely` only): not the nearest but
 //!   the cell with the most expected dirt per second of the way there, by
-//!   the samples so far ([`crate::estimate`]; the `bayes` heuristic's).
+//!   the samples so far ([`crate::estimate`]; the `bayes` heuristic's);
+//! - `fresh` (with `EnvConfig::target_fresh` only): a cell of a region
+//!   where nothing is sampled yet (the map cut into [`FRESH_REGIONS`] x
+//!   [`FRESH_REGIONS`]), so the policy can leave a part of the map that
+//!   has yielded nothing for one it has not tried.
+//!
+//! The rules in use take the actions in this order, `likely` and `fresh`
+//! only when switched on: a [`Targets`] array holds them from index 0 on,
+//! with `fresh` right after `likely` or, without it, after `probe`.
 //!
 //! In a fleet each robot's rules keep to its own territory until it is
 //! done ([`TargetFinder::set_territory`]).
@@ -49,6 +57,7 @@ pub enum TargetRule {
     NextToDirt,
     Probe,
     Likely,
+    Fresh,
 }
 
 impl TargetRule {
@@ -59,6 +68,7 @@ impl TargetRule {
         Self::NextToDirt,
         Self::Probe,
         Self::Likely,
+        Self::Fresh,
     ];
 
     pub fn name(self) -> &'static str {
@@ -69,13 +79,15 @@ impl TargetRule {
             Self::NextToDirt => "next-to-dirt",
             Self::Probe => "probe",
             Self::Likely => "likely",
+            Self::Fresh => "fresh",
         }
     }
 }
 
 /// Number of rules (target actions) at most; without
-/// `EnvConfig::target_likely` the first [`BASE_RULES`].
-pub const TARGET_RULES: usize = 6;
+/// `EnvConfig::target_likely` and `EnvConfig::target_fresh` the first
+/// [`BASE_RULES`].
+pub const TARGET_RULES: usize = 7;
 /// The rules every target-waypoint env has (all but `likely`).
 pub const BASE_RULES: usize = 5;
 /// Observation floats per rule.
@@ -84,6 +96,11 @@ pub const TARGET_FEATURES: usize = 7;
 /// what each kind of cell has yielded so far (open floor, by a wall, in a
 /// corner: the share sampled, and the share of those sampled found dirty).
 pub const YIELD_FEATURES: usize = 6;
+/// Observation floats after the yields' with
+/// `EnvConfig::target_clustering` (see [`write_clustering`]).
+pub const CLUSTER_FEATURES: usize = 4;
+/// Regions a side of the `fresh` rule's split of the map.
+pub const FRESH_REGIONS: usize = 4;
 /// The probe spacing of the `probe` rule (the adaptive heuristic's default).
 pub const PROBE_SPACING: usize = 3;
 
@@ -122,6 +139,9 @@ pub struct TargetFinder {
     /// With the `likely` rule: its rate, none offered yet (the robot's
     /// timings).
     likely: Option<BestRate>,
+    /// With the `fresh` rule: each cell's region, and per region its
+    /// sampled cells at the last search.
+    fresh: Option<(Vec<u8>, Vec<u32>)>,
     first: Vec<u8>,
     queue: VecDeque<(Cell, u32)>,
 }
@@ -140,6 +160,7 @@ impl TargetFinder {
             probes: probe_cells(map, PROBE_SPACING),
             territory: None,
             likely: None,
+            fresh: None,
             first: vec![UNSEEN; map.len()],
             queue: VecDeque::new(),
         }
@@ -150,6 +171,32 @@ impl TargetFinder {
     pub fn with_likely(mut self, rate: BestRate) -> Self {
         self.likely = Some(rate);
         self
+    }
+
+    /// The finder with the `fresh` rule too (after `likely` if any).
+    pub fn with_fresh(mut self, map: &GridMap) -> Self {
+        let r = FRESH_REGIONS;
+        let region = |c: Cell| {
+            ((c.row as usize * r / map.rows()) * r + c.col as usize * r / map.cols()) as u8
+        };
+        self.fresh = Some((map.cells().map(region).collect(), vec![0; r * r]));
+        self
+    }
+
+    /// The rules that want the nearest cell of some kind, each with the
+    /// index it takes in [`Targets`]: the base rules, then `fresh` if on
+    /// (a fixed array and its length: no allocation per search).
+    fn nearest_kinds(&self) -> ([(usize, TargetRule); BASE_RULES + 1], usize) {
+        let mut kinds = [(0, TargetRule::Nearest); BASE_RULES + 1];
+        for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
+            kinds[k] = (k, rule);
+        }
+        if self.fresh.is_none() {
+            return (kinds, BASE_RULES);
+        }
+        let at = BASE_RULES + self.likely.is_some() as usize;
+        kinds[BASE_RULES] = (at, TargetRule::Fresh);
+        (kinds, BASE_RULES + 1)
     }
 
     /// Keeps every rule to `territory` (a cell mask; a fleet's split of the
@@ -184,6 +231,14 @@ impl TargetFinder {
         let mut likely = self
             .likely
             .map(|rate| (DirtEstimate::new(map, sampled, sensor), rate, rate));
+        if let Some((region_of, count)) = self.fresh.as_mut() {
+            count.fill(0);
+            for (&r, &v) in region_of.iter().zip(sampled) {
+                count[r as usize] += (v > 0.0) as u32;
+            }
+        }
+        let (kinds, n) = self.nearest_kinds();
+        let kinds = &kinds[..n];
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
@@ -192,9 +247,9 @@ impl TargetFinder {
             // Every rule has a target of its own nearer than this layer
             // (`likely` weighs every cell: it searches the whole map).
             if likely.is_none()
-                && mine[..BASE_RULES]
+                && kinds
                     .iter()
-                    .all(|b| b.is_some_and(|t| t.moves < d))
+                    .all(|&(k, _)| mine[k].is_some_and(|t| t.moves < d))
             {
                 break;
             }
@@ -213,7 +268,7 @@ impl TargetFinder {
                     }
                     anywhere.offer(c, d, chance);
                 }
-                for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
+                for &(k, rule) in kinds {
                     let better = |b: &Option<Target>| match b {
                         None => true,
                         Some(t) => {
@@ -283,6 +338,10 @@ impl TargetFinder {
             TargetRule::Corner => self.walls[i] >= 2,
             TargetRule::NextToDirt => seen.dirty_around(c) > 0,
             TargetRule::Probe => self.probes[i],
+            TargetRule::Fresh => self
+                .fresh
+                .as_ref()
+                .is_some_and(|(region_of, count)| count[region_of[i] as usize] == 0),
             // Weighed apart: the best rate, not the nearest it wants.
             TargetRule::Likely => false,
         }
@@ -310,7 +369,8 @@ impl Seen<'_> {
 /// `out`: [`TARGET_FEATURES`] floats each, then with
 /// `config.target_chance` one float each (and with `config.target_rate`
 /// one more each), then with `config.target_yields` the
-/// [`YIELD_FEATURES`]. A rule's features: present (1, else all 0),
+/// [`YIELD_FEATURES`] and with `config.target_clustering` the
+/// [`CLUSTER_FEATURES`]. A rule's features: present (1, else all 0),
 /// moves away / (rows + cols), the row and column offset / rows and /
 /// cols, obstacles among its 4 neighbours / 4, and of its 8 neighbours the
 /// share sampled dirty and the share sampled; its chance is the estimated
@@ -330,7 +390,11 @@ pub fn write_features(
     let (per_rule, rest) = out.split_at_mut(rules * TARGET_FEATURES);
     let (estimated, yields) = rest.split_at_mut(config.estimate_features() * rules);
     if config.target_yields {
+        let (yields, clustering) = yields.split_at_mut(YIELD_FEATURES);
         write_yields(map, sampled, sensor, yields);
+        if config.target_clustering {
+            write_clustering(map, sampled, sensor, clustering);
+        }
     }
     if config.target_chance {
         let (chances, rates) = estimated.split_at_mut(rules);
@@ -393,6 +457,41 @@ fn write_yields(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut
     for k in 0..3 {
         out[k] = done[k] / cells[k].max(1.0);
         out[3 + k] = dirty[k] / done[k].max(1.0);
+    }
+}
+
+/// Whether dirt found tells of dirt next to it. Of the sampled cells, two
+/// groups: those with a cell found dirty among their 8 neighbours, and
+/// those with sampled neighbours all found clean. Per group the share
+/// found dirty, then how sure that share is, n / (n + 5) for the group's n
+/// cells (0 when there are none). Uniformly strewn dirt gives both shares
+/// alike; blobs give the first far above the second.
+pub fn write_clustering(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut [f32]) {
+    let seen = Seen {
+        map,
+        sampled,
+        sensor,
+    };
+    // [next to a dirty find, next to clean finds only]: cells, dirty.
+    let mut cells = [0.0f32; 2];
+    let mut dirty = [0.0f32; 2];
+    for c in map.free_cells() {
+        if sampled[map.index(c)] == 0.0 {
+            continue;
+        }
+        let group = if seen.dirty_around(c) > 0 {
+            0
+        } else if neighbours8(map, c).any(|n| sampled[map.index(n)] > 0.0) {
+            1
+        } else {
+            continue;
+        };
+        cells[group] += 1.0;
+        dirty[group] += found_dirty(map, c, sampled, sensor) as u8 as f32;
+    }
+    for g in 0..2 {
+        out[g] = dirty[g] / cells[g].max(1.0);
+        out[2 + g] = cells[g] / (cells[g] + 5.0);
     }
 }
 

@@ -810,6 +810,133 @@ fn target_yields_show_what_each_kind_of_cell_gave() {
 }
 
 #[test]
+fn target_clustering_tells_dirt_in_blobs_from_dirt_strewn_uniformly() {
+    use auditrl_env::targets::{CLUSTER_FEATURES, YIELD_FEATURES};
+    use auditrl_env::EnvCore;
+    let text = "#######\n#S....#\n#.....#\n#.....#\n#######\n";
+    let map = Arc::new(GridMap::parse("t", text).unwrap());
+    let c = EnvConfig {
+        target_clustering: true,
+        ..target_config(3, true)
+    };
+    let mut e = EnvCore::new(map.clone(), c).unwrap();
+    let plain = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
+    assert_eq!(e.obs_dim(), plain.obs_dim() + CLUSTER_FEATURES);
+    let mut obs = vec![0.0; e.obs_dim()];
+    e.reset_into(Some(0), &mut obs);
+    let end = obs.len() - 2;
+    let clustering = |obs: &[f32]| obs[end - CLUSTER_FEATURES..end].to_vec();
+    // Nothing sampled, or a sample with no sampled neighbour: no group.
+    assert_eq!(clustering(&obs), vec![0.0; 4]);
+    e.mark_sampled(Cell::new(1, 1), 0.8, &mut obs);
+    assert_eq!(clustering(&obs), vec![0.0; 4]);
+    // Two dirty finds side by side and a clean one next to them: next to
+    // a dirty find, 2 of 3 dirty; two clean finds apart from them, next
+    // to clean ones only: 0 of 2.
+    e.mark_sampled(Cell::new(1, 2), 0.8, &mut obs);
+    e.mark_sampled(Cell::new(2, 3), 0.0, &mut obs);
+    e.mark_sampled(Cell::new(3, 5), 0.0, &mut obs);
+    e.mark_sampled(Cell::new(3, 4), 0.0, &mut obs);
+    let got = clustering(&obs);
+    let want = [2.0 / 3.0, 0.0, 3.0 / 8.0, 2.0 / 7.0];
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - w).abs() < 1e-6, "{got:?} against {want:?}");
+    }
+    // The yields before them are those of the plain config.
+    let mut p = plain;
+    let mut plain_obs = vec![0.0; p.obs_dim()];
+    p.reset_into(Some(0), &mut plain_obs);
+    for (cell, v) in [
+        ((1, 1), 0.8),
+        ((1, 2), 0.8),
+        ((2, 3), 0.0),
+        ((3, 5), 0.0),
+        ((3, 4), 0.0),
+    ] {
+        p.mark_sampled(Cell::new(cell.0, cell.1), v, &mut plain_obs);
+    }
+    let yields = |o: &[f32], end: usize| o[end - YIELD_FEATURES..end].to_vec();
+    assert_eq!(
+        yields(&obs, end - CLUSTER_FEATURES),
+        yields(&plain_obs, plain_obs.len() - 2)
+    );
+    // Clustering without yields is refused by name.
+    let bad = EnvConfig {
+        target_clustering: true,
+        ..target_config(3, false)
+    };
+    let err = EnvCore::new(map, bad).unwrap_err().to_string();
+    assert!(err.contains("target_clustering"), "{err}");
+}
+
+#[test]
+fn target_fresh_proposes_the_nearest_cell_of_a_region_not_sampled_yet() {
+    // A 10 x 10 map cut into 4 x 4 regions: rows (and columns) 0-2, 3-4,
+    // 5-7, 8-9.
+    use auditrl_env::targets::{TargetRule, BASE_RULES, TARGET_FEATURES};
+    use auditrl_env::EnvCore;
+    let mut text = String::from("##########\n#S.......#\n");
+    for _ in 0..7 {
+        text.push_str("#........#\n");
+    }
+    text.push_str("##########\n");
+    let map = Arc::new(GridMap::parse("t", &text).unwrap());
+    let c = EnvConfig {
+        mask_actions: true,
+        target_fresh: true,
+        ..target_config(3, true)
+    };
+    let mut e = EnvCore::new(map.clone(), c).unwrap();
+    let plain = EnvCore::new(map.clone(), target_config(3, true)).unwrap();
+    assert_eq!(e.num_actions(), plain.num_actions() + 1);
+    assert_eq!(e.obs_dim(), plain.obs_dim() + TARGET_FEATURES);
+    assert_eq!(TargetRule::ALL[6].name(), "fresh");
+    let mut obs = vec![0.0; e.obs_dim()];
+    e.reset_into(Some(0), &mut obs);
+    let fresh = |e: &EnvCore| e.targets()[BASE_RULES].map(|t| (t.cell, t.moves));
+    // Nothing sampled: the robot's own cell.
+    assert_eq!(fresh(&e), Some((Cell::new(1, 1), 0)));
+    // Its region sampled: of the two cells 2 moves away in other regions,
+    // the first in sweep order (column 1 before column 3); `nearest`
+    // stays next door.
+    e.mark_sampled(Cell::new(1, 1), 0.0, &mut obs);
+    assert_eq!(fresh(&e), Some((Cell::new(3, 1), 2)));
+    assert_eq!(e.targets()[0].map(|t| t.moves), Some(1));
+    e.mark_sampled(Cell::new(3, 1), 0.0, &mut obs);
+    assert_eq!(fresh(&e), Some((Cell::new(1, 3), 2)));
+    // Its action is allowed and goes there.
+    let mut mask = vec![false; e.num_actions()];
+    e.action_mask(&mut mask);
+    let action = e.num_actions() - 1;
+    assert!(mask[action]);
+    assert_eq!(
+        e.resolve_action(action),
+        e.targets()[BASE_RULES].unwrap().action()
+    );
+    // With `likely` too, `fresh` comes after it.
+    let both = EnvConfig {
+        target_likely: true,
+        ..c
+    };
+    let mut b = EnvCore::new(map.clone(), both).unwrap();
+    let mut obs_b = vec![0.0; b.obs_dim()];
+    b.reset_into(Some(0), &mut obs_b);
+    b.mark_sampled(Cell::new(1, 1), 0.0, &mut obs_b);
+    assert_eq!(b.num_actions(), plain.num_actions() + 2);
+    assert_eq!(
+        b.targets()[BASE_RULES + 1].map(|t| t.cell),
+        Some(Cell::new(3, 1))
+    );
+    // Without target waypoints it is refused by name.
+    let bad = EnvConfig {
+        target_fresh: true,
+        ..EnvConfig::default()
+    };
+    let err = EnvCore::new(map, bad).unwrap_err().to_string();
+    assert!(err.contains("target_fresh"), "{err}");
+}
+
+#[test]
 fn target_likely_proposes_the_cell_with_the_most_expected_dirt_per_second() {
     // An open room whose dirt so far lay by the walls: the `likely` rule
     // goes to a wall cell, the one with the best chance per second of the

@@ -61,6 +61,14 @@ pub struct EnvBenchArgs {
     /// every reachable cell).
     #[arg(long, requires = "target_waypoints")]
     pub target_likely: bool,
+    /// With what each kind of cell has yielded (`env.target_yields`, the
+    /// `mission` profile's).
+    #[arg(long, requires = "target_waypoints")]
+    pub target_yields: bool,
+    /// With whether dirt found tells of dirt next to it
+    /// (`env.target_clustering`).
+    #[arg(long, requires = "target_yields")]
+    pub target_clustering: bool,
     /// With each target's estimated chance of dirt (`env.target_chance`:
     /// the counts are gathered every step).
     #[arg(long, requires = "target_waypoints")]
@@ -87,8 +95,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let maps: Vec<_> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     println!(
-        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}, target chance {}",
-        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely, a.target_chance
+        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}, target chance {}, yields {}, clustering {}",
+        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely, a.target_chance, a.target_yields, a.target_clustering
     );
     println!("| observation | obs floats | steps/s | ns/step |");
     println!("|---|---|---|---|");
@@ -98,6 +106,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
             action_set: ActionSet::parse(&a.action_set)?,
             target_waypoints: a.target_waypoints,
             target_likely: a.target_likely,
+            target_yields: a.target_yields,
+            target_clustering: a.target_clustering,
             target_chance: a.target_chance,
             target_rate: a.target_rate,
             ..EnvConfig::default()

@@ -69,7 +69,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         (
             "action_index".into(),
             if env.target_waypoints {
-                "2 * movement + sample, then one per target waypoint rule (nearest, wall, corner, next-to-dirt, probe)"
+                "2 * movement + sample, then one per target waypoint rule (nearest, wall, corner, next-to-dirt, probe, then likely and fresh where switched on)"
             } else {
                 "2 * movement + sample"
             }
@@ -77,7 +77,9 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         ),
         ("target_waypoints".into(), env.target_waypoints.to_string()),
         ("target_yields".into(), env.target_yields.to_string()),
+        ("target_clustering".into(), env.target_clustering.to_string()),
         ("target_likely".into(), env.target_likely.to_string()),
+        ("target_fresh".into(), env.target_fresh.to_string()),
         ("target_chance".into(), env.target_chance.to_string()),
         ("target_rate".into(), env.target_rate.to_string()),
         ("map_size".into(), map_size),
