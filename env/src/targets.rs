@@ -88,7 +88,7 @@ impl TargetRule {
 /// `EnvConfig::target_likely` and `EnvConfig::target_fresh` the first
 /// [`BASE_RULES`].
 pub const TARGET_RULES: usize = 7;
-/// The rules every target-waypoint env has (all but `likely`).
+/// The rules every target-waypoint env has (all but `likely` and `fresh`).
 pub const BASE_RULES: usize = 5;
 /// Observation floats per rule.
 pub const TARGET_FEATURES: usize = 7;

@@ -61,6 +61,9 @@ pub struct EnvBenchArgs {
     /// every reachable cell).
     #[arg(long, requires = "target_waypoints")]
     pub target_likely: bool,
+    /// With the `fresh` rule too (`env.target_fresh`).
+    #[arg(long, requires = "target_waypoints")]
+    pub target_fresh: bool,
     /// With what each kind of cell has yielded (`env.target_yields`, the
     /// `mission` profile's).
     #[arg(long, requires = "target_waypoints")]
@@ -95,8 +98,8 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
     }
     let maps: Vec<_> = load_maps(&a.maps)?.into_iter().map(Arc::new).collect();
     println!(
-        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}, target chance {}, yields {}, clustering {}",
-        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely, a.target_chance, a.target_yields, a.target_clustering
+        "bench env: {} envs on {}, random actions, 1 thread, seed {}, target waypoints {}, likely rule {}, target chance {}, yields {}, clustering {}, fresh rule {}",
+        a.envs, a.maps, a.seed, a.target_waypoints, a.target_likely, a.target_chance, a.target_yields, a.target_clustering, a.target_fresh
     );
     println!("| observation | obs floats | steps/s | ns/step |");
     println!("|---|---|---|---|");
@@ -108,6 +111,7 @@ fn bench_env(a: EnvBenchArgs) -> anyhow::Result<()> {
             target_likely: a.target_likely,
             target_yields: a.target_yields,
             target_clustering: a.target_clustering,
+            target_fresh: a.target_fresh,
             target_chance: a.target_chance,
             target_rate: a.target_rate,
             ..EnvConfig::default()
