@@ -147,6 +147,14 @@ impl GridMap {
     pub fn start(&self) -> Cell {
         self.start
     }
+    /// The region of `cell` when the map is cut into `regions` x
+    /// `regions` (row-major): region (i, j) holds the cells with
+    /// `row * R / rows = i` and `col * R / cols = j`. The region summary
+    /// and the `fresh` target rule cut the map alike.
+    pub fn region(&self, cell: Cell, regions: usize) -> usize {
+        (cell.row as usize * regions / self.rows()) * regions
+            + cell.col as usize * regions / self.cols()
+    }
 
     /// Row-major index of a cell inside the map.
     #[inline]

@@ -182,8 +182,8 @@ impl ObservationEncoder {
     }
 
     /// This encoder with the region summary of `regions` x `regions`
-    /// regions (0: none; see `EnvConfig::summary_regions`). Region (i, j)
-    /// holds the cells with `row * R / rows = i` and `col * R / cols = j`.
+    /// regions (0: none; see `EnvConfig::summary_regions`), cut as
+    /// [`GridMap::region`] cuts.
     pub fn with_summary(mut self, map: &GridMap, regions: usize) -> Self {
         self.regions = regions;
         if regions == 0 {
@@ -193,8 +193,7 @@ impl ObservationEncoder {
         self.region_of = vec![usize::MAX; map.len()];
         for c in map.free_cells() {
             let i = map.index(c);
-            let r = (c.row as usize * regions / self.rows) * regions
-                + c.col as usize * regions / self.cols;
+            let r = map.region(c, regions);
             self.region_of[i] = r;
             self.region_cells[r].push(i as u32);
         }

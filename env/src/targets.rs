@@ -176,10 +176,8 @@ impl TargetFinder {
     /// The finder with the `fresh` rule too (after `likely` if any).
     pub fn with_fresh(mut self, map: &GridMap) -> Self {
         let r = FRESH_REGIONS;
-        let region = |c: Cell| {
-            ((c.row as usize * r / map.rows()) * r + c.col as usize * r / map.cols()) as u8
-        };
-        self.fresh = Some((map.cells().map(region).collect(), vec![0; r * r]));
+        let region_of = map.cells().map(|c| map.region(c, r) as u8).collect();
+        self.fresh = Some((region_of, vec![0; r * r]));
         self
     }
 
@@ -467,11 +465,6 @@ fn write_yields(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut
 /// cells (0 when there are none). Uniformly strewn dirt gives both shares
 /// alike; blobs give the first far above the second.
 pub fn write_clustering(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut [f32]) {
-    let seen = Seen {
-        map,
-        sampled,
-        sensor,
-    };
     // [next to a dirty find, next to clean finds only]: cells, dirty.
     let mut cells = [0.0f32; 2];
     let mut dirty = [0.0f32; 2];
@@ -479,12 +472,16 @@ pub fn write_clustering(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, o
         if sampled[map.index(c)] == 0.0 {
             continue;
         }
-        let group = if seen.dirty_around(c) > 0 {
-            0
-        } else if neighbours8(map, c).any(|n| sampled[map.index(n)] > 0.0) {
-            1
-        } else {
-            continue;
+        // One pass over the neighbours: any sampled, any found dirty.
+        let (mut near_sample, mut near_dirt) = (false, false);
+        for n in neighbours8(map, c) {
+            near_sample |= sampled[map.index(n)] > 0.0;
+            near_dirt |= found_dirty(map, n, sampled, sensor);
+        }
+        let group = match (near_dirt, near_sample) {
+            (true, _) => 0,
+            (false, true) => 1,
+            (false, false) => continue,
         };
         cells[group] += 1.0;
         dirty[group] += found_dirty(map, c, sampled, sensor) as u8 as f32;
