@@ -270,6 +270,7 @@ impl EnvCore {
         self.targets = finder.find(map, self.pos, &self.sampled, sensor, self.deltas);
         let range = self.encoder.targets_range();
         write_features(
+            finder,
             &self.targets,
             &self.config,
             map,

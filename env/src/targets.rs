@@ -132,7 +132,12 @@ pub type Targets = [Option<Target>; TARGET_RULES];
 /// once, and the search's buffers.
 #[derive(Debug, Clone)]
 pub struct TargetFinder {
+    /// Per cell, obstacles or map edges among its 4 neighbours.
     walls: Vec<u8>,
+    /// Per cell, its 8 neighbours found dirty at the last search: counted
+    /// once from the finds, so the search looks a count up for every cell
+    /// it meets instead of reading 8 neighbours.
+    dirty_near: Vec<u8>,
     probes: Vec<bool>,
     yields: bool,
     territory: Option<Vec<bool>>,
@@ -157,6 +162,7 @@ impl TargetFinder {
         Self {
             yields,
             walls: map.cells().map(|c| map.walls_around(c) as u8).collect(),
+            dirty_near: vec![0; map.len()],
             probes: probe_cells(map, PROBE_SPACING),
             territory: None,
             likely: None,
@@ -219,11 +225,7 @@ impl TargetFinder {
         // Per rule, the best target in the territory and anywhere.
         let mut mine: Targets = [None; TARGET_RULES];
         let mut any: Targets = [None; TARGET_RULES];
-        let seen = Seen {
-            map,
-            sampled,
-            sensor,
-        };
+        self.count_dirty_near(map, sampled, sensor);
         // With `likely`: the estimate and the best rate in the territory
         // and anywhere.
         let mut likely = self
@@ -237,17 +239,26 @@ impl TargetFinder {
         }
         let (kinds, n) = self.nearest_kinds();
         let kinds = &kinds[..n];
+        // The targets returned: the territory's while it has cells left.
+        let (left_mine, left_any) = self.wanted_left(map, sampled, kinds);
+        let (in_mine, left) = match left_mine[0] {
+            true => (true, left_mine),
+            false => (false, left_any),
+        };
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
         self.queue.push_back((pos, 0));
         while let Some((c, d)) = self.queue.pop_front() {
-            // Every rule has a target of its own nearer than this layer
-            // (`likely` weighs every cell: it searches the whole map).
+            // Every rule has a target nearer than this layer or wants no
+            // cell left (`likely` weighs every cell: it searches the whole
+            // map).
+            let best = if in_mine { &mine } else { &any };
             if likely.is_none()
                 && kinds
                     .iter()
-                    .all(|&(k, _)| mine[k].is_some_and(|t| t.moves < d))
+                    .zip(left)
+                    .all(|(&(k, _), left)| !left || best[k].is_some_and(|t| t.moves < d))
             {
                 break;
             }
@@ -271,11 +282,11 @@ impl TargetFinder {
                         None => true,
                         Some(t) => {
                             t.moves == d
-                                && self.tie_key(rule, &seen, c) < self.tie_key(rule, &seen, t.cell)
+                                && self.tie_key(rule, map, c) < self.tie_key(rule, map, t.cell)
                         }
                     };
                     let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
-                    if (m || a) && self.wants(rule, &seen, c) {
+                    if (m || a) && self.wants(rule, i) {
                         if m {
                             mine[k] = Some(target);
                         }
@@ -317,24 +328,63 @@ impl TargetFinder {
         }
     }
 
+    /// Per rule of `kinds`, whether an unsampled free cell it wants is
+    /// left in the territory, then anywhere: without one, the search
+    /// would go on to the last cell it can reach looking for it.
+    fn wanted_left(
+        &self,
+        map: &GridMap,
+        sampled: &[f32],
+        kinds: &[(usize, TargetRule)],
+    ) -> ([bool; BASE_RULES + 1], [bool; BASE_RULES + 1]) {
+        let (mut mine, mut any) = ([false; BASE_RULES + 1], [false; BASE_RULES + 1]);
+        for (i, (&v, &obstacle)) in sampled.iter().zip(map.obstacles()).enumerate() {
+            if v != 0.0 || obstacle {
+                continue;
+            }
+            let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
+            for (j, &(_, rule)) in kinds.iter().enumerate() {
+                if (!any[j] || (in_territory && !mine[j])) && self.wants(rule, i) {
+                    any[j] = true;
+                    mine[j] |= in_territory;
+                }
+            }
+        }
+        (mine, any)
+    }
+
+    /// Counts, for every cell, its 8 neighbours found dirty
+    /// (`dirty_near`): one pass over the sampled channel, then 8 cells
+    /// for each dirty find.
+    fn count_dirty_near(&mut self, map: &GridMap, sampled: &[f32], sensor: &SensorConfig) {
+        self.dirty_near.fill(0);
+        for (i, &v) in sampled.iter().enumerate() {
+            if v > 0.0 && sensor.is_dirty(2.0 * v - 1.0) {
+                for n in neighbours8(map, map.cell_at(i)) {
+                    self.dirty_near[map.index(n)] += 1;
+                }
+            }
+        }
+    }
+
     /// Of equally near targets the one with the smallest key: with
     /// `yields`, for `next-to-dirt` the cell with the most dirty finds
     /// around it; then (every rule) the first in sweep order.
-    fn tie_key(&self, rule: TargetRule, seen: &Seen, c: Cell) -> (usize, (u16, i32)) {
+    fn tie_key(&self, rule: TargetRule, map: &GridMap, c: Cell) -> (usize, (u16, i32)) {
         let around = match rule {
-            TargetRule::NextToDirt if self.yields => seen.dirty_around(c),
+            TargetRule::NextToDirt if self.yields => self.dirty_near[map.index(c)] as usize,
             _ => 0,
         };
         (8 - around, sweep_key(c))
     }
 
-    fn wants(&self, rule: TargetRule, seen: &Seen, c: Cell) -> bool {
-        let i = seen.map.index(c);
+    /// Whether `rule` wants the cell of index `i` (an unsampled free cell).
+    fn wants(&self, rule: TargetRule, i: usize) -> bool {
         match rule {
             TargetRule::Nearest => true,
             TargetRule::Wall => self.walls[i] >= 1,
             TargetRule::Corner => self.walls[i] >= 2,
-            TargetRule::NextToDirt => seen.dirty_around(c) > 0,
+            TargetRule::NextToDirt => self.dirty_near[i] > 0,
             TargetRule::Probe => self.probes[i],
             TargetRule::Fresh => self
                 .fresh
@@ -346,24 +396,8 @@ impl TargetFinder {
     }
 }
 
-/// What a search reads of the robot's knowledge: the map, its sampled
-/// channel and the sensor that tells a dirty find.
-struct Seen<'a> {
-    map: &'a GridMap,
-    sampled: &'a [f32],
-    sensor: &'a SensorConfig,
-}
-
-impl Seen<'_> {
-    /// Of `c`'s 8 neighbours, how many were sampled dirty.
-    fn dirty_around(&self, c: Cell) -> usize {
-        neighbours8(self.map, c)
-            .filter(|&n| found_dirty(self.map, n, self.sampled, self.sensor))
-            .count()
-    }
-}
-
-/// Writes the features of the `config.target_rules()` rules' targets into
+/// Writes the features of the `config.target_rules()` rules' targets (found
+/// by `finder`) into
 /// `out`: [`TARGET_FEATURES`] floats each, then with
 /// `config.target_chance` one float each (and with `config.target_rate`
 /// one more each), then with `config.target_yields` the
@@ -376,6 +410,7 @@ impl Seen<'_> {
 /// rate the expected dirt per second of the way there and its sample
 /// ([`BestRate::rate`]) over the best of the targets' (0 if none).
 pub fn write_features(
+    finder: &TargetFinder,
     targets: &Targets,
     config: &EnvConfig,
     map: &GridMap,
@@ -389,7 +424,7 @@ pub fn write_features(
     let (estimated, yields) = rest.split_at_mut(config.estimate_features() * rules);
     if config.target_yields {
         let (yields, clustering) = yields.split_at_mut(YIELD_FEATURES);
-        write_yields(map, sampled, sensor, yields);
+        write_yields(map, &finder.walls, sampled, sensor, yields);
         if config.target_clustering {
             write_clustering(map, sampled, sensor, clustering);
         }
@@ -432,7 +467,7 @@ pub fn write_features(
         f[1] = t.moves as f32 / (rows + cols);
         f[2] = (t.cell.row as f32 - pos.row as f32) / rows;
         f[3] = (t.cell.col as f32 - pos.col as f32) / cols;
-        f[4] = map.walls_around(t.cell) as f32 / 4.0;
+        f[4] = finder.walls[map.index(t.cell)] as f32 / 4.0;
         f[5] = dirty / 8.0;
         f[6] = done / 8.0;
     }
@@ -440,14 +475,21 @@ pub fn write_features(
 
 /// Per kind of free cell (0, 1, 2+ obstacles among its 4 neighbours): the
 /// share sampled, then the share of the sampled found dirty.
-fn write_yields(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, out: &mut [f32]) {
+fn write_yields(
+    map: &GridMap,
+    walls: &[u8],
+    sampled: &[f32],
+    sensor: &SensorConfig,
+    out: &mut [f32],
+) {
     let mut cells = [0.0f32; 3];
     let mut done = [0.0f32; 3];
     let mut dirty = [0.0f32; 3];
     for c in map.free_cells() {
-        let k = map.walls_around(c).min(2);
+        let i = map.index(c);
+        let k = walls[i].min(2) as usize;
         cells[k] += 1.0;
-        if sampled[map.index(c)] > 0.0 {
+        if sampled[i] > 0.0 {
             done[k] += 1.0;
             dirty[k] += found_dirty(map, c, sampled, sensor) as u8 as f32;
         }
@@ -551,6 +593,7 @@ pub fn probe_cells(map: &GridMap, s: usize) -> Vec<bool> {
 mod tests {
     use super::*;
     use crate::action::ActionSet;
+    use crate::generate::GenSpec;
 
     fn find(text: &str, pos: Cell, sampled_dirty: &[(Cell, f32)]) -> (GridMap, Targets) {
         let map = GridMap::parse("t", text).unwrap();
@@ -621,5 +664,146 @@ mod tests {
         // Only (1, 2) is left: a corner; no dirt found, so no next-to-dirt.
         assert!(t[0].is_some() && t[1].is_some() && t[2].is_some());
         assert!(t[3].is_none());
+    }
+
+    /// Moves from `from` to every cell by `deltas` (index 0 the stay).
+    fn moves_from(map: &GridMap, from: Cell, deltas: &[(i32, i32)]) -> Vec<Option<u32>> {
+        let mut dist = vec![None; map.len()];
+        dist[map.index(from)] = Some(0);
+        let mut queue = VecDeque::from([from]);
+        while let Some(c) = queue.pop_front() {
+            let d = dist[map.index(c)].unwrap();
+            for &(dr, dc) in &deltas[1..] {
+                if let Some(n) = map.offset(c, dr, dc).filter(|&n| !map.is_obstacle(n)) {
+                    if dist[map.index(n)].is_none() {
+                        dist[map.index(n)] = Some(d + 1);
+                        queue.push_back(n);
+                    }
+                }
+            }
+        }
+        dist
+    }
+
+    /// The rules' targets by their definition, with nothing saved: every
+    /// reachable unsampled cell a rule wants, the nearest by moves, ties
+    /// by the rule's key; the territory's while it has any left.
+    fn reference(
+        map: &GridMap,
+        pos: Cell,
+        sampled: &[f32],
+        yields: bool,
+        fresh: bool,
+        territory: Option<&[bool]>,
+    ) -> Vec<Option<(Cell, u32)>> {
+        let sensor = SensorConfig::default();
+        let dist = moves_from(map, pos, ActionSet::Compass.deltas());
+        let dirty_around = |c: Cell| {
+            neighbours8(map, c)
+                .filter(|&n| found_dirty(map, n, sampled, &sensor))
+                .count()
+        };
+        let probes = probe_cells(map, PROBE_SPACING);
+        let tried = |c: Cell| {
+            map.free_cells().any(|n| {
+                map.region(n, FRESH_REGIONS) == map.region(c, FRESH_REGIONS)
+                    && sampled[map.index(n)] > 0.0
+            })
+        };
+        let wants = |rule: TargetRule, c: Cell| match rule {
+            TargetRule::Nearest => true,
+            TargetRule::Wall => map.walls_around(c) >= 1,
+            TargetRule::Corner => map.walls_around(c) >= 2,
+            TargetRule::NextToDirt => dirty_around(c) > 0,
+            TargetRule::Probe => probes[map.index(c)],
+            TargetRule::Fresh => !tried(c),
+            TargetRule::Likely => unreachable!(),
+        };
+        let open: Vec<Cell> = map
+            .free_cells()
+            .filter(|&c| sampled[map.index(c)] == 0.0 && dist[map.index(c)].is_some())
+            .collect();
+        let mine: Vec<Cell> = open
+            .iter()
+            .copied()
+            .filter(|&c| territory.is_none_or(|t| t[map.index(c)]))
+            .collect();
+        let cells = if mine.is_empty() { open } else { mine };
+        let mut rules: Vec<TargetRule> = TargetRule::ALL[..BASE_RULES].to_vec();
+        if fresh {
+            rules.push(TargetRule::Fresh);
+        }
+        rules
+            .iter()
+            .map(|&rule| {
+                let key = |c: Cell| {
+                    let around = if rule == TargetRule::NextToDirt && yields {
+                        dirty_around(c)
+                    } else {
+                        0
+                    };
+                    (dist[map.index(c)].unwrap(), 8 - around, sweep_key(c))
+                };
+                cells
+                    .iter()
+                    .copied()
+                    .filter(|&c| wants(rule, c))
+                    .min_by_key(|&c| key(c))
+                    .map(|c| (c, dist[map.index(c)].unwrap()))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn targets_are_the_nearest_wanted_cells_by_their_definition() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let specs = [
+            "gen:12x12:floor:open:seed=1",
+            "gen:16x16:clusters:rooms:seed=2",
+            "gen:14x14:near-obstacles:corridors:seed=3",
+        ];
+        let deltas = ActionSet::Compass.deltas();
+        for spec in specs {
+            let map = GenSpec::parse(spec).unwrap().generate().unwrap();
+            let free: Vec<Cell> = map.free_cells().collect();
+            for case in 0..60 {
+                let (yields, fresh) = (case % 2 == 0, case % 3 == 0);
+                let share = rng.random_range(0.0..1.0);
+                let mut sampled = vec![0.0; map.len()];
+                for &c in &free {
+                    if rng.random_bool(share) {
+                        sampled[map.index(c)] =
+                            crate::sampled_value(if rng.random_bool(0.3) { 0.9 } else { -0.9 });
+                    }
+                }
+                let territory: Option<Vec<bool>> = (case % 4 == 1).then(|| {
+                    let band = rng.random_range(0..map.rows() as u16);
+                    map.cells().map(|c| c.row <= band).collect()
+                });
+                let pos = free[rng.random_range(0..free.len())];
+                let mut finder = TargetFinder::new(&map, yields);
+                if fresh {
+                    finder = finder.with_fresh(&map);
+                }
+                finder.set_territory(territory.clone());
+                let t = finder.find(&map, pos, &sampled, &SensorConfig::default(), deltas);
+                let expected = reference(&map, pos, &sampled, yields, fresh, territory.as_deref());
+                let rules = BASE_RULES + fresh as usize;
+                let got: Vec<_> = t[..rules]
+                    .iter()
+                    .map(|t| t.map(|t| (t.cell, t.moves)))
+                    .collect();
+                assert_eq!(got, expected, "{spec}, case {case}, robot on {pos}");
+                // Each first move is a step along a shortest path.
+                for t in t[..rules].iter().flatten().filter(|t| t.moves > 0) {
+                    let (dr, dc) = deltas[t.first_move];
+                    let next = map.offset(pos, dr, dc).unwrap();
+                    let from_next = moves_from(&map, next, deltas)[map.index(t.cell)];
+                    assert_eq!(from_next, Some(t.moves - 1), "{spec}, case {case}");
+                }
+                assert!(t[rules..].iter().all(Option::is_none));
+            }
+        }
     }
 }
