@@ -1,7 +1,7 @@
 //! End-to-end: the `auditrl` binary as a user runs it.
 
 mod common;
-use common::auditrl;
+use common::{auditrl, scratch};
 
 #[test]
 fn env_show_prints_the_map() {
@@ -47,8 +47,7 @@ fn env_step_prints_one_json_line_per_transition() {
 
 #[test]
 fn bad_input_is_a_clear_error_not_a_panic() {
-    let dir = std::env::temp_dir().join(format!("auditrl-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch("cli");
     let bad_map = dir.join("bad.map");
     std::fs::write(&bad_map, "#####\n#S.?#\n#####\n").unwrap();
     let bad_cfg = dir.join("env.toml");

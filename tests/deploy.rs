@@ -28,8 +28,12 @@ fn policy(map: &str) -> PathBuf {
     if let Some((_, p)) = runs.iter().find(|(m, _)| m == map) {
         return p.clone();
     }
-    let dir = scratch(&format!("deploy-policy-{}", runs.len()));
-    let run = dir.join("run");
+    // Kept for every test of this binary, so not a scratch folder (removed
+    // on drop): in the target folder, under a fixed name trained again
+    // each run, so runs do not pile up.
+    let run = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join(format!("deploy-policy-{}", runs.len()));
+    let _ = std::fs::remove_dir_all(&run);
     let (ok, _, err) = auditrl(&[
         "train",
         "--maps",

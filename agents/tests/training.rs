@@ -1,6 +1,8 @@
 //! Training end to end on a tiny map: reward rises, checkpoints round-trip
 //! exactly, and a resumed run ends with the same weights as an unbroken one.
 
+mod common;
+
 use auditrl_agents::algorithm::AlgorithmConfig;
 use auditrl_agents::algorithms::ppo::PpoConfig;
 use auditrl_agents::checkpoint;
@@ -9,13 +11,8 @@ use auditrl_agents::trainer::{TrainConfig, Trainer};
 use auditrl_agents::NetworkConfig;
 
 fn tiny_map_file(seed: u64) -> std::path::PathBuf {
-    // One file per test (by seed): tests run in parallel.
-    let dir = std::env::temp_dir().join(format!("auditrl-agents-tests-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let p = dir.join(format!("tiny-{seed}.map"));
     // 3 x 3 room; dirt on three cells next to walls.
-    std::fs::write(&p, "#####\n#S5.#\n#.#6#\n#4..#\n#####\n").unwrap();
-    p
+    common::map_file(&format!("tiny-{seed}.map"), common::TINY)
 }
 
 fn tiny_config(seed: u64, total_steps: u64) -> TrainConfig {
