@@ -386,14 +386,7 @@ pub fn load_weights(dir: &Path, config: &CheckpointConfig, name: &str) -> Result
             ),
         ));
     }
-    // The init is overwritten by the saved weights.
-    let mut init = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
-    let mut net = ActorCritic::new(
-        &config.train.network,
-        config.obs_dim,
-        config.num_actions,
-        &mut init,
-    )?;
+    let mut net = ActorCritic::zeroed(&config.train.network, config.obs_dim, config.num_actions)?;
     net.load(&file)?;
     Ok(net)
 }

@@ -128,23 +128,44 @@ impl ActorCritic {
         num_actions: usize,
         rng: &mut R,
     ) -> Result<Self> {
+        Self::build(config, obs_dim, num_actions, &mut |rows, cols, gain| {
+            orthogonal(rows, cols, gain, rng)
+        })
+    }
+
+    /// A network of zeros, for weights to be loaded into: a checkpoint's
+    /// load skips the orthogonal init (its QR of every layer was a seventh
+    /// of a study's time, thrown away at once).
+    pub fn zeroed(config: &NetworkConfig, obs_dim: usize, num_actions: usize) -> Result<Self> {
+        Self::build(config, obs_dim, num_actions, &mut |rows, cols, _| {
+            vec![0.0; rows * cols]
+        })
+    }
+
+    /// The network with each weight matrix from `weights(rows, cols, gain)`.
+    fn build(
+        config: &NetworkConfig,
+        obs_dim: usize,
+        num_actions: usize,
+        weights: &mut dyn FnMut(usize, usize, f32) -> Vec<f32>,
+    ) -> Result<Self> {
         config.validate()?;
         let device = Device::Cpu;
         let varmap = VarMap::new();
         let mut data = varmap.data().lock().expect("fresh VarMap");
-        let (mut layers, prev) = Self::hidden(config, obs_dim, "", &mut data, &device, rng)?;
+        let (mut layers, prev) = Self::hidden(config, obs_dim, "", &mut data, &device, weights)?;
         // Head: row 0 is the value (gain 1) unless the critic has its own
         // network, then the logits (gain 0.01).
         let value_row = !config.separate_critic as usize;
-        let mut w = orthogonal(value_row, prev, 1.0, rng);
-        w.extend(orthogonal(num_actions, prev, 0.01, rng));
+        let mut w = weights(value_row, prev, 1.0);
+        w.extend(weights(num_actions, prev, 0.01));
         let head_rows = num_actions + value_row;
         layers.push(Self::dense(&mut data, "head", w, head_rows, prev, &device)?);
         let mut critic = Vec::new();
         if config.separate_critic {
             let prev;
-            (critic, prev) = Self::hidden(config, obs_dim, "critic.", &mut data, &device, rng)?;
-            let w = orthogonal(1, prev, 1.0, rng);
+            (critic, prev) = Self::hidden(config, obs_dim, "critic.", &mut data, &device, weights)?;
+            let w = weights(1, prev, 1.0);
             critic.push(Self::dense(&mut data, "critic.head", w, 1, prev, &device)?);
         }
         drop(data);
@@ -159,20 +180,20 @@ impl ActorCritic {
         })
     }
 
-    /// The hidden layers `{prefix}hidden.{i}` (orthogonal, gain sqrt(2))
-    /// and the width of the last.
-    fn hidden<R: Rng + ?Sized>(
+    /// The hidden layers `{prefix}hidden.{i}` (gain sqrt(2)) and the
+    /// width of the last.
+    fn hidden(
         config: &NetworkConfig,
         obs_dim: usize,
         prefix: &str,
         data: &mut std::collections::HashMap<String, Var>,
         device: &Device,
-        rng: &mut R,
+        weights: &mut dyn FnMut(usize, usize, f32) -> Vec<f32>,
     ) -> Result<(Vec<Dense>, usize)> {
         let mut layers = Vec::new();
         let mut prev = obs_dim;
         for (i, &width) in config.hidden.iter().enumerate() {
-            let w = orthogonal(width, prev, 2f32.sqrt(), rng);
+            let w = weights(width, prev, 2f32.sqrt());
             let name = format!("{prefix}hidden.{i}");
             layers.push(Self::dense(data, &name, w, width, prev, device)?);
             prev = width;
