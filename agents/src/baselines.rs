@@ -58,8 +58,6 @@
 //! env's own moves), so they respect the paper action set's missing west;
 //! with it, a sweep can leave behind a cell it can no longer reach.
 
-use std::collections::VecDeque;
-
 use auditrl_env::estimate::{BestRate, DirtEstimate};
 use auditrl_env::targets::{found_dirty, neighbours8, probe_cells, sweep_key};
 use auditrl_env::{AuditEnv, Cell, EnvCore, GridMap};
@@ -177,39 +175,39 @@ impl Heuristic {
         // Paths ignore the other robots (a path around them changes as they
         // move, and two robots can then dodge each other forever); a robot
         // in the way is handled when the move is made (`give_way`).
-        let plan = Bfs::from(core, &[]);
-        let go = |t: Option<Cell>| t.map(|t| plan.action_to(t));
-        let action = match self.kind {
+        let wall = |c: Cell| open(c) && map.walls_around(c) > 0;
+        let mut plan = Bfs::from(core);
+        let target = match self.kind {
             Baseline::Random => unreachable!("answered above"),
-            Baseline::Coverage => go(plan.nearest_in_sweep(|c| open(c) && mine(c)))
-                .or_else(|| go(plan.nearest(open)))
-                .unwrap_or_else(|| sidestep(core, others, open, rng)),
-            Baseline::WallFollow => {
-                let wall = |c: Cell| open(c) && map.walls_around(c) > 0;
-                go(plan.nearest_in_sweep(|c| wall(c) && mine(c)))
-                    .or_else(|| go(plan.nearest(wall)))
-                    .unwrap_or_else(|| sidestep(core, others, wall, rng))
-            }
+            Baseline::Coverage => plan
+                .nearest_in_sweep(|c| open(c) && mine(c))
+                .or_else(|| plan.nearest(open)),
+            Baseline::WallFollow => plan
+                .nearest_in_sweep(|c| wall(c) && mine(c))
+                .or_else(|| plan.nearest(wall)),
             Baseline::Adaptive { .. } => {
                 let dirty =
                     |c: Cell| found_dirty(map, c, core.sampled_channel(), &core.config().sensor);
                 let by_dirt = |c: Cell| open(c) && neighbours8(map, c).any(dirty);
                 let probe = |c: Cell| open(c) && self.probes[map.index(c)];
-                go(plan.nearest(by_dirt))
-                    .or_else(|| go(plan.nearest_in_sweep(|c| probe(c) && mine(c))))
-                    .or_else(|| go(plan.nearest(probe)))
-                    .or_else(|| go(plan.nearest_in_sweep(|c| open(c) && mine(c))))
-                    .or_else(|| go(plan.nearest(open)))
-                    .unwrap_or_else(|| sidestep(core, others, open, rng))
+                plan.nearest(by_dirt)
+                    .or_else(|| plan.nearest_in_sweep(|c| probe(c) && mine(c)))
+                    .or_else(|| plan.nearest(probe))
+                    .or_else(|| plan.nearest_in_sweep(|c| open(c) && mine(c)))
+                    .or_else(|| plan.nearest(open))
             }
             Baseline::Bayes => {
                 let config = core.config();
                 let estimate = DirtEstimate::new(map, core.sampled_channel(), &config.sensor);
                 let rate = BestRate::for_robot(config, map.cell_size);
-                go(plan.best_rate(|c| open(c) && mine(c), &estimate, rate))
-                    .or_else(|| go(plan.best_rate(open, &estimate, rate)))
-                    .unwrap_or_else(|| sidestep(core, others, open, rng))
+                plan.best_rate(|c| open(c) && mine(c), &estimate, rate)
+                    .or_else(|| plan.best_rate(open, &estimate, rate))
             }
+        };
+        let action = match (target, self.kind) {
+            (Some(t), _) => plan.action_to(t),
+            (None, Baseline::WallFollow) => sidestep(core, others, wall, rng),
+            (None, _) => sidestep(core, others, open, rng),
         };
         give_way(action, core, others, rng)
     }
@@ -277,7 +275,9 @@ fn sidestep<R: Rng + ?Sized>(
 }
 
 /// A breadth-first search from the robot with the env's own moves, around
-/// obstacles and other robots: each reached cell's first move and order.
+/// obstacles: each reached cell's first move and order. It is lazy: a
+/// query reaches out only as far as its answer lies, so a sweep whose
+/// next cell is a move away does not search the whole map every step.
 struct Bfs<'a> {
     map: &'a GridMap,
     pos: Cell,
@@ -287,54 +287,86 @@ struct Bfs<'a> {
     depth: Vec<u32>,
     /// The movement index of the first step towards each cell.
     first: Vec<usize>,
+    /// Reached cells whose neighbours are not reached yet (`order`'s
+    /// indices from here on).
+    expanded: usize,
     deltas: &'static [(i32, i32)],
 }
 
 impl<'a> Bfs<'a> {
-    fn from(core: &'a EnvCore, others: &[Cell]) -> Self {
+    fn from(core: &'a EnvCore) -> Self {
         let map = core.map().as_ref();
         let pos = core.position();
-        let deltas = core.config().action_set.deltas();
         let mut first = vec![usize::MAX; map.len()];
-        let mut order = vec![pos];
-        let mut depth = vec![0];
-        let mut queue = VecDeque::from([(pos, 0)]);
         first[map.index(pos)] = 0;
-        while let Some((c, d)) = queue.pop_front() {
-            for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
-                let Some(n) = map.offset(c, dr, dc) else {
-                    continue;
-                };
-                let i = map.index(n);
-                if map.is_obstacle(n) || others.contains(&n) || first[i] != usize::MAX {
-                    continue;
-                }
-                first[i] = if c == pos { p } else { first[map.index(c)] };
-                order.push(n);
-                depth.push(d + 1);
-                queue.push_back((n, d + 1));
-            }
-        }
         Self {
             map,
             pos,
-            order,
-            depth,
+            order: vec![pos],
+            depth: vec![0],
             first,
-            deltas,
+            expanded: 0,
+            deltas: core.config().action_set.deltas(),
+        }
+    }
+
+    /// Reaches the neighbours of the next reached cell; false once every
+    /// reachable cell is reached.
+    fn expand_one(&mut self) -> bool {
+        let Some(&c) = self.order.get(self.expanded) else {
+            return false;
+        };
+        let d = self.depth[self.expanded];
+        self.expanded += 1;
+        for (p, &(dr, dc)) in self.deltas.iter().enumerate().skip(1) {
+            let Some(n) = self.map.offset(c, dr, dc) else {
+                continue;
+            };
+            let i = self.map.index(n);
+            if self.map.is_obstacle(n) || self.first[i] != usize::MAX {
+                continue;
+            }
+            self.first[i] = if c == self.pos {
+                p
+            } else {
+                self.first[self.map.index(c)]
+            };
+            self.order.push(n);
+            self.depth.push(d + 1);
+        }
+        true
+    }
+
+    /// The index in `order` of the nearest reached cell that `wanted`,
+    /// reaching further until one is found or none is left.
+    fn find(&mut self, wanted: &impl Fn(Cell) -> bool) -> Option<usize> {
+        let mut at = 0;
+        loop {
+            if let Some(k) = self.order[at..].iter().position(|&c| wanted(c)) {
+                return Some(at + k);
+            }
+            at = self.order.len();
+            if !self.expand_one() {
+                return None;
+            }
         }
     }
 
     /// The nearest reachable cell that `wanted` (the robot's own first).
-    fn nearest(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
-        self.order.iter().copied().find(|&c| wanted(c))
+    fn nearest(&mut self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
+        self.find(&wanted).map(|at| self.order[at])
     }
 
     /// Of the nearest reachable cells that `wanted`, the first in sweep
     /// order (module docs: why not the first in sweep order anywhere).
-    fn nearest_in_sweep(&self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
-        let at = self.order.iter().position(|&c| wanted(c))?;
+    fn nearest_in_sweep(&mut self, wanted: impl Fn(Cell) -> bool) -> Option<Cell> {
+        let at = self.find(&wanted)?;
         let d = self.depth[at];
+        // Every cell d moves away is reached once every cell d - 1 away
+        // has been expanded.
+        while self.depth.get(self.expanded).is_some_and(|&e| e < d) {
+            self.expand_one();
+        }
         self.order[at..]
             .iter()
             .zip(&self.depth[at..])
@@ -348,11 +380,12 @@ impl<'a> Bfs<'a> {
     /// dirt per second of the way there and its sample (`best`: none
     /// offered yet); of equal ones the nearest.
     fn best_rate(
-        &self,
+        &mut self,
         wanted: impl Fn(Cell) -> bool,
         estimate: &DirtEstimate,
         mut best: BestRate,
     ) -> Option<Cell> {
+        while self.expand_one() {}
         for (&c, &d) in self.order.iter().zip(&self.depth) {
             if wanted(c) {
                 best.offer(c, d, estimate.chance(c));
