@@ -438,6 +438,73 @@ mod tests {
         }
     }
 
+    /// The lazy search answers as a whole-map search would: of the
+    /// wanted cells, the fewest moves away (then the first in sweep
+    /// order), and a first move along a shortest path to it.
+    #[test]
+    fn the_lazy_search_finds_the_nearest_wanted_cell() {
+        let spec = "gen:14x14:floor:rooms:seed=4";
+        let map = Arc::new(
+            auditrl_env::generate::GenSpec::parse(spec)
+                .unwrap()
+                .generate()
+                .unwrap(),
+        );
+        let mut config = EnvConfig {
+            action_set: auditrl_env::ActionSet::Compass,
+            ..EnvConfig::default()
+        };
+        config.episode.max_steps = 1000;
+        config.episode.max_reward = 1e9;
+        let mut env = AuditEnv::new(map.clone(), config).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let deltas = auditrl_env::ActionSet::Compass.deltas();
+        let moves_from = |from: Cell| {
+            let mut dist = vec![u32::MAX; map.len()];
+            dist[map.index(from)] = 0;
+            let mut queue = std::collections::VecDeque::from([from]);
+            while let Some(c) = queue.pop_front() {
+                for &(dr, dc) in &deltas[1..] {
+                    if let Some(n) = map.offset(c, dr, dc).filter(|&n| !map.is_obstacle(n)) {
+                        if dist[map.index(n)] == u32::MAX {
+                            dist[map.index(n)] = dist[map.index(c)] + 1;
+                            queue.push_back(n);
+                        }
+                    }
+                }
+            }
+            dist
+        };
+        for step in 0..300 {
+            let core = env.core();
+            let dist = moves_from(core.position());
+            let wanted = |c: Cell| !core.is_sampled(c) && (c.row + c.col + step) % 5 == 0;
+            let expected = map
+                .free_cells()
+                .filter(|&c| wanted(c))
+                .min_by_key(|&c| (dist[map.index(c)], sweep_key(c)));
+            let mut plan = Bfs::from(core);
+            let got = plan.nearest_in_sweep(wanted);
+            assert_eq!(got, expected, "step {step}");
+            let nearest = Bfs::from(core).nearest(wanted);
+            assert_eq!(
+                nearest.map(|c| dist[map.index(c)]),
+                expected.map(|c| dist[map.index(c)])
+            );
+            if let Some(t) = got.filter(|&t| t != core.position()) {
+                let (dr, dc) = deltas[plan.action_to(t) / 2];
+                let next = map.offset(core.position(), dr, dc).unwrap();
+                assert_eq!(
+                    moves_from(next)[map.index(t)] + 1,
+                    dist[map.index(t)],
+                    "step {step}"
+                );
+            }
+            let a = Baseline::Random.act(&env, &mut rng);
+            env.step(a).unwrap();
+        }
+    }
+
     #[test]
     fn coverage_samples_every_free_cell_once() {
         let text = "#######\n#S..3.#\n#.#...#\n#..#..#\n#######\n";
