@@ -478,7 +478,7 @@ mod tests {
         for step in 0..300 {
             let core = env.core();
             let dist = moves_from(core.position());
-            let wanted = |c: Cell| !core.is_sampled(c) && (c.row + c.col + step) % 5 == 0;
+            let wanted = |c: Cell| !core.is_sampled(c) && (c.row + c.col + step).is_multiple_of(5);
             let expected = map
                 .free_cells()
                 .filter(|&c| wanted(c))
