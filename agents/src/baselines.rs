@@ -9,6 +9,14 @@
 //!   maze it walks corridor by corridor;
 //! - `wall-follow`: the same sweep over only the cells next to an obstacle
 //!   or the map's edge (where the paper's dirt gathers), sampling each;
+//! - `corner`: the same sweep over the cells with two or more obstacles
+//!   or map edges among their 4 neighbours first (corners, dead ends,
+//!   corridors), then over the other cells by a wall, then over the rest.
+//!   Session 29: of every order of the target rules (`nearest`, `wall`,
+//!   `corner`, `next-to-dirt`, `probe`; the first with a target taken each
+//!   time) on training maps only, corners first found the most by a third
+//!   of T_cov (see experiments/results/HISTORY.md, "Heuristics and
+//!   territories");
 //! - `adaptive[:S]`: probe, then expand. It samples one probe cell per
 //!   S x S block of the map (the free cell nearest the block's centre),
 //!   nearest first, and after every dirty find it first samples the
@@ -67,7 +75,14 @@ use crate::error::{AgentError, Result};
 use crate::territory::territories;
 
 /// The heuristics by name (`adaptive` also as `adaptive:S`).
-pub const BASELINES: &[&str] = &["random", "coverage", "wall-follow", "adaptive", "bayes"];
+pub const BASELINES: &[&str] = &[
+    "random",
+    "coverage",
+    "wall-follow",
+    "corner",
+    "adaptive",
+    "bayes",
+];
 
 /// The adaptive heuristic's probe spacing (cells) unless one is named.
 pub const ADAPTIVE_SPACING: u8 = 3;
@@ -77,6 +92,8 @@ pub enum Baseline {
     Random,
     Coverage,
     WallFollow,
+    /// Corners first, then the cells by a wall, then the rest.
+    Corner,
     /// Probe one cell per `spacing` x `spacing` block, expand around dirt.
     Adaptive {
         spacing: u8,
@@ -100,6 +117,7 @@ impl Baseline {
             "random" => Ok(Self::Random),
             "coverage" => Ok(Self::Coverage),
             "wall-follow" => Ok(Self::WallFollow),
+            "corner" => Ok(Self::Corner),
             "bayes" => Ok(Self::Bayes),
             "adaptive" => Ok(Self::Adaptive {
                 spacing: ADAPTIVE_SPACING,
@@ -116,6 +134,7 @@ impl Baseline {
             Self::Random => "random".into(),
             Self::Coverage => "coverage".into(),
             Self::WallFollow => "wall-follow".into(),
+            Self::Corner => "corner".into(),
             Self::Bayes => "bayes".into(),
             Self::Adaptive { spacing } if spacing == ADAPTIVE_SPACING => "adaptive".into(),
             Self::Adaptive { spacing } => format!("adaptive:{spacing}"),
@@ -176,6 +195,7 @@ impl Heuristic {
         // move, and two robots can then dodge each other forever); a robot
         // in the way is handled when the move is made (`give_way`).
         let wall = |c: Cell| open(c) && map.walls_around(c) > 0;
+        let corner = |c: Cell| open(c) && map.walls_around(c) > 1;
         let mut plan = Bfs::from(core);
         let target = match self.kind {
             Baseline::Random => unreachable!("answered above"),
@@ -185,6 +205,13 @@ impl Heuristic {
             Baseline::WallFollow => plan
                 .nearest_in_sweep(|c| wall(c) && mine(c))
                 .or_else(|| plan.nearest(wall)),
+            Baseline::Corner => plan
+                .nearest_in_sweep(|c| corner(c) && mine(c))
+                .or_else(|| plan.nearest_in_sweep(|c| wall(c) && mine(c)))
+                .or_else(|| plan.nearest_in_sweep(|c| open(c) && mine(c)))
+                .or_else(|| plan.nearest(corner))
+                .or_else(|| plan.nearest(wall))
+                .or_else(|| plan.nearest(open)),
             Baseline::Adaptive { .. } => {
                 let dirty =
                     |c: Cell| found_dirty(map, c, core.sampled_channel(), &core.config().sensor);
@@ -538,6 +565,39 @@ mod tests {
         for c in map.free_cells() {
             assert_eq!(env.core().is_sampled(c), map.walls_around(c) > 0, "{c}");
         }
+    }
+
+    #[test]
+    fn corner_samples_the_corners_then_the_walls_then_the_rest() {
+        // A 4 x 5 room: 4 corners, 10 more cells by a wall, 6 inside.
+        let text = "#######\n#S....#\n#.....#\n#.....#\n#.....#\n#######\n";
+        let map = GridMap::parse("t", text).unwrap();
+        let kind = |c: Cell| 2 - map.walls_around(c).min(2);
+        // The kinds in the order sampled, read from the steps' samples.
+        let mut env = AuditEnv::new(Arc::new(map.clone()), {
+            let mut c = EnvConfig {
+                action_set: auditrl_env::ActionSet::Compass,
+                ..EnvConfig::default()
+            };
+            c.episode.max_steps = 200;
+            c.episode.max_reward = 1e9;
+            c
+        })
+        .unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut kinds = Vec::new();
+        while kinds.len() < map.free_cells().count() {
+            let a = Baseline::Corner.act(&env, &mut rng);
+            let before = env.position();
+            env.step(a).unwrap();
+            if a % 2 == 1 {
+                // A sample is taken where the move ends.
+                let at = if a == 1 { before } else { env.position() };
+                kinds.push(kind(at));
+            }
+        }
+        assert_eq!(kinds, [vec![0; 4], vec![1; 10], vec![2; 6]].concat());
+        assert!(map.free_cells().all(|c| env.core().is_sampled(c)));
     }
 
     #[test]

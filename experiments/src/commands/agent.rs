@@ -59,7 +59,7 @@ pub struct AgentArgs {
     #[arg(long, conflicts_with = "script")]
     pub checkpoint: Option<PathBuf>,
     /// Drive the robot with this heuristic (random, coverage, wall-follow,
-    /// adaptive[:S], bayes) instead of a script; its territory is robot id of
+    /// corner, adaptive[:S], bayes) instead of a script; its territory is robot id of
     /// `--wait-members` robots.
     #[arg(long, conflicts_with_all = ["script", "checkpoint"])]
     pub baseline: Option<String>,

@@ -33,7 +33,7 @@ pub struct DeployArgs {
     #[arg(long, required_unless_present = "baseline")]
     pub checkpoint: Option<PathBuf>,
     /// A heuristic drives the robot instead (random, coverage, wall-follow,
-    /// adaptive[:S], bayes).
+    /// corner, adaptive[:S], bayes).
     #[arg(long, conflicts_with = "checkpoint")]
     pub baseline: Option<String>,
     /// The robot's map (a ROS `map.yaml[@CELL]`, or any map spec).

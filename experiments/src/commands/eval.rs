@@ -21,7 +21,8 @@ pub struct EvalArgs {
     pub checkpoint: Option<PathBuf>,
     /// Evaluate a heuristic instead of a trained policy: random, coverage
     /// (sweep and sample every cell), wall-follow (sample cells next to
-    /// obstacles), adaptive[:S] (probe, then expand around dirt) or bayes
+    /// obstacles), corner (corners first, then the cells by a wall, then
+    /// the rest), adaptive[:S] (probe, then expand around dirt) or bayes
     /// (the most expected dirt per second, by counts of what was found);
     /// needs --maps.
     #[arg(long, conflicts_with = "checkpoint", requires = "maps")]

@@ -31,7 +31,7 @@ pub struct FleetArgs {
     #[arg(long, required_unless_present = "baseline")]
     pub checkpoint: Option<PathBuf>,
     /// A heuristic drives every robot instead of a policy: random,
-    /// coverage, wall-follow, adaptive[:S] or bayes (with sharing, each robot
+    /// coverage, wall-follow, corner, adaptive[:S] or bayes (with sharing, each robot
     /// sweeps its own territory first).
     #[arg(long, conflicts_with_all = ["checkpoint", "size_checkpoints"])]
     pub baseline: Option<String>,

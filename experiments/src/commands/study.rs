@@ -39,7 +39,7 @@ pub struct StudyArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "random,coverage,wall-follow,adaptive,bayes"
+        default_value = "random,coverage,wall-follow,corner,adaptive,bayes"
     )]
     pub baselines: Vec<String>,
     /// Fleet sizes.

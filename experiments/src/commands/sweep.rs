@@ -62,7 +62,7 @@ pub enum SweepAction {
 #[derive(Debug, Args, Clone)]
 pub struct SweepRunArgs {
     /// Algorithms and baselines, comma-separated (ppo, ppo-kl, a2c, vpg,
-    /// random, coverage, wall-follow, adaptive, bayes).
+    /// random, coverage, wall-follow, corner, adaptive, bayes).
     #[arg(
         long,
         value_delimiter = ',',
