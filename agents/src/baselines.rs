@@ -441,17 +441,21 @@ mod tests {
     use rand::SeedableRng;
     use std::sync::Arc;
 
-    fn run(b: Baseline, map: &str, steps: u32) -> (AuditEnv, usize) {
-        let map = Arc::new(GridMap::parse("t", map).unwrap());
-        // Compass moves: with the paper's (no west) a sweep can strand
-        // itself in a dead end such as row 3, col 2 of the coverage map.
+    /// An env on `map` with compass moves (with the paper's, no west, a
+    /// sweep can strand itself in a dead end such as row 3, col 2 of the
+    /// coverage map), `steps` steps and no reward cap.
+    fn compass_env(map: Arc<GridMap>, steps: u32) -> AuditEnv {
         let mut c = EnvConfig {
             action_set: auditrl_env::ActionSet::Compass,
             ..EnvConfig::default()
         };
         c.episode.max_steps = steps;
         c.episode.max_reward = 1e9;
-        let mut env = AuditEnv::new(map, c).unwrap();
+        AuditEnv::new(map, c).unwrap()
+    }
+
+    fn run(b: Baseline, map: &str, steps: u32) -> (AuditEnv, usize) {
+        let mut env = compass_env(Arc::new(GridMap::parse("t", map).unwrap()), steps);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let mut samples = 0;
         loop {
@@ -477,13 +481,7 @@ mod tests {
                 .generate()
                 .unwrap(),
         );
-        let mut config = EnvConfig {
-            action_set: auditrl_env::ActionSet::Compass,
-            ..EnvConfig::default()
-        };
-        config.episode.max_steps = 1000;
-        config.episode.max_reward = 1e9;
-        let mut env = AuditEnv::new(map.clone(), config).unwrap();
+        let mut env = compass_env(map.clone(), 1000);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let deltas = auditrl_env::ActionSet::Compass.deltas();
         let moves_from = |from: Cell| {
@@ -574,16 +572,7 @@ mod tests {
         let map = GridMap::parse("t", text).unwrap();
         let kind = |c: Cell| 2 - map.walls_around(c).min(2);
         // The kinds in the order sampled, read from the steps' samples.
-        let mut env = AuditEnv::new(Arc::new(map.clone()), {
-            let mut c = EnvConfig {
-                action_set: auditrl_env::ActionSet::Compass,
-                ..EnvConfig::default()
-            };
-            c.episode.max_steps = 200;
-            c.episode.max_reward = 1e9;
-            c
-        })
-        .unwrap();
+        let mut env = compass_env(Arc::new(map.clone()), 200);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let mut kinds = Vec::new();
         while kinds.len() < map.free_cells().count() {
@@ -607,13 +596,7 @@ mod tests {
         // the whole patch before the next probe.
         let text = "#########\n#S....99#\n#.....99#\n#.......#\n#.......#\n#########\n";
         let map = Arc::new(GridMap::parse("t", text).unwrap());
-        let mut c = EnvConfig {
-            action_set: auditrl_env::ActionSet::Compass,
-            ..EnvConfig::default()
-        };
-        c.episode.max_steps = 200;
-        c.episode.max_reward = 1e9;
-        let mut env = AuditEnv::new(map.clone(), c).unwrap();
+        let mut env = compass_env(map.clone(), 200);
         let b = Baseline::by_name("adaptive:3").unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let mut sampled = Vec::new();
