@@ -212,7 +212,6 @@ fn a_heuristic_drives_the_sim_robot_as_a_policy_does() {
         "h1",
     ]);
     assert!(!ok && err.contains("cannot be used with"), "{err}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -127,7 +127,6 @@ fn sharing_over_zenoh_leaves_no_duplicates_and_not_sharing_does() {
     // Same seed, same numbers.
     let again = fleet(&args);
     assert_eq!(again, runs);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -146,7 +145,6 @@ fn a_lost_robot_is_reported_and_the_others_carry_on() {
     assert_eq!(shared["duplicates"], 0);
     let md = std::fs::read_to_string(d.join("missions/fleet.md")).unwrap();
     assert!(md.contains("robot 1 lost"), "{md}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -220,7 +218,6 @@ fn robot_processes_share_and_a_killed_robot_restarts_with_the_fleets_set() {
         robots[1]
     );
     assert_few_wall_clock_duplicates(shared, &runs[1]);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 /// Robot processes run on the wall clock, so two of them can step onto
@@ -259,7 +256,6 @@ fn a_separate_policy_per_robot_trains_and_drives_its_robot() {
     let runs = fleet(&mission_args(&run, &map, &out, &["--seed", "4"]));
     assert_eq!(runs[0]["duplicates"], 0, "{}", runs[0]);
     assert_eq!(runs[0]["per_robot"].as_array().unwrap().len(), 3);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 /// `auditrl fleet --baseline NAME` on the corridor, 3 robots, until all the
@@ -335,7 +331,6 @@ fn heuristic_fleets_share_over_zenoh_and_stop_at_the_time_budget() {
         one["end_time"]
     );
     assert_eq!(three["recall"], 1.0);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -349,7 +344,6 @@ fn heuristic_robot_processes_share_their_samples() {
     assert!(alone[0]["duplicates"].as_u64().unwrap() > 0, "{}", alone[0]);
     let shared = fleet(&heuristic_args("coverage", &map, &out, &fast[..3]));
     assert_few_wall_clock_duplicates(&shared[0], &alone[0]);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -376,7 +370,6 @@ fn fleet_flags_that_make_no_sense_are_refused_by_name() {
         assert!(!ok, "{extra:?} was taken");
         assert!(err.contains(needle), "{extra:?}: {err}");
     }
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -431,7 +424,6 @@ fn a_target_waypoint_policy_trains_and_its_fleet_keeps_to_territories() {
     );
     target_paths_give_way(&run, &map);
     refuses_an_env_without_targets(&run, &map);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 /// The map and the controller of `run`, greedy with the loop guard, as the

@@ -114,7 +114,6 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         &d.join("none").display().to_string(),
     ]);
     assert!(!ok && err.contains("study.json"), "{err}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 /// `per-map.csv` has a row per map, controller and sharing of the 2-robot
@@ -250,7 +249,6 @@ fn a_policy_trained_on_a_map_of_the_study_is_refused() {
         !ok && err.contains("other checkpoints") && err.contains(&run),
         "{err}"
     );
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -279,5 +277,4 @@ fn study_input_that_makes_no_sense_is_refused_by_name() {
         assert!(!ok, "{args:?} was taken");
         assert!(err.contains(needle), "{args:?}: {err}");
     }
-    std::fs::remove_dir_all(&d).unwrap();
 }

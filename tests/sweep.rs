@@ -121,7 +121,6 @@ fn sweep_summarises_resumes_and_shards_merge_to_the_same_results() {
         d.join("x").to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("dqn"), "{err}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -182,5 +181,4 @@ fn a_resume_or_merge_of_runs_made_with_other_settings_is_refused() {
         "sweep", "merge", &one, &two, "--out", &merged, "--reps", "50",
     ]);
     assert!(!ok && err.contains("different settings"), "{err}");
-    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -111,7 +111,6 @@ fn train_writes_a_run_directory_and_resume_continues_it() {
     ]);
     assert!(!ok && err.contains("--seed, --set"), "{err}");
     assert_eq!(rows(&run.join("metrics.csv")).len(), 1 + 16);
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -144,7 +143,6 @@ fn eval_prints_trial_tables_and_a_summary() {
     let (ok, _, err) = auditrl(&["eval", "--checkpoint", &run_s, "--maps", "paper-1"]);
     assert!(!ok);
     assert!(err.contains("observation"), "{err}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -184,7 +182,6 @@ fn an_ensemble_of_two_seeds_evaluates_like_a_checkpoint_and_is_not_exported() {
     let (ok, _, err) = auditrl(&["ensemble", "--members", &members, "--out", &ens]);
     assert!(!ok && err.contains("exists"), "{err}");
     assert!(d.join("ens/config.json").is_file());
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 #[test]
@@ -203,7 +200,6 @@ fn bad_train_config_names_the_field() {
     assert!(err.contains("learning_rate"), "{err}");
     let (ok, _, err) = auditrl(&["eval", "--checkpoint", d.to_str().unwrap()]);
     assert!(!ok && err.contains("not a checkpoint"), "{err}");
-    std::fs::remove_dir_all(&d).unwrap();
 }
 
 /// metrics.csv without its timing columns (wall seconds, steps/s).
@@ -281,5 +277,4 @@ fn the_same_seed_gives_the_same_run_on_one_thread_and_on_two() {
         two.1.replace("run-2", "run-1"),
         "eval reports differ"
     );
-    std::fs::remove_dir_all(&d).unwrap();
 }

@@ -484,22 +484,8 @@ mod tests {
         let mut env = compass_env(map.clone(), 1000);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let deltas = auditrl_env::ActionSet::Compass.deltas();
-        let moves_from = |from: Cell| {
-            let mut dist = vec![u32::MAX; map.len()];
-            dist[map.index(from)] = 0;
-            let mut queue = std::collections::VecDeque::from([from]);
-            while let Some(c) = queue.pop_front() {
-                for &(dr, dc) in &deltas[1..] {
-                    if let Some(n) = map.offset(c, dr, dc).filter(|&n| !map.is_obstacle(n)) {
-                        if dist[map.index(n)] == u32::MAX {
-                            dist[map.index(n)] = dist[map.index(c)] + 1;
-                            queue.push_back(n);
-                        }
-                    }
-                }
-            }
-            dist
-        };
+        // Compass moves, as the territories' distances count them.
+        let moves_from = |from: Cell| crate::territory::distances(&map, from);
         for step in 0..300 {
             let core = env.core();
             let dist = moves_from(core.position());

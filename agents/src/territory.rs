@@ -32,7 +32,7 @@ const BALANCE_ROUNDS: usize = 60;
 const SAMPLE_MOVES: f64 = 5.0 / 4.0;
 
 /// Moves from `from` to every cell (`u32::MAX` where it cannot go).
-fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
+pub(crate) fn distances(map: &GridMap, from: Cell) -> Vec<u32> {
     let mut dist = vec![u32::MAX; map.len()];
     if map.is_obstacle(from) {
         return dist;

@@ -11,7 +11,6 @@ use auditrl_agents::trainer::{TrainConfig, Trainer};
 use auditrl_agents::NetworkConfig;
 
 fn tiny_map_file(seed: u64) -> std::path::PathBuf {
-    // 3 x 3 room; dirt on three cells next to walls.
     common::map_file(&format!("tiny-{seed}.map"), common::TINY)
 }
 

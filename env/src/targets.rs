@@ -241,10 +241,8 @@ impl TargetFinder {
         let kinds = &kinds[..n];
         // The targets returned: the territory's while it has cells left.
         let (left_mine, left_any) = self.wanted_left(map, sampled, kinds);
-        let (in_mine, left) = match left_mine[0] {
-            true => (true, left_mine),
-            false => (false, left_any),
-        };
+        let in_mine = left_mine[0];
+        let left = if in_mine { left_mine } else { left_any };
         self.first.fill(UNSEEN);
         self.queue.clear();
         self.first[map.index(pos)] = 0;
@@ -358,9 +356,12 @@ impl TargetFinder {
     /// for each dirty find.
     fn count_dirty_near(&mut self, map: &GridMap, sampled: &[f32], sensor: &SensorConfig) {
         self.dirty_near.fill(0);
-        for (i, &v) in sampled.iter().enumerate() {
-            if v > 0.0 && sensor.is_dirty(2.0 * v - 1.0) {
-                for n in neighbours8(map, map.cell_at(i)) {
+        // Most cells are unsampled: they are skipped by index, before a
+        // cell is made of it.
+        let sampled_cells = (0..map.len()).filter(|&i| sampled[i] > 0.0);
+        for c in sampled_cells.map(|i| map.cell_at(i)) {
+            if found_dirty(map, c, sampled, sensor) {
+                for n in neighbours8(map, c) {
                     self.dirty_near[map.index(n)] += 1;
                 }
             }
