@@ -12,6 +12,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::sync::Arc;
@@ -57,6 +58,7 @@ enum Line {
 }
 
 /// Everything the parent learnt of one robot, over its incarnations.
+#[derive(Default)]
 struct Seen {
     steps: Vec<StepLine>,
     done: Option<DoneLine>,
@@ -192,70 +194,18 @@ pub fn run_processes(
     share: bool,
     o: &ProcessOptions,
 ) -> anyhow::Result<MissionReport> {
-    let exe = std::env::current_exe().context("finding the auditrl binary")?;
     let env_cfg = o
         .controller
         .build(&map, 0, n, share)?
         .mission_env(&auditrl_env::EnvConfig::default());
     let starts = fleet_starts(&map, n)?;
     let dirty: BTreeSet<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
-    let base = free_port()?;
-    let fleet = |i: usize| {
-        if share {
-            format!("procs-{base}")
-        } else {
-            format!("procs-{base}-alone-{i}")
-        }
-    };
     let (tx, rx) = mpsc::channel();
-    let mut procs: Vec<Option<Spawned>> = Vec::new();
-    for i in 0..n {
-        let connect: Vec<u16> = if share {
-            procs.iter().flatten().map(|p| p.port).collect()
-        } else {
-            Vec::new()
-        };
-        let waits = if share { n } else { 1 };
-        procs.push(Some(spawn(
-            &exe,
-            o,
-            &fleet(i),
-            spec,
-            i as RobotId,
-            waits,
-            &connect,
-            &[],
-            &tx,
-        )?));
-    }
-    let mut seen: Vec<Seen> = (0..n)
-        .map(|_| Seen {
-            steps: Vec::new(),
-            done: None,
-            traffic_before: (0, 0),
-            lost_at: None,
-        })
-        .collect();
-    let mut running = n;
-    let mut closed: BTreeSet<RobotId> = BTreeSet::new();
-    let mut killed: Option<(RobotId, f64)> = None;
-    let mut restarted = false;
-    let mut notes: Vec<String> = Vec::new();
-    let mut lost: Vec<(RobotId, f64, Vec<RobotId>)> = Vec::new();
-    // Who first saw the killed robot gone, how long after the kill (wall),
-    // and the members it saw.
-    let mut seen_leaving: Option<(RobotId, Duration, Vec<RobotId>)> = None;
-    let mut killed_wall: Option<Instant> = None;
-    // Steps the killed robot had reported when it was killed.
-    let mut killed_steps = 0;
+    let mut sup = Supervisor::start(&map, spec, n, share, o, &starts, tx)?;
     let began = Instant::now();
-    // The latest mission time any robot reported.
-    let mut now = 0.0f64;
-    while running > 0 {
+    while sup.running > 0 {
         if began.elapsed() > o.wall_limit {
-            for p in procs.iter_mut().flatten() {
-                let _ = p.child.kill();
-            }
+            sup.kill_all();
             bail!(
                 "the mission of {n} robot processes on {} took more than {:.0} s",
                 map.name,
@@ -265,183 +215,313 @@ pub fn run_processes(
         let Ok((r, line)) = rx.recv_timeout(Duration::from_millis(200)) else {
             continue;
         };
+        sup.on_line(r, line);
+        sup.restart_if_due()?;
+    }
+    let (seen, notes, lost) = sup.finish();
+    Ok(write_up(
+        &map, &env_cfg, &starts, &seen, &notes, lost, &dirty, share, o,
+    ))
+}
+
+/// The fault injected into a mission (kill one robot, maybe restart it),
+/// as it unfolded.
+#[derive(Default)]
+struct Fault {
+    /// The killed robot and the mission time of its last step.
+    killed: Option<(RobotId, f64)>,
+    /// When it was killed (wall).
+    killed_wall: Option<Instant>,
+    /// Steps the killed robot had reported when it was killed.
+    killed_steps: usize,
+    restarted: bool,
+    /// Who first saw the killed robot gone, how long after the kill (wall),
+    /// and the members it saw.
+    seen_leaving: Option<(RobotId, Duration, Vec<RobotId>)>,
+}
+
+/// The parent's side of a running mission: the robots' processes, what
+/// each has reported, and the fault.
+struct Supervisor<'a> {
+    o: &'a ProcessOptions,
+    exe: PathBuf,
+    map: &'a GridMap,
+    spec: &'a str,
+    starts: &'a [Cell],
+    share: bool,
+    /// Names the mission's fleets apart from any other on this machine.
+    base: u16,
+    tx: mpsc::Sender<(RobotId, Line)>,
+    procs: Vec<Option<Spawned>>,
+    seen: Vec<Seen>,
+    running: usize,
+    closed: BTreeSet<RobotId>,
+    fault: Fault,
+    notes: Vec<String>,
+    /// The latest mission time any robot reported.
+    now: f64,
+}
+
+impl<'a> Supervisor<'a> {
+    /// Starts the `n` robots; with sharing, each connects to those before
+    /// it and waits to see all `n`.
+    fn start(
+        map: &'a GridMap,
+        spec: &'a str,
+        n: usize,
+        share: bool,
+        o: &'a ProcessOptions,
+        starts: &'a [Cell],
+        tx: mpsc::Sender<(RobotId, Line)>,
+    ) -> anyhow::Result<Self> {
+        let mut sup = Self {
+            o,
+            exe: std::env::current_exe().context("finding the auditrl binary")?,
+            map,
+            spec,
+            starts,
+            share,
+            base: free_port()?,
+            tx,
+            procs: Vec::new(),
+            seen: (0..n).map(|_| Seen::default()).collect(),
+            running: n,
+            closed: BTreeSet::new(),
+            fault: Fault::default(),
+            notes: Vec::new(),
+            now: 0.0,
+        };
+        for i in 0..n {
+            let connect: Vec<u16> = if share {
+                sup.procs.iter().flatten().map(|p| p.port).collect()
+            } else {
+                Vec::new()
+            };
+            let waits = if share { n } else { 1 };
+            let p = sup.spawn(i, waits, &connect, &[], o)?;
+            sup.procs.push(Some(p));
+        }
+        Ok(sup)
+    }
+
+    fn spawn(
+        &self,
+        i: usize,
+        waits: usize,
+        connect: &[u16],
+        extra: &[String],
+        o: &ProcessOptions,
+    ) -> anyhow::Result<Spawned> {
+        let fleet = if self.share {
+            format!("procs-{}", self.base)
+        } else {
+            format!("procs-{}-alone-{i}", self.base)
+        };
+        let id = i as RobotId;
+        spawn(
+            &self.exe, o, &fleet, self.spec, id, waits, connect, extra, &self.tx,
+        )
+    }
+
+    fn on_line(&mut self, r: RobotId, line: Line) {
         let ri = r as usize;
         match line {
-            Line::Step(s) => {
-                now = now.max(s.time);
-                if let (Some((k, _)), Some(w), true) = (killed, killed_wall, share) {
-                    if seen_leaving.is_none() && r != k && !s.members.contains(&k) {
-                        seen_leaving = Some((r, w.elapsed(), s.members.clone()));
-                    }
-                }
-                // The step starts when the previous one ended.
-                let started = seen[ri].steps.last().map_or(0.0, |p| p.time);
-                seen[ri].steps.push(*s);
-                if let Some((k, at)) = o.kill {
-                    if k == r && killed.is_none() && started >= at {
-                        if let Some(p) = procs[ri].as_mut() {
-                            let _ = p.child.kill(); // SIGKILL, as a crash would
-                            let _ = p.child.wait();
-                        }
-                        // Its line comes after it published the step's pose
-                        // and sample, so it dies as that step ends; whether
-                        // the sample reached the fleet is settled with the
-                        // survivors' sets at the end (`settle_killed`).
-                        let last = seen[ri].steps.last().expect("pushed above");
-                        let (t, messages, bytes) = (last.time, last.messages, last.bytes);
-                        seen[ri].traffic_before.0 += messages;
-                        seen[ri].traffic_before.1 += bytes;
-                        seen[ri].lost_at = Some(t);
-                        killed_steps = seen[ri].steps.len();
-                        killed = Some((r, t));
-                        killed_wall = Some(Instant::now());
-                        tracing::warn!(robot = r, at = t, "robot process killed");
-                    }
-                }
-            }
+            Line::Step(s) => self.on_step(r, *s),
             Line::Done(d) => {
-                seen[ri].traffic_before.0 += d.messages;
-                seen[ri].traffic_before.1 += d.bytes;
-                seen[ri].done = Some(d);
+                self.seen[ri].traffic_before.0 += d.messages;
+                self.seen[ri].traffic_before.1 += d.bytes;
+                self.seen[ri].done = Some(d);
             }
-            Line::Synced(s) => {
-                if restarted && killed.is_some_and(|(k, _)| k == r) {
-                    // What its fleet had published: everyone's, or (not
-                    // shared) its own.
-                    let published: usize = seen
-                        .iter()
-                        .enumerate()
-                        .filter(|(i, _)| share || *i == ri)
-                        .flat_map(|(_, x)| x.steps.iter())
-                        .filter(|x| x.record.score.is_some())
-                        .count();
-                    notes.push(format!(
-                        "robot {r} restarted at {now:.0} s under the same id: it recovered {} samples of its fleet's set ({published} published by then), members {:?}",
-                        s.samples, s.members
-                    ));
-                }
-            }
+            Line::Synced(s) => self.on_synced(r, &s),
             Line::Closed => {
-                running -= 1;
-                closed.insert(r);
-            }
-        }
-        // Restart the killed robot once the others' clocks are far enough.
-        if let (Some((k, at)), Some(after), false) = (killed, o.restart_after, restarted) {
-            if now >= at + after || running == 0 {
-                let ki = k as usize;
-                let last_cell = seen[ki].steps.last().map_or(starts[ki], |s| s.record.cell);
-                let used = seen[ki].steps.len() as u32;
-                let budget = o.budget.unwrap_or_else(|| default_budget(&map));
-                // Join the robots still up, and wait to see them all.
-                let connect: Vec<u16> = if share {
-                    procs
-                        .iter()
-                        .enumerate()
-                        .filter(|(i, _)| *i != ki && !closed.contains(&(*i as RobotId)))
-                        .filter_map(|(_, p)| p.as_ref().map(|p| p.port))
-                        .collect()
-                } else {
-                    Vec::new()
-                };
-                let waits = connect.len() + 1;
-                let extra = vec![
-                    "--start".to_string(),
-                    format!("{},{}", last_cell.row, last_cell.col),
-                    "--clock-offset".to_string(),
-                    now.to_string(),
-                    "--budget".to_string(),
-                    budget.saturating_sub(used).to_string(),
-                ];
-                let mut o2 = o.clone();
-                o2.budget = None; // the remaining budget is in `extra`
-                procs[ki] = Some(spawn(
-                    &exe,
-                    &o2,
-                    &fleet(ki),
-                    spec,
-                    k,
-                    waits,
-                    &connect,
-                    &extra,
-                    &tx,
-                )?);
-                running += 1;
-                restarted = true;
-            }
-        }
-    }
-    for p in procs.iter_mut().flatten() {
-        let _ = p.child.wait();
-    }
-    if let (Some((k, _)), true) = (killed, share) {
-        notes.push(settle_killed(&mut seen, k, killed_steps));
-    }
-    if let Some((k, at)) = killed {
-        match seen_leaving {
-            Some((by, wall, members)) => {
-                notes.insert(
-                    0,
-                    format!(
-                        "robot {k}'s process was killed at {at:.0} s; robot {by}'s next step, {:.0} ms (wall) later, saw it gone",
-                        wall.as_secs_f64() * 1e3
-                    ),
-                );
-                lost.push((k, at, members));
-            }
-            None => {
-                notes.insert(0, format!("robot {k}'s process was killed at {at:.0} s"));
-                lost.push((k, at, Vec::new()));
+                self.running -= 1;
+                self.closed.insert(r);
             }
         }
     }
 
-    // The write-up, as for an in-process mission.
+    fn on_step(&mut self, r: RobotId, s: StepLine) {
+        let ri = r as usize;
+        self.now = self.now.max(s.time);
+        if let (Some((k, _)), Some(w), true) =
+            (self.fault.killed, self.fault.killed_wall, self.share)
+        {
+            if self.fault.seen_leaving.is_none() && r != k && !s.members.contains(&k) {
+                self.fault.seen_leaving = Some((r, w.elapsed(), s.members.clone()));
+            }
+        }
+        // The step starts when the previous one ended.
+        let started = self.seen[ri].steps.last().map_or(0.0, |p| p.time);
+        self.seen[ri].steps.push(s);
+        if let Some((k, at)) = self.o.kill {
+            if k == r && self.fault.killed.is_none() && started >= at {
+                self.kill(r);
+            }
+        }
+    }
+
+    /// Kills robot `r`'s process (SIGKILL, as a crash would). Its line
+    /// comes after it published the step's pose and sample, so it dies as
+    /// that step ends; whether the sample reached the fleet is settled with
+    /// the survivors' sets at the end (`settle_killed`).
+    fn kill(&mut self, r: RobotId) {
+        let ri = r as usize;
+        if let Some(p) = self.procs[ri].as_mut() {
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+        }
+        let seen = &mut self.seen[ri];
+        let last = seen.steps.last().expect("called after a step");
+        let (t, messages, bytes) = (last.time, last.messages, last.bytes);
+        seen.traffic_before.0 += messages;
+        seen.traffic_before.1 += bytes;
+        seen.lost_at = Some(t);
+        self.fault.killed_steps = seen.steps.len();
+        self.fault.killed = Some((r, t));
+        self.fault.killed_wall = Some(Instant::now());
+        tracing::warn!(robot = r, at = t, "robot process killed");
+    }
+
+    fn on_synced(&mut self, r: RobotId, s: &SyncedLine) {
+        if !(self.fault.restarted && self.fault.killed.is_some_and(|(k, _)| k == r)) {
+            return;
+        }
+        // What its fleet had published: everyone's, or (not shared) its own.
+        let published: usize = (self.seen.iter().enumerate())
+            .filter(|(i, _)| self.share || *i == r as usize)
+            .flat_map(|(_, x)| x.steps.iter())
+            .filter(|x| x.record.score.is_some())
+            .count();
+        self.notes.push(format!(
+            "robot {r} restarted at {:.0} s under the same id: it recovered {} samples of its fleet's set ({published} published by then), members {:?}",
+            self.now, s.samples, s.members
+        ));
+    }
+
+    /// Restarts the killed robot once the others' clocks are far enough,
+    /// where it stood, with the clock and the budget it had left.
+    fn restart_if_due(&mut self) -> anyhow::Result<()> {
+        let (Some((k, at)), Some(after), false) = (
+            self.fault.killed,
+            self.o.restart_after,
+            self.fault.restarted,
+        ) else {
+            return Ok(());
+        };
+        if self.now < at + after && self.running > 0 {
+            return Ok(());
+        }
+        let ki = k as usize;
+        let last_cell = self.seen[ki]
+            .steps
+            .last()
+            .map_or(self.starts[ki], |s| s.record.cell);
+        let used = self.seen[ki].steps.len() as u32;
+        let budget = self.o.budget.unwrap_or_else(|| default_budget(self.map));
+        // Join the robots still up, and wait to see them all.
+        let connect: Vec<u16> = if self.share {
+            (self.procs.iter().enumerate())
+                .filter(|(i, _)| *i != ki && !self.closed.contains(&(*i as RobotId)))
+                .filter_map(|(_, p)| p.as_ref().map(|p| p.port))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let extra = [
+            "--start".to_string(),
+            format!("{},{}", last_cell.row, last_cell.col),
+            "--clock-offset".to_string(),
+            self.now.to_string(),
+            "--budget".to_string(),
+            budget.saturating_sub(used).to_string(),
+        ];
+        let mut o2 = self.o.clone();
+        o2.budget = None; // the remaining budget is in `extra`
+        self.procs[ki] = Some(self.spawn(ki, connect.len() + 1, &connect, &extra, &o2)?);
+        self.running += 1;
+        self.fault.restarted = true;
+        Ok(())
+    }
+
+    fn kill_all(&mut self) {
+        for p in self.procs.iter_mut().flatten() {
+            let _ = p.child.kill();
+        }
+    }
+
+    /// Waits for every process, settles what the fleet kept of the killed
+    /// robot, and returns what each robot reported, the write-up's notes
+    /// and the robots lost (robot, time, the members who saw it go).
+    fn finish(mut self) -> (Vec<Seen>, Vec<String>, Vec<Lost>) {
+        for p in self.procs.iter_mut().flatten() {
+            let _ = p.child.wait();
+        }
+        let mut lost = Vec::new();
+        let Some((k, at)) = self.fault.killed else {
+            return (self.seen, self.notes, lost);
+        };
+        if self.share {
+            let note = settle_killed(&mut self.seen, k, self.fault.killed_steps);
+            self.notes.push(note);
+        }
+        let first = match self.fault.seen_leaving {
+            Some((by, wall, members)) => {
+                lost.push((k, at, members));
+                format!(
+                    "robot {k}'s process was killed at {at:.0} s; robot {by}'s next step, {:.0} ms (wall) later, saw it gone",
+                    wall.as_secs_f64() * 1e3
+                )
+            }
+            None => {
+                lost.push((k, at, Vec::new()));
+                format!("robot {k}'s process was killed at {at:.0} s")
+            }
+        };
+        self.notes.insert(0, first);
+        (self.seen, self.notes, lost)
+    }
+}
+
+/// A robot lost in a mission: its id, when, and the members that saw it go.
+type Lost = (RobotId, f64, Vec<RobotId>);
+
+/// The write-up, as for an in-process mission.
+#[allow(clippy::too_many_arguments)]
+fn write_up(
+    map: &GridMap,
+    env_cfg: &auditrl_env::EnvConfig,
+    starts: &[Cell],
+    seen: &[Seen],
+    notes: &[String],
+    lost: Vec<Lost>,
+    dirty: &BTreeSet<Cell>,
+    share: bool,
+    o: &ProcessOptions,
+) -> MissionReport {
     let mut samples: Vec<(f64, Cell)> = Vec::new();
     let mut per_robot = Vec::new();
     for (i, s) in seen.iter().enumerate() {
-        let mut trial = Trial::starting_at(&map, &env_cfg, starts[i]);
+        let mut trial = Trial::starting_at(map, env_cfg, starts[i]);
         for st in &s.steps {
             trial.push_record(&st.record, st.truly_dirty);
             if st.record.score.is_some() {
                 samples.push((st.time, st.record.cell));
             }
         }
-        let (mut messages, mut bytes) = s.traffic_before;
-        if s.done.is_none() && s.lost_at.is_none() {
-            // Neither done nor killed: its last step line has its traffic.
-            if let Some(last) = s.steps.last() {
-                messages += last.messages;
-                bytes += last.bytes;
-            }
-        }
-        per_robot.push(RobotReport {
-            robot: i as RobotId,
-            steps: s.steps.len() as u32,
-            vetoed_samples: s.steps.iter().filter(|x| x.vetoed).count(),
-            heard_samples: s.steps.last().map_or(0, |x| x.heard),
-            end_time: s.steps.last().map_or(0.0, |x| x.time),
-            lost_at: s.lost_at,
-            messages_sent: messages,
-            bytes_sent: bytes,
-            payloads_dropped: s.done.as_ref().map_or(0, |d| d.drops),
-            trial,
-        });
+        per_robot.push(robot_report(i as RobotId, s, trial));
     }
     samples.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut first: BTreeMap<Cell, f64> = BTreeMap::new();
-    let mut duplicates = 0;
-    for &(t, c) in &samples {
-        if first.insert(c, t).is_some() {
-            duplicates += 1;
-        }
-    }
+    let duplicates = samples
+        .iter()
+        .filter(|&&(t, c)| first.insert(c, t).is_some())
+        .count();
     let reasons: BTreeSet<String> = seen
         .iter()
         .filter_map(|s| s.done.as_ref().map(|d| d.reason.clone()))
         .collect();
     let mut end_reason = reasons.into_iter().collect::<Vec<_>>().join("; ");
-    for note in &notes {
+    for note in notes {
         end_reason.push_str("; ");
         end_reason.push_str(note);
     }
@@ -450,14 +530,14 @@ pub fn run_processes(
         .map(|s| s.0)
         .chain(per_robot.iter().map(|r| r.end_time))
         .fold(0.0, f64::max);
-    Ok(assemble(
+    assemble(
         Outcomes {
             map: map.name.clone(),
             controller: o.controller.label(),
             share,
-            budget: o.budget.unwrap_or_else(|| default_budget(&map)),
+            budget: o.budget.unwrap_or_else(|| default_budget(map)),
             time_budget: o.time_budget,
-            dirty: &dirty,
+            dirty,
             samples,
             duplicates,
             end_time,
@@ -465,5 +545,28 @@ pub fn run_processes(
             lost,
         },
         per_robot,
-    ))
+    )
+}
+
+fn robot_report(robot: RobotId, s: &Seen, trial: Trial) -> RobotReport {
+    let (mut messages, mut bytes) = s.traffic_before;
+    if s.done.is_none() && s.lost_at.is_none() {
+        // Neither done nor killed: its last step line has its traffic.
+        if let Some(last) = s.steps.last() {
+            messages += last.messages;
+            bytes += last.bytes;
+        }
+    }
+    RobotReport {
+        robot,
+        steps: s.steps.len() as u32,
+        vetoed_samples: s.steps.iter().filter(|x| x.vetoed).count(),
+        heard_samples: s.steps.last().map_or(0, |x| x.heard),
+        end_time: s.steps.last().map_or(0.0, |x| x.time),
+        lost_at: s.lost_at,
+        messages_sent: messages,
+        bytes_sent: bytes,
+        payloads_dropped: s.done.as_ref().map_or(0, |d| d.drops),
+        trial,
+    }
 }
