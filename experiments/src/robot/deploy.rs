@@ -324,10 +324,254 @@ fn iso(x: f64, y: f64) -> Isometry2<f64> {
     Isometry2::new(Vector2::new(x, y), 0.0)
 }
 
-/// Runs Algorithm 2 with `controller` (a policy or a heuristic) on the robot. Errors before the first
-/// waypoint (no session, no pose) are returned; a robot that stops
-/// answering later ends the run with `complete = false` and the report of
-/// what was done.
+/// Where a waypoint's goal left the robot.
+struct GoalOutcome {
+    /// The goal sent (map frame), or None for a move the map blocks.
+    goal: Option<(f64, f64, f64)>,
+    /// "reached", "blocked by the map", or "failed: <reason>".
+    result: String,
+    /// The move did not happen as the policy chose it (a collision).
+    blocked: bool,
+    /// The cell the robot is on now.
+    cell: Cell,
+}
+
+impl<'a> Robot<'a> {
+    /// Opens the Zenoh session that reads the robot's pose, goal status
+    /// and scores and writes its goals and sampling commands.
+    fn open(
+        cfg: &'a DeployConfig,
+        frame: MapFrame,
+        options: &ZenohOptions,
+    ) -> anyhow::Result<Self> {
+        let keys = RobotKeys::new(&cfg.robot);
+        let mut allowed = vec![keys.all()];
+        let mut reads = vec![keys.score()];
+        let (pose_key, goal_key) = match &cfg.ros2 {
+            Some(r) => {
+                allowed.extend([r.goal_pose.clone(), r.amcl_pose.clone()]);
+                (r.amcl_pose.clone(), r.goal_pose.clone())
+            }
+            None => {
+                reads.push(keys.goal_status());
+                (keys.pose(), keys.goal())
+            }
+        };
+        reads.push(pose_key.clone());
+        let writes = [goal_key.clone(), keys.sample()];
+        let link = RobotLink::open(options, &reads, &writes, &allowed)
+            .context("opening deploy's Zenoh session")?;
+        Ok(Self {
+            link,
+            keys,
+            pose_key,
+            goal_key,
+            cfg,
+            frame,
+            pose: None,
+            first_time: None,
+            last_time: 0.0,
+            last_heard: Instant::now(),
+            driven_m: 0.0,
+            refused: BTreeMap::new(),
+        })
+    }
+
+    /// Where the robot is: its first pose and the free cell under it, once
+    /// someone reads the goals.
+    fn locate(&mut self, map: &GridMap) -> anyhow::Result<(PoseMsg, Cell)> {
+        let robot = &self.cfg.robot;
+        let deadline = Instant::now() + self.cfg.timeout;
+        let pose = self
+            .wait_for("its first pose", deadline, true, |_, e| match e {
+                Event::Pose(p) => Some(*p),
+                _ => None,
+            })
+            .and_then(|p| p.context("no pose"))
+            .with_context(|| format!("robot {robot} is not there"))?;
+        if !self.link.wait_for_reader(&self.goal_key, self.cfg.timeout) {
+            bail!(
+                "nobody subscribes to {}: is the robot's bridge up?",
+                self.goal_key
+            );
+        }
+        let cell = map_cell(map, &self.frame, &pose).with_context(|| {
+            format!(
+                "the robot's pose ({:.2}, {:.2}) is not on a free cell of {}",
+                pose.x, pose.y, map.name
+            )
+        })?;
+        Ok((pose, cell))
+    }
+
+    /// Drives from `cell` to the neighbour `target` (None: the map blocks
+    /// the move, which is not sent). An error when the robot stopped
+    /// answering.
+    fn move_to(
+        &mut self,
+        map: &GridMap,
+        cell: Cell,
+        target: Option<Cell>,
+        id: u64,
+        heading: f64,
+    ) -> anyhow::Result<GoalOutcome> {
+        let Some(t) = target else {
+            let result = "blocked by the map".to_string();
+            return Ok(GoalOutcome {
+                goal: None,
+                result,
+                blocked: true,
+                cell,
+            });
+        };
+        let p = self.frame.pose_of(t, 0.0);
+        let (x, y) = (p.translation.x, p.translation.y);
+        let goal = GoalMsg {
+            id,
+            x,
+            y,
+            yaw: heading,
+        };
+        let sent = Some((goal.x, goal.y, goal.yaw));
+        Ok(match self.drive(&goal)? {
+            None => {
+                if !self.near(&goal) {
+                    tracing::warn!(
+                        id,
+                        "the robot says goal {id} succeeded, but its pose is beyond the tolerance"
+                    );
+                }
+                GoalOutcome {
+                    goal: sent,
+                    result: "reached".into(),
+                    blocked: false,
+                    cell: t,
+                }
+            }
+            Some(why) => {
+                tracing::warn!(id, "goal failed: {why}");
+                // Carry on from where the robot is.
+                let here = self.pose.and_then(|p| map_cell(map, &self.frame, &p));
+                let result = format!("failed: {why}");
+                GoalOutcome {
+                    goal: sent,
+                    result,
+                    blocked: true,
+                    cell: here.unwrap_or(cell),
+                }
+            }
+        })
+    }
+}
+
+/// The episode on the robot: the env that holds the policy's view, the
+/// trial table and the waypoints so far.
+struct Episode {
+    map: Arc<GridMap>,
+    frame: MapFrame,
+    env_cfg: auditrl_env::EnvConfig,
+    env: EnvCore,
+    obs: Vec<f32>,
+    trial: Trial,
+    waypoints: Vec<DeployWaypoint>,
+    reward: f64,
+    failed_goals: usize,
+    cell: Cell,
+    start_pose: PoseMsg,
+    /// Every goal keeps the start's heading.
+    heading: f64,
+    rng: ChaCha8Rng,
+}
+
+impl Episode {
+    fn grid_xy(&self, p: &PoseMsg) -> (f32, f32) {
+        let (x, y) = self.frame.to_grid(p.x, p.y);
+        (x as f32, y as f32)
+    }
+
+    /// One waypoint: the controller acts, the robot drives (and samples),
+    /// the trial records it. Ok(Some(why)) when the robot stopped
+    /// answering; an error for a fault of ours.
+    fn step(
+        &mut self,
+        controller: &mut Controller,
+        robot: &mut Robot,
+        step: u32,
+        dirty_threshold: f32,
+    ) -> anyhow::Result<Option<String>> {
+        let action = controller.choose(&self.env, &self.obs, &[], &mut self.rng)?;
+        let sample = action & 1 == 1;
+        let (dr, dc) = self.env_cfg.action_set.deltas()[action >> 1];
+        let map = &self.map;
+        let target = map
+            .offset(self.cell, dr, dc)
+            .filter(|c| !map.is_obstacle(*c));
+        let id = step as u64 + 1;
+        let moved = match robot.move_to(map, self.cell, target, id, self.heading) {
+            Ok(m) => m,
+            Err(e) => return Ok(Some(format!("{e:#}"))),
+        };
+        self.failed_goals += moved.result.starts_with("failed") as usize;
+        self.cell = moved.cell;
+        self.env.relocate(self.cell, &mut self.obs)?;
+        let score = match sample.then(|| robot.sample(id)).transpose() {
+            Ok(s) => s.map(|s| s.score),
+            Err(e) => return Ok(Some(format!("{e:#}"))),
+        };
+        let cell = self.cell;
+        let unique = !self.env.is_sampled(cell);
+        if let Some(s) = score {
+            self.env.mark_sampled(cell, s as f32, &mut self.obs);
+        }
+        let truly_dirty = match score {
+            Some(s) => s as f32 > dirty_threshold,
+            None => self.map.dirt(cell) > dirty_threshold,
+        };
+        let pose = robot.pose.unwrap_or(self.start_pose);
+        let decision = if sample {
+            Decision::Sample
+        } else {
+            Decision::NotSample
+        };
+        let xy = self.grid_xy(&pose);
+        let level = score.map(|s| s as f32);
+        self.trial
+            .push(cell, xy, decision, truly_dirty, level, moved.blocked);
+        let outcome = score.map(|s| SampleOutcome {
+            dirty: s as f32 > dirty_threshold,
+            unique,
+        });
+        self.reward += self.env_cfg.reward.terms(moved.blocked, outcome).total() as f64;
+        self.trial.total_reward = self.reward;
+        let rec = self.trial.waypoints.last().copied().context("a waypoint")?;
+        tracing::info!(
+            waypoint = rec.index,
+            cell = %cell,
+            decision = decision.label(),
+            score = ?score,
+            result = rec.outcome.label(),
+            "waypoint done"
+        );
+        self.waypoints.push(DeployWaypoint {
+            index: rec.index,
+            action,
+            goal: moved.goal,
+            goal_result: moved.result,
+            pose: (pose.x, pose.y, pose.yaw),
+            cell,
+            decision,
+            score,
+            outcome: rec.outcome,
+            time: robot.last_time,
+        });
+        Ok(None)
+    }
+}
+
+/// Runs Algorithm 2 with `controller` (a policy or a heuristic) on the
+/// robot. Errors before the first waypoint (no session, no pose) are
+/// returned; a robot that stops answering later ends the run with
+/// `complete = false` and the report of what was done.
 pub fn run_deploy(
     controller: &mut Controller,
     map: Arc<GridMap>,
@@ -338,68 +582,11 @@ pub fn run_deploy(
     let started = Instant::now();
     let mut env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
     env_cfg.sensor.dirty_threshold = cfg.dirty_threshold;
-    let obs_dim = env_cfg.obs_dim(map.rows(), map.cols());
     controller.check_env(&env_cfg, &map)?;
     let episode = controller.episode(&map);
     let max_steps = cfg.max_steps.unwrap_or(episode.max_steps);
-    let keys = RobotKeys::new(&cfg.robot);
-    let mut allowed = vec![keys.all()];
-    let mut reads = vec![keys.score()];
-    let (pose_key, goal_key) = match &cfg.ros2 {
-        Some(r) => {
-            allowed.extend([r.goal_pose.clone(), r.amcl_pose.clone()]);
-            (r.amcl_pose.clone(), r.goal_pose.clone())
-        }
-        None => {
-            reads.push(keys.goal_status());
-            (keys.pose(), keys.goal())
-        }
-    };
-    reads.push(pose_key.clone());
-    let writes = [goal_key.clone(), keys.sample()];
-    let link = RobotLink::open(options, &reads, &writes, &allowed)
-        .context("opening deploy's Zenoh session")?;
-    let mut robot = Robot {
-        link,
-        keys,
-        pose_key,
-        goal_key,
-        cfg,
-        frame,
-        pose: None,
-        first_time: None,
-        last_time: 0.0,
-        last_heard: Instant::now(),
-        driven_m: 0.0,
-        refused: BTreeMap::new(),
-    };
-
-    // Where is the robot?
-    let start_pose = robot
-        .wait_for(
-            "its first pose",
-            Instant::now() + cfg.timeout,
-            true,
-            |_, e| match e {
-                Event::Pose(p) => Some(*p),
-                _ => None,
-            },
-        )
-        .and_then(|p| p.context("no pose"))
-        .with_context(|| format!("robot {} is not there", cfg.robot))?;
-    if !robot.link.wait_for_reader(&robot.goal_key, cfg.timeout) {
-        bail!(
-            "nobody subscribes to {}: is the robot's bridge up?",
-            robot.goal_key
-        );
-    }
-    let start = map_cell(&map, &frame, &start_pose).with_context(|| {
-        format!(
-            "the robot's pose ({:.2}, {:.2}) is not on a free cell of {}",
-            start_pose.x, start_pose.y, map.name
-        )
-    })?;
-    let heading = frame.origin.rotation.angle();
+    let mut robot = Robot::open(cfg, frame, options)?;
+    let (start_pose, start) = robot.locate(&map)?;
     tracing::info!(
         robot = cfg.robot,
         map = map.name,
@@ -409,157 +596,47 @@ pub fn run_deploy(
         max_steps,
         "deployment starts"
     );
-
     let mut env = EnvCore::new(map.clone(), env_cfg)?;
-    let mut obs = vec![0.0; obs_dim];
+    let mut obs = vec![0.0; env_cfg.obs_dim(map.rows(), map.cols())];
     env.reset_at(Some(cfg.seed), start, &mut obs);
-    let mut trial = Trial::starting_at(&map, &env_cfg, start);
-    let grid_xy = |p: &PoseMsg| {
-        let (x, y) = frame.to_grid(p.x, p.y);
-        (x as f32, y as f32)
+    let mut run = Episode {
+        trial: Trial::starting_at(&map, &env_cfg, start),
+        map: map.clone(),
+        frame,
+        env_cfg,
+        env,
+        obs,
+        waypoints: Vec::new(),
+        reward: 0.0,
+        failed_goals: 0,
+        cell: start,
+        start_pose,
+        heading: frame.origin.rotation.angle(),
+        rng: ChaCha8Rng::seed_from_u64(cfg.seed),
     };
-    trial.start_location = grid_xy(&start_pose);
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
-    let deltas = env_cfg.action_set.deltas();
-    let mut waypoints = Vec::new();
-    let mut reward = 0.0f64;
-    let mut failed_goals = 0;
-    let mut ended = String::new();
+    run.trial.start_location = run.grid_xy(&start_pose);
+    let mut ended = format!("{max_steps} steps done");
     let mut complete = true;
-    let mut cell = start;
-
     for step in 0..max_steps {
-        let action = controller.choose(&env, &obs, &[], &mut rng)?;
-        let sample = action & 1 == 1;
-        let (dr, dc) = deltas[action >> 1];
-        let target = map.offset(cell, dr, dc).filter(|c| !map.is_obstacle(*c));
-        let id = step as u64 + 1;
-        let mut blocked = false;
-        let (goal, goal_result) = match target {
-            None => {
-                blocked = true;
-                (None, "blocked by the map".to_string())
-            }
-            Some(t) => {
-                let p = frame.pose_of(t, 0.0);
-                let goal = GoalMsg {
-                    id,
-                    x: p.translation.x,
-                    y: p.translation.y,
-                    yaw: heading,
-                };
-                let result = match robot.drive(&goal) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        ended = format!("{e:#}");
-                        complete = false;
-                        break;
-                    }
-                };
-                match result {
-                    None => {
-                        if !robot.near(&goal) {
-                            tracing::warn!(
-                                id,
-                                "the robot says goal {id} succeeded, but its pose is beyond the tolerance"
-                            );
-                        }
-                        cell = t;
-                        (Some((goal.x, goal.y, goal.yaw)), "reached".to_string())
-                    }
-                    Some(why) => {
-                        failed_goals += 1;
-                        blocked = true;
-                        tracing::warn!(id, "goal failed: {why}");
-                        // Carry on from where the robot is.
-                        if let Some(c) = robot.pose.and_then(|p| map_cell(&map, &frame, &p)) {
-                            cell = c;
-                        }
-                        (Some((goal.x, goal.y, goal.yaw)), format!("failed: {why}"))
-                    }
-                }
-            }
-        };
-        env.relocate(cell, &mut obs)?;
-        let mut score = None;
-        if sample {
-            match robot.sample(id) {
-                Ok(s) => score = Some(s),
-                Err(e) => {
-                    ended = format!("{e:#}");
-                    complete = false;
-                    break;
-                }
-            }
+        if let Some(why) = run.step(controller, &mut robot, step, cfg.dirty_threshold)? {
+            (ended, complete) = (why, false);
+            break;
         }
-        let unique = !env.is_sampled(cell);
-        if let Some(s) = score {
-            env.mark_sampled(cell, s.score as f32, &mut obs);
-        }
-        let truly_dirty = match score {
-            Some(s) => s.score as f32 > cfg.dirty_threshold,
-            None => map.dirt(cell) > cfg.dirty_threshold,
-        };
-        let pose = robot.pose.unwrap_or(start_pose);
-        let decision = if sample {
-            Decision::Sample
-        } else {
-            Decision::NotSample
-        };
-        trial.push(
-            cell,
-            grid_xy(&pose),
-            decision,
-            truly_dirty,
-            score.map(|s| s.score as f32),
-            blocked,
-        );
-        let outcome = score.map(|s| SampleOutcome {
-            dirty: s.score as f32 > cfg.dirty_threshold,
-            unique,
-        });
-        let r = env_cfg.reward.terms(blocked, outcome).total() as f64;
-        reward += r;
-        trial.total_reward = reward;
-        let rec = trial.waypoints.last().copied().context("a waypoint")?;
-        waypoints.push(DeployWaypoint {
-            index: rec.index,
-            action,
-            goal,
-            goal_result,
-            pose: (pose.x, pose.y, pose.yaw),
-            cell,
-            decision,
-            score: score.map(|s| s.score),
-            outcome: rec.outcome,
-            time: robot.last_time,
-        });
-        tracing::info!(
-            waypoint = rec.index,
-            cell = %cell,
-            decision = decision.label(),
-            score = ?score.map(|s| s.score),
-            result = rec.outcome.label(),
-            "waypoint done"
-        );
-        if reward >= episode.max_reward as f64 {
+        if run.reward >= episode.max_reward as f64 {
             ended = format!("reward cap {} reached", episode.max_reward);
             break;
         }
     }
-    if ended.is_empty() {
-        ended = format!("{max_steps} steps done");
-    }
     Ok(DeployReport {
         robot: cfg.robot.clone(),
         map: map.name.clone(),
-        trial,
-        waypoints,
+        trial: run.trial,
+        waypoints: run.waypoints,
         driven_m: robot.driven_m,
         robot_time_s: robot.last_time - robot.first_time.unwrap_or(0.0),
         wall_time_s: started.elapsed().as_secs_f64(),
-        failed_goals,
-        episode_reward: reward,
+        failed_goals: run.failed_goals,
+        episode_reward: run.reward,
         refused: robot.refused,
         ended,
         complete,
