@@ -83,8 +83,12 @@ fn est(e: Estimate, scale: f64, digits: usize) -> String {
 /// A ratio taken map by map where both sides exist: "median x (min-max,
 /// maps)".
 fn spread_text(maps: &[MapScaling], ratio: impl Fn(&MapScaling) -> Option<f64>) -> String {
-    let r = stats::ratio_spread(maps.iter().filter_map(ratio).collect());
-    r.map_or("-".into(), |(m, lo, hi, k)| {
+    ratios_text(maps.iter().filter_map(ratio).collect())
+}
+
+/// Ratios taken map by map: "median x (min-max, maps)".
+fn ratios_text(ratios: Vec<f64>) -> String {
+    stats::ratio_spread(ratios).map_or("-".into(), |(m, lo, hi, k)| {
         format!("{m:.2}x ({lo:.2}-{hi:.2}, {k} maps)")
     })
 }
@@ -154,6 +158,7 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     by_family(&mut s, plan, all);
     let scalings = Scalings::of(plan, all);
     fleets(&mut s, plan, all, &scalings, &mut rng);
+    learned_fleets(&mut s, plan, all, &scalings);
     per_map(&mut s, plan, &scalings);
     auditrl_agents::checkpoint::write_atomic(
         &out.join("per-map.csv"),
@@ -485,6 +490,54 @@ fn fleets(
     s.push('\n');
 }
 
+/// Each learned fleet against each heuristic fleet of its size, both
+/// sharing, on the same missions: P(the learned fleet reaches 90 % recall
+/// sooner) over seeds x maps (a fleet that never reaches it is the slower;
+/// two that never do tie), and the ratio of their times map by map. The
+/// fleet table's medians over maps say which is faster on the median map;
+/// this says how often.
+fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scalings: &Scalings) {
+    let sizes: Vec<usize> = plan.robots.iter().copied().filter(|&n| n > 1).collect();
+    if sizes.is_empty() || plan.learned.is_empty() || plan.heuristics.is_empty() {
+        return;
+    }
+    // Its own stream, so the figures above do not move with this table.
+    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xf1ee7);
+    s.push_str(
+        "### Learned fleets against each heuristic fleet (sharing, time to 90 % recall)\n\n\
+         | robots | learned | heuristic | P(learned sooner) [95 % CI] | wins / ties / losses | learned's time against the heuristic's, median (min-max, maps) |\n|---|---|---|---|---|---|\n",
+    );
+    // Sooner is better; never is the slowest.
+    let speed = |r: &MissionRecord| -r.time_to_90.unwrap_or(f64::INFINITY);
+    for &n in &sizes {
+        for (l, _) in &plan.learned {
+            let x = Cell::of(all, l, n, true).matrix(plan, speed);
+            for h in &plan.heuristics {
+                let y = Cell::of(all, h, n, true).matrix(plan, speed);
+                let o = stats::outcomes(&x, &y);
+                let p = stats::probability_of_improvement_ci(&x, &y, REPS, &mut rng);
+                let ratio = match (scalings.get(l, n, true), scalings.get(h, n, true)) {
+                    (Some(a), Some(b)) => ratios_text(
+                        (a.iter().zip(b))
+                            .filter_map(|(a, b)| Some(a.t90? / b.t90.filter(|&t| t > 0.0)?))
+                            .collect(),
+                    ),
+                    _ => "-".into(),
+                };
+                let _ = writeln!(
+                    s,
+                    "| {n} | {l} | {h} | {} | {:.2} / {:.2} / {:.2} | {ratio} |",
+                    est(p, 1.0, 2),
+                    o.wins,
+                    o.ties,
+                    o.losses
+                );
+            }
+        }
+    }
+    s.push('\n');
+}
+
 /// A fleet's time to 90 % recall on one map against the same controller
 /// alone and against the coverage fleet of its size (medians over seeds).
 struct MapScaling {
@@ -752,5 +805,91 @@ mod tests {
         assert_eq!(spread, "(0.27-0.30, 2 maps)", "{text}");
         let none = [scaling(&[None, None, Some(50.0)], &[Some(100.0); 3])];
         assert_eq!(vs_alone_text(&none, &mut rng), "-");
+    }
+
+    fn mission(
+        controller: &str,
+        robots: usize,
+        map: usize,
+        seed: usize,
+        t90: Option<f64>,
+    ) -> MissionRecord {
+        let key = super::super::MissionKey {
+            controller: controller.into(),
+            robots,
+            share: true,
+            map,
+            seed,
+        };
+        MissionRecord {
+            key,
+            map: format!("m{map}"),
+            plan_hash: String::new(),
+            t_cov: 1000.0,
+            dirty_cells: 10,
+            recall_curve: Vec::new(),
+            sample_times: Vec::new(),
+            duplicates: 0,
+            collisions: 0,
+            time_to_50: None,
+            time_to_90: t90,
+        }
+    }
+
+    #[test]
+    fn learned_fleets_are_set_against_each_heuristic_fleet_map_by_map() {
+        let plan = StudyPlan {
+            maps_spec: String::new(),
+            maps: vec!["m0".into(), "m1".into(), "m2".into()],
+            learned: vec![("l".into(), Vec::new())],
+            checkpoints: Vec::new(),
+            heuristics: vec!["h".into()],
+            robots: vec![1, 4],
+            seeds: 2,
+            budget: 1.0 / 3.0,
+            horizon: 1.5,
+            sample: false,
+            seed: 0,
+            env: auditrl_env::EnvConfig::default(),
+            code: String::new(),
+        };
+        // Map 0: the learned fleet is sooner; map 1: level; map 2: the
+        // learned fleet never gets there, the heuristic's seed 1 does.
+        let times = [
+            (
+                "l",
+                [
+                    [Some(100.0), Some(100.0)],
+                    [Some(200.0), Some(200.0)],
+                    [None, None],
+                ],
+            ),
+            (
+                "h",
+                [
+                    [Some(200.0), Some(200.0)],
+                    [Some(200.0), Some(200.0)],
+                    [None, Some(300.0)],
+                ],
+            ),
+        ];
+        let mut all = Vec::new();
+        for (c, maps) in times {
+            for (m, seeds) in maps.iter().enumerate() {
+                for (k, &t) in seeds.iter().enumerate() {
+                    all.push(mission(c, 4, m, k, t));
+                }
+            }
+        }
+        let mut s = String::new();
+        learned_fleets(&mut s, &plan, &all, &Scalings::of(&plan, &all));
+        // P = (1 + 0.5 + (2 ties + 2 losses of 4 pairs) 0.25) / 3 = 0.58;
+        // ties (0 + 1 + 0.5) / 3, losses (0 + 0 + 0.5) / 3. Map 2 has no
+        // ratio: the learned fleet's median time is none.
+        assert!(
+            s.contains("| 4 | l | h | 0.58 [")
+                && s.contains("| 0.33 / 0.50 / 0.17 | 0.75x (0.50-1.00, 2 maps) |"),
+            "{s}"
+        );
     }
 }
