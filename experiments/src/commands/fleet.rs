@@ -267,108 +267,26 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         .into_iter()
         .map(|s| load_map(&s).map(|m| (s, Arc::new(m))))
         .collect::<Result<_, _>>()?;
-    let lose = a
-        .lose
-        .as_deref()
-        .map(|s| parse_robot_at("lose", s))
-        .transpose()?;
-    check_flags(a, lose)?;
-    let mode = EvalMode::new(a.sample, !a.sample);
-    let controller =
-        ControllerSpec::from_flags(a.checkpoint.as_deref(), a.baseline.as_deref(), mode)?;
-    let processes = ProcessOptions {
-        controller: controller.clone(),
-        speedup: a.speedup,
-        recall: a.recall,
-        budget: a.budget,
-        time_budget: a.time_budget,
-        seed: a.seed,
-        sample_actions: a.sample,
-        kill: a
-            .kill
-            .as_deref()
-            .map(|s| parse_robot_at("kill", s))
-            .transpose()?,
-        restart_after: a.restart_after,
-        wall_limit: Duration::from_secs(1800),
-    };
+    let plan = Plan::of(a)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     tracing::info!(
         seed = a.seed,
         robots = ?a.robots,
         code = crate::CODE,
         maps = a.maps,
-        controller = controller.label(),
+        controller = plan.controller.label(),
         recall = a.recall,
         budget = ?a.budget,
         time_budget = ?a.time_budget,
         "fleet missions"
     );
-    let mut size_checkpoints: BTreeMap<usize, PathBuf> = BTreeMap::new();
-    for s in &a.size_checkpoints {
-        let (n, dir) = s
-            .split_once('=')
-            .with_context(|| format!("--size-checkpoint {s:?}: expected N=DIR"))?;
-        let n: usize = n
-            .trim()
-            .parse()
-            .with_context(|| format!("--size-checkpoint {s:?}: N"))?;
-        size_checkpoints.insert(n, PathBuf::from(dir));
-    }
-    let controller_for = |n: usize| match (&controller, size_checkpoints.get(&n)) {
-        (ControllerSpec::Learned { mode, .. }, Some(dir)) => ControllerSpec::Learned {
-            checkpoint: dir.clone(),
-            mode: *mode,
-        },
-        _ => controller.clone(),
-    };
-    let shares: &[bool] = match (a.no_share, a.share_only) {
-        (true, _) => &[false],
-        (_, true) => &[true],
-        _ => &[true, false],
-    };
-    let what = match (&a.checkpoint, &a.baseline) {
-        (Some(c), _) => format!("checkpoint `{}`, {} actions", c.display(), mode.label()),
-        (None, _) => format!("heuristic `{}`", controller.label()),
-    };
-    let mut report = format!(
-        "# Fleet missions\n\n{what}, seed {}, recall target {:.0} %, time budget {}\n\n",
-        a.seed,
-        a.recall * 100.0,
-        a.time_budget.map_or("none".into(), |t| format!("{t:.0} s")),
-    );
-    for (n, dir) in &size_checkpoints {
-        let _ = writeln!(report, "{n} robots: checkpoint `{}`\n", dir.display());
-    }
+    let mut report = plan.heading(a);
     let mut all: Vec<MissionReport> = Vec::new();
     for (spec, map) in &maps {
         for &n in &a.robots {
-            let mut runs = Vec::new();
-            for &share in shares {
-                if a.processes {
-                    let processes = ProcessOptions {
-                        controller: controller_for(n),
-                        ..processes.clone()
-                    };
-                    let r = run_processes(map.clone(), spec, n, share, &processes)
-                        .with_context(|| format!("{n} robot processes on {}", map.name))?;
-                    runs.push(r);
-                    continue;
-                }
-                let cfg = MissionConfig {
-                    robots: n,
-                    share,
-                    recall_target: a.recall,
-                    budget: a.budget,
-                    time_budget: a.time_budget,
-                    seed: a.seed,
-                    lose,
-                    ..MissionConfig::default()
-                };
-                let r = run_with(map.clone(), &controller_for(n), &cfg)
-                    .with_context(|| format!("{n} robots on {}", map.name))?;
-                runs.push(r);
-            }
+            let runs = (plan.shares.iter())
+                .map(|&share| plan.run(a, spec, map, n, share))
+                .collect::<anyhow::Result<Vec<_>>>()?;
             let refs: Vec<&MissionReport> = runs.iter().collect();
             let table = comparison(&refs);
             println!("{} robots on {}:\n\n{table}", n, map.name);
@@ -376,53 +294,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
             let dir = a
                 .out
                 .join(format!("{}-robots{n}", map.name.replace([':', '/'], "_")));
-            std::fs::create_dir_all(&dir)?;
-            let mut panels: Vec<(String, Vec<(String, &Trial)>)> = Vec::new();
-            for r in &runs {
-                let kind = if r.share { "shared" } else { "not-shared" };
-                let _ = writeln!(report, "### Robot trial tables ({kind})\n");
-                for p in &r.per_robot {
-                    let _ = writeln!(
-                        report,
-                        "Robot {}: {}\n\n{}",
-                        p.robot,
-                        p.trial.summary_line(),
-                        p.trial.to_markdown()
-                    );
-                    std::fs::write(
-                        dir.join(format!("trial-{kind}-robot{}.csv", p.robot)),
-                        p.trial.to_csv(),
-                    )?;
-                }
-                panels.push((
-                    format!("{n} robots, {}", kind.replace('-', " ")),
-                    r.per_robot
-                        .iter()
-                        .map(|p| (format!("robot {}", p.robot), &p.trial))
-                        .collect(),
-                ));
-            }
-            let panel_refs: Vec<(Vec<(&str, &Trial)>, &str)> = panels
-                .iter()
-                .map(|(t, v)| {
-                    (
-                        v.iter().map(|(n, t)| (n.as_str(), *t)).collect(),
-                        t.as_str(),
-                    )
-                })
-                .collect();
-            let panel_args: Vec<(&str, &[(&str, &Trial)])> =
-                panel_refs.iter().map(|(v, t)| (*t, v.as_slice())).collect();
-            plots::trial_maps(&dir.join("fleet.png"), map, &panel_args)?;
-            // Dirt hot spots from every sample of the (first) run.
-            let points = scored_points(runs[0].per_robot.iter().map(|p| &p.trial));
-            plots::hotspots(
-                &dir.join("hotspots.png"),
-                &format!("Dirt hot spots, {n} robots on {}", map.name),
-                map,
-                &points,
-                map.cell_size as f64,
-            )?;
+            write_trials(&dir, map, n, &runs, &mut report)?;
             all.extend(runs);
         }
     }
@@ -430,29 +302,7 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
         let table = scaling_table(&all, &a.robots);
         println!("Scaling (mean over maps):\n\n{table}");
         let _ = writeln!(report, "## Scaling (mean over maps)\n\n{table}");
-        let series: Vec<plots::Series> = [true, false]
-            .into_iter()
-            .filter(|s| shares.contains(s))
-            .map(|share| {
-                let pts = a
-                    .robots
-                    .iter()
-                    .filter_map(|&n| mean_time_to_90(&all, n, share).map(|t| (n as f64, t)))
-                    .collect();
-                plots::Series {
-                    name: if share { "shared" } else { "not shared" }.to_string(),
-                    points: pts,
-                    band: None,
-                }
-            })
-            .collect();
-        plots::line_chart(
-            &a.out.join("scaling.png"),
-            "Time to 90 % recall against fleet size",
-            "robots",
-            "seconds",
-            &series,
-        )?;
+        scaling_plot(a, &all, plan.shares)?;
     }
     let means = mean_comparison(&all);
     println!("Mean over maps:\n\n{means}");
@@ -466,8 +316,223 @@ pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
     Ok(all)
 }
 
-/// Mean time to 90 % recall over the missions of `n` robots that reached
-/// it, and how many of how many did.
+/// What the flags ask of every mission: the controller (and the
+/// checkpoints of particular fleet sizes), sharing, the fault to inject.
+struct Plan {
+    controller: ControllerSpec,
+    mode: EvalMode,
+    size_checkpoints: BTreeMap<usize, PathBuf>,
+    shares: &'static [bool],
+    lose: Option<(RobotId, f64)>,
+    processes: ProcessOptions,
+}
+
+impl Plan {
+    fn of(a: &FleetArgs) -> anyhow::Result<Self> {
+        let lose = a
+            .lose
+            .as_deref()
+            .map(|s| parse_robot_at("lose", s))
+            .transpose()?;
+        check_flags(a, lose)?;
+        let mode = EvalMode::new(a.sample, !a.sample);
+        let controller =
+            ControllerSpec::from_flags(a.checkpoint.as_deref(), a.baseline.as_deref(), mode)?;
+        let processes = ProcessOptions {
+            controller: controller.clone(),
+            speedup: a.speedup,
+            recall: a.recall,
+            budget: a.budget,
+            time_budget: a.time_budget,
+            seed: a.seed,
+            sample_actions: a.sample,
+            kill: a
+                .kill
+                .as_deref()
+                .map(|s| parse_robot_at("kill", s))
+                .transpose()?,
+            restart_after: a.restart_after,
+            wall_limit: Duration::from_secs(1800),
+        };
+        let mut size_checkpoints = BTreeMap::new();
+        for s in &a.size_checkpoints {
+            let (n, dir) = s
+                .split_once('=')
+                .with_context(|| format!("--size-checkpoint {s:?}: expected N=DIR"))?;
+            let n: usize = n
+                .trim()
+                .parse()
+                .with_context(|| format!("--size-checkpoint {s:?}: N"))?;
+            size_checkpoints.insert(n, PathBuf::from(dir));
+        }
+        let shares: &[bool] = match (a.no_share, a.share_only) {
+            (true, _) => &[false],
+            (_, true) => &[true],
+            _ => &[true, false],
+        };
+        Ok(Self {
+            controller,
+            mode,
+            size_checkpoints,
+            shares,
+            lose,
+            processes,
+        })
+    }
+
+    /// The controller of fleets of `n`: its `--size-checkpoint`, if any.
+    fn controller_for(&self, n: usize) -> ControllerSpec {
+        match (&self.controller, self.size_checkpoints.get(&n)) {
+            (ControllerSpec::Learned { mode, .. }, Some(dir)) => ControllerSpec::Learned {
+                checkpoint: dir.clone(),
+                mode: *mode,
+            },
+            _ => self.controller.clone(),
+        }
+    }
+
+    /// One mission: in process, or of robot processes (`--processes`).
+    fn run(
+        &self,
+        a: &FleetArgs,
+        spec: &str,
+        map: &Arc<GridMap>,
+        n: usize,
+        share: bool,
+    ) -> anyhow::Result<MissionReport> {
+        if a.processes {
+            let processes = ProcessOptions {
+                controller: self.controller_for(n),
+                ..self.processes.clone()
+            };
+            return run_processes(map.clone(), spec, n, share, &processes)
+                .with_context(|| format!("{n} robot processes on {}", map.name));
+        }
+        let cfg = MissionConfig {
+            robots: n,
+            share,
+            recall_target: a.recall,
+            budget: a.budget,
+            time_budget: a.time_budget,
+            seed: a.seed,
+            lose: self.lose,
+            ..MissionConfig::default()
+        };
+        run_with(map.clone(), &self.controller_for(n), &cfg)
+            .with_context(|| format!("{n} robots on {}", map.name))
+    }
+
+    /// The report's first lines: what drives the robots, and to what end.
+    fn heading(&self, a: &FleetArgs) -> String {
+        let what = match &a.checkpoint {
+            Some(c) => format!(
+                "checkpoint `{}`, {} actions",
+                c.display(),
+                self.mode.label()
+            ),
+            None => format!("heuristic `{}`", self.controller.label()),
+        };
+        let mut report = format!(
+            "# Fleet missions\n\n{what}, seed {}, recall target {:.0} %, time budget {}\n\n",
+            a.seed,
+            a.recall * 100.0,
+            a.time_budget.map_or("none".into(), |t| format!("{t:.0} s")),
+        );
+        for (n, dir) in &self.size_checkpoints {
+            let _ = writeln!(report, "{n} robots: checkpoint `{}`\n", dir.display());
+        }
+        report
+    }
+}
+
+/// Every robot's trial table of `runs` (`n` robots on `map`, shared and
+/// not) into the report and as CSV under `dir`, with the fleet's trial
+/// maps and the dirt hot spots of the first run.
+fn write_trials(
+    dir: &std::path::Path,
+    map: &GridMap,
+    n: usize,
+    runs: &[MissionReport],
+    report: &mut String,
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut panels: Vec<(String, Vec<(String, &Trial)>)> = Vec::new();
+    for r in runs {
+        let kind = if r.share { "shared" } else { "not-shared" };
+        let _ = writeln!(report, "### Robot trial tables ({kind})\n");
+        for p in &r.per_robot {
+            let _ = writeln!(
+                report,
+                "Robot {}: {}\n\n{}",
+                p.robot,
+                p.trial.summary_line(),
+                p.trial.to_markdown()
+            );
+            std::fs::write(
+                dir.join(format!("trial-{kind}-robot{}.csv", p.robot)),
+                p.trial.to_csv(),
+            )?;
+        }
+        panels.push((
+            format!("{n} robots, {}", kind.replace('-', " ")),
+            r.per_robot
+                .iter()
+                .map(|p| (format!("robot {}", p.robot), &p.trial))
+                .collect(),
+        ));
+    }
+    let panel_refs: Vec<(Vec<(&str, &Trial)>, &str)> = panels
+        .iter()
+        .map(|(t, v)| {
+            (
+                v.iter().map(|(n, t)| (n.as_str(), *t)).collect(),
+                t.as_str(),
+            )
+        })
+        .collect();
+    let panel_args: Vec<(&str, &[(&str, &Trial)])> =
+        panel_refs.iter().map(|(v, t)| (*t, v.as_slice())).collect();
+    plots::trial_maps(&dir.join("fleet.png"), map, &panel_args)?;
+    // Dirt hot spots from every sample of the (first) run.
+    let points = scored_points(runs[0].per_robot.iter().map(|p| &p.trial));
+    plots::hotspots(
+        &dir.join("hotspots.png"),
+        &format!("Dirt hot spots, {n} robots on {}", map.name),
+        map,
+        &points,
+        map.cell_size as f64,
+    )?;
+    Ok(())
+}
+
+/// `scaling.png`: the mean time to 90 % recall against the fleet size,
+/// shared and not.
+fn scaling_plot(a: &FleetArgs, all: &[MissionReport], shares: &[bool]) -> anyhow::Result<()> {
+    let series: Vec<plots::Series> = [true, false]
+        .into_iter()
+        .filter(|s| shares.contains(s))
+        .map(|share| {
+            let pts = a
+                .robots
+                .iter()
+                .filter_map(|&n| mean_time_to_90(all, n, share).map(|t| (n as f64, t)))
+                .collect();
+            plots::Series {
+                name: if share { "shared" } else { "not shared" }.to_string(),
+                points: pts,
+                band: None,
+            }
+        })
+        .collect();
+    plots::line_chart(
+        &a.out.join("scaling.png"),
+        "Time to 90 % recall against fleet size",
+        "robots",
+        "seconds",
+        &series,
+    )
+}
+
 fn time_to_90_stats(all: &[MissionReport], n: usize, share: bool) -> (Option<f64>, usize, usize) {
     let runs: Vec<&MissionReport> = all
         .iter()
