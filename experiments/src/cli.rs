@@ -131,11 +131,14 @@ pub fn main() -> ExitCode {
 
 fn init_logging(filter: &str) {
     // Zenoh logs every session open and close at info; keep it to warnings
-    // unless the filter names zenoh itself.
+    // unless the filter names zenoh itself. Its admin space warns when a
+    // link event reaches a session as it closes ("Unable to find transport
+    // for link event": 11 times in a study of 7,744 missions), which says
+    // nothing of a mission: errors only there.
     let filter = if filter.contains("zenoh") {
         filter.to_string()
     } else {
-        format!("{filter},zenoh=warn")
+        format!("{filter},zenoh=warn,zenoh::api::admin=error")
     };
     let filter = tracing_subscriber::EnvFilter::try_new(&filter)
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
