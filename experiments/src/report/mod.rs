@@ -3,4 +3,5 @@
 pub mod kde;
 pub mod plots;
 pub mod stats;
+pub mod sweep;
 pub mod tensorboard;
