@@ -369,6 +369,157 @@ pub struct ZenohLink {
     settled: bool,
 }
 
+/// A member's Zenoh config: the options' session, and in a closed fleet
+/// whose links tell robots apart (TLS, or a router's user/password) the
+/// access control that lets each robot write only its own keys.
+fn member_config(
+    robot: RobotId,
+    fleet: &str,
+    keys: &FleetKeys,
+    options: &ZenohOptions,
+) -> Result<Config, LinkError> {
+    let mut config = options.config(&[keys.all()])?;
+    if let Some(closed) = &options.closed {
+        identity::check_own_user(&closed.user, fleet, robot)?;
+    }
+    if let Some(tls) = &options.tls {
+        // Both ends of a TLS link know who is on it: every member lets
+        // each robot write only its own keys.
+        fleet_tls::check_own_certificate(tls, fleet, robot)?;
+        let names = fleet_tls::read_roster(&tls.roster_file, fleet)?;
+        let acl = identity::per_robot_acl(fleet, keys, &names, LinkIdentity::CertCommonName);
+        set(&mut config, "access_control", &json(acl))?;
+    } else if let (Some(closed), Some(ZenohMode::Router)) = (&options.closed, options.mode) {
+        // A router accepts every client's link, so it knows who is on
+        // each: each robot may write only its own keys.
+        let users = identity::dictionary_users(&closed.dictionary_file)?;
+        let acl = identity::per_robot_acl(fleet, keys, &users, LinkIdentity::Username);
+        set(&mut config, "access_control", &json(acl))?;
+    }
+    Ok(config)
+}
+
+/// The other robots' samples or poses on `key`: each payload is checked
+/// against the robot its key names; a gap in a robot's samples asks it for
+/// its set.
+fn subscribe_peers(
+    session: &Session,
+    key: String,
+    shared: &Arc<Shared>,
+    jobs: &Arc<Mutex<Sender<Job>>>,
+    keys: &FleetKeys,
+) -> Result<Subscriber<()>, LinkError> {
+    let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
+    session
+        .declare_subscriber(key)
+        .allowed_origin(Locality::Remote)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let bytes = sample.payload().to_bytes();
+            let mut inner = shared.lock();
+            match k.robot_of(key) {
+                None => inner.member.drop_payload(DropReason::BadKey, key),
+                Some(from) => {
+                    if let Some(r) = inner.member.accept(key, Some(from), &bytes) {
+                        tracing::debug!(robot = r, key, "lost samples: asking for the set");
+                        request_repair(&mut inner, &jobs, r);
+                    }
+                }
+            }
+            drop(inner);
+            shared.changed.notify_all();
+        })
+        .wait()
+        .map_err(zerr)
+}
+
+/// Answers queries on our set's key: the asker says what it holds, and
+/// gets the chunks of what it lacks.
+fn answer_set_queries(
+    session: &Session,
+    set_key: String,
+    shared: &Arc<Shared>,
+) -> Result<Queryable<()>, LinkError> {
+    let shared = shared.clone();
+    let reply_key = set_key.clone();
+    session
+        .declare_queryable(&set_key)
+        .callback(move |query| {
+            let held = query
+                .payload()
+                .map_or(Ok(Vec::new()), |p| decode_held(&p.to_bytes()));
+            let mut inner = shared.lock();
+            inner.member.traffic.queries_answered += 1;
+            let chunks = match held {
+                Ok(held) => inner.member.set_chunks_for(&held),
+                Err(reason) => {
+                    inner.member.drop_payload(reason, query.key_expr().as_str());
+                    return;
+                }
+            };
+            drop(inner);
+            tracing::debug!(chunks = chunks.len(), "answering a set query");
+            for chunk in chunks {
+                if let Err(e) = query.reply(&reply_key, chunk).wait() {
+                    tracing::warn!("set reply failed: {e}");
+                    break;
+                }
+            }
+        })
+        .wait()
+        .map_err(zerr)
+}
+
+/// The members' liveliness tokens: a member seen arriving is synced with,
+/// one whose every token is gone has left, and a token of our own id from
+/// another epoch is another session with our id.
+fn watch_members(
+    session: &Session,
+    shared: &Arc<Shared>,
+    jobs: &Arc<Mutex<Sender<Job>>>,
+    keys: &FleetKeys,
+) -> Result<Subscriber<()>, LinkError> {
+    let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
+    session
+        .liveliness()
+        .declare_subscriber(keys.alives())
+        .history(true)
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let mut inner = shared.lock();
+            match (k.token_of(key), sample.kind()) {
+                (None, _) => inner.member.drop_payload(DropReason::BadKey, key),
+                (Some((r, epoch)), kind) if r == inner.member.robot => {
+                    if kind == SampleKind::Put && epoch != inner.member.epoch {
+                        another_session_with_our_id(&mut inner, epoch, key);
+                    }
+                }
+                (Some((r, epoch)), SampleKind::Put) => {
+                    // Sync with every member we see arrive (a token seen
+                    // twice, by history and live, syncs once).
+                    inner.tokens.entry(r).or_default().insert(epoch);
+                    if inner.members.insert(r) {
+                        tracing::debug!(robot = r, "member joined");
+                        request_repair(&mut inner, &jobs, r);
+                    }
+                }
+                (Some((r, epoch)), SampleKind::Delete) => {
+                    let tokens = inner.tokens.entry(r).or_default();
+                    tokens.remove(&epoch);
+                    if tokens.is_empty() {
+                        tracing::debug!(robot = r, "member left");
+                        inner.tokens.remove(&r);
+                        inner.members.remove(&r);
+                    }
+                }
+            }
+            drop(inner);
+            shared.changed.notify_all();
+        })
+        .wait()
+        .map_err(zerr)
+}
+
 /// The list of a closed fleet's member that cannot tell robots apart (a
 /// peer with user/password, a robot link): every link may carry only the
 /// key expressions `allowed`. Who may connect is the authentication's job:
@@ -418,25 +569,7 @@ impl ZenohLink {
     ) -> Result<Self, LinkError> {
         crate::keys::check_fleet_name(&validator.fleet).map_err(LinkError::Config)?;
         let keys = FleetKeys::new(&validator.fleet);
-        let mut config = options.config(&[keys.all()])?;
-        if let Some(closed) = &options.closed {
-            identity::check_own_user(&closed.user, &validator.fleet, robot)?;
-        }
-        let fleet = &validator.fleet;
-        if let Some(tls) = &options.tls {
-            // Both ends of a TLS link know who is on it: every member lets
-            // each robot write only its own keys.
-            fleet_tls::check_own_certificate(tls, fleet, robot)?;
-            let names = fleet_tls::read_roster(&tls.roster_file, fleet)?;
-            let acl = identity::per_robot_acl(fleet, &keys, &names, LinkIdentity::CertCommonName);
-            self::set(&mut config, "access_control", &json(acl))?;
-        } else if let (Some(closed), Some(ZenohMode::Router)) = (&options.closed, options.mode) {
-            // A router accepts every client's link, so it knows who is on
-            // each: each robot may write only its own keys.
-            let users = identity::dictionary_users(&closed.dictionary_file)?;
-            let acl = identity::per_robot_acl(fleet, &keys, &users, LinkIdentity::Username);
-            self::set(&mut config, "access_control", &json(acl))?;
-        }
+        let config = member_config(robot, &validator.fleet, &keys, options)?;
         let session = zenoh::open(config).wait().map_err(zerr)?;
         // A new epoch per incarnation: wall-clock microseconds.
         let epoch = SystemTime::now()
@@ -456,110 +589,12 @@ impl ZenohLink {
         });
         let (tx, rx) = mpsc::channel();
         let jobs = Arc::new(Mutex::new(tx));
-
         let mut subscribers = Vec::new();
         for key in [keys.samples(), keys.poses()] {
-            let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
-            let sub = session
-                .declare_subscriber(key)
-                .allowed_origin(Locality::Remote)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str();
-                    let bytes = sample.payload().to_bytes();
-                    let mut inner = shared.lock();
-                    match k.robot_of(key) {
-                        None => inner.member.drop_payload(DropReason::BadKey, key),
-                        Some(from) => {
-                            if let Some(r) = inner.member.accept(key, Some(from), &bytes) {
-                                tracing::debug!(robot = r, key, "lost samples: asking for the set");
-                                request_repair(&mut inner, &jobs, r);
-                            }
-                        }
-                    }
-                    drop(inner);
-                    shared.changed.notify_all();
-                })
-                .wait()
-                .map_err(zerr)?;
-            subscribers.push(sub);
+            subscribers.push(subscribe_peers(&session, key, &shared, &jobs, &keys)?);
         }
-
-        let set_key = keys.set(robot);
-        let queryable = {
-            let shared = shared.clone();
-            let reply_key = set_key.clone();
-            session
-                .declare_queryable(&set_key)
-                .callback(move |query| {
-                    // The asker says what it holds; answer what it lacks.
-                    let held = query
-                        .payload()
-                        .map_or(Ok(Vec::new()), |p| decode_held(&p.to_bytes()));
-                    let mut inner = shared.lock();
-                    inner.member.traffic.queries_answered += 1;
-                    let chunks = match held {
-                        Ok(held) => inner.member.set_chunks_for(&held),
-                        Err(reason) => {
-                            inner.member.drop_payload(reason, query.key_expr().as_str());
-                            return;
-                        }
-                    };
-                    drop(inner);
-                    tracing::debug!(chunks = chunks.len(), "answering a set query");
-                    for chunk in chunks {
-                        if let Err(e) = query.reply(&reply_key, chunk).wait() {
-                            tracing::warn!("set reply failed: {e}");
-                            break;
-                        }
-                    }
-                })
-                .wait()
-                .map_err(zerr)?
-        };
-
-        let alive_sub = {
-            let (shared, jobs, k) = (shared.clone(), jobs.clone(), keys.clone());
-            session
-                .liveliness()
-                .declare_subscriber(keys.alives())
-                .history(true)
-                .callback(move |sample| {
-                    let key = sample.key_expr().as_str();
-                    let mut inner = shared.lock();
-                    match (k.token_of(key), sample.kind()) {
-                        (None, _) => inner.member.drop_payload(DropReason::BadKey, key),
-                        (Some((r, epoch)), kind) if r == inner.member.robot => {
-                            if kind == SampleKind::Put && epoch != inner.member.epoch {
-                                another_session_with_our_id(&mut inner, epoch, key);
-                            }
-                        }
-                        (Some((r, epoch)), SampleKind::Put) => {
-                            // Sync with every member we see arrive (a token
-                            // seen twice, by history and live, syncs once).
-                            inner.tokens.entry(r).or_default().insert(epoch);
-                            if inner.members.insert(r) {
-                                tracing::debug!(robot = r, "member joined");
-                                request_repair(&mut inner, &jobs, r);
-                            }
-                        }
-                        (Some((r, epoch)), SampleKind::Delete) => {
-                            let tokens = inner.tokens.entry(r).or_default();
-                            tokens.remove(&epoch);
-                            if tokens.is_empty() {
-                                tracing::debug!(robot = r, "member left");
-                                inner.tokens.remove(&r);
-                                inner.members.remove(&r);
-                            }
-                        }
-                    }
-                    drop(inner);
-                    shared.changed.notify_all();
-                })
-                .wait()
-                .map_err(zerr)?
-        };
-        subscribers.push(alive_sub);
-
+        let queryable = answer_set_queries(&session, keys.set(robot), &shared)?;
+        subscribers.push(watch_members(&session, &shared, &jobs, &keys)?);
         let sample_pub = session
             .declare_publisher(keys.sample(robot))
             // A sample is never dropped under back-pressure. Not `express`:
@@ -578,7 +613,6 @@ impl ZenohLink {
             .declare_token(keys.alive(robot, epoch))
             .wait()
             .map_err(zerr)?;
-
         let worker = {
             let (session, shared, keys) = (session.clone(), shared.clone(), keys.clone());
             let timeout = options.query_timeout;
