@@ -641,7 +641,8 @@ impl Trainer {
         }
     }
 
-    /// One rollout and one update (of every learner).
+    /// One rollout and one update (of every learner): Stable-Baselines3's
+    /// `collect_rollouts`, then each algorithm's own `train`.
     pub fn run_update(&mut self) -> Result<UpdateRecord> {
         let t0 = Instant::now();
         let lr = self.learning_rate();
@@ -649,127 +650,159 @@ impl Trainer {
             self.config.seed ^ 0x05EE_D0FA_0D17,
             self.state.update as usize,
         ));
-        let (n, d) = (self.config.slots(), self.venv.obs_dim());
-        let width = self.venv.num_actions() + 1;
-        let na = width - 1;
-        let gae = GaeConfig {
+        let finished = self.collect_rollouts(&mut rng)?;
+        let stats = self.train_learners(lr, &mut rng)?;
+        Ok(self.record(finished, stats, lr, t0))
+    }
+
+    fn gae(&self) -> GaeConfig {
+        GaeConfig {
             gamma: self.config.gamma,
             lambda: self.config.gae_lambda,
             discount_seconds: self.config.discount_seconds,
-        };
-        let seconds_of = |info: &Option<auditrl_env::StepInfo>| info.map_or(0.0, |i| i.seconds);
-        let mut logp = vec![0.0f32; na];
-        let mut finished: Vec<f32> = Vec::new();
-        // Per group, its slots' values in group order.
-        let mut g_actions: Vec<Vec<u32>> = self.groups.iter().map(|g| vec![0; g.len()]).collect();
-        let mut g_logp: Vec<Vec<f32>> = self.groups.iter().map(|g| vec![0.0; g.len()]).collect();
-        let mut g_values = g_logp.clone();
-        let mut g_rewards = g_logp.clone();
-        let mut g_dones: Vec<Vec<bool>> =
-            self.groups.iter().map(|g| vec![false; g.len()]).collect();
-        // The learner of each slot.
-        let mut group_of = vec![0usize; n];
-        for (g, slots) in self.groups.iter().enumerate() {
-            for &e in slots {
-                group_of[e] = g;
-            }
         }
+    }
+
+    /// `num_steps` steps of every env into the learners' buffers; returns
+    /// the rewards of the episodes that ended.
+    fn collect_rollouts(&mut self, rng: &mut ChaCha8Rng) -> Result<Vec<f32>> {
+        let na = self.venv.num_actions();
+        let mut step = StepRows::new(&self.groups, na);
+        let mut finished = Vec::new();
         for b in &mut self.buffers {
             b.clear();
         }
         // The buffer's masks stay all true (its initial value) unless the
         // env masks actions.
         let masking = self.config.env.mask_actions;
-        let mut masks = vec![true; if masking { n * na } else { 0 }];
-        let mut logits = vec![0.0f32; na];
+        let mut masks = vec![true; if masking { self.config.slots() * na } else { 0 }];
         for t in 0..self.config.num_steps {
             if masking {
                 self.venv.action_masks(&mut masks);
             }
-            for (g, slots) in self.groups.iter().enumerate() {
-                let obs: &[f32] = if slots.len() == n {
-                    self.venv.observations()
-                } else {
-                    self.group_obs.clear();
-                    for &e in slots {
-                        self.group_obs
-                            .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
-                    }
-                    &self.group_obs
-                };
-                self.buffers[g].obs_row_mut(t).copy_from_slice(obs);
-                let out = self.learners[g].outputs(obs, slots.len())?;
-                for (i, &e) in slots.iter().enumerate() {
-                    let row = &out[i * width..(i + 1) * width];
-                    if masking {
-                        let mask = &masks[e * na..(e + 1) * na];
-                        self.buffers[g].mask_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(mask);
-                        logits.copy_from_slice(&row[1..]);
-                        mask_logits(&mut logits, mask);
-                        log_softmax(&logits, &mut logp);
-                    } else {
-                        log_softmax(&row[1..], &mut logp);
-                    }
-                    self.buffers[g].policy_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(&logp);
-                    let a = sample(&logp, &mut rng);
-                    self.actions[e] = a;
-                    g_actions[g][i] = a as u32;
-                    g_logp[g][i] = logp[a];
-                    g_values[g][i] = row[0];
-                }
-            }
+            self.act(t, &masks, &mut step, rng)?;
             self.venv.step(&self.actions)?;
             self.rewards.copy_from_slice(self.venv.rewards());
-            // Truncated episodes bootstrap from the value of the observation
-            // they ended on (by the slot's own learner).
-            self.truncated.clear();
-            self.truncated
-                .extend((0..n).filter(|&e| self.venv.truncated()[e]));
-            for (g, learner) in self.learners.iter().enumerate() {
-                self.final_rows.clear();
-                let mut ends = 0;
-                for &e in self.truncated.iter().filter(|&&e| group_of[e] == g) {
-                    self.final_rows
-                        .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
-                    ends += 1;
+            self.bootstrap_truncated()?;
+            self.store(t, &mut step, &mut finished);
+        }
+        Ok(finished)
+    }
+
+    /// Every learner acts for its slots: pi(a|s) (masked where the env
+    /// masks), a sampled action, its log-probability and the value, into
+    /// the buffer's rows of step `t` and `step`.
+    fn act(
+        &mut self,
+        t: usize,
+        masks: &[bool],
+        step: &mut StepRows,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<()> {
+        let (n, d) = (self.config.slots(), self.venv.obs_dim());
+        let na = self.venv.num_actions();
+        let width = na + 1;
+        let (logp, logits) = (&mut step.logp_row, &mut step.logits_row);
+        for (g, slots) in self.groups.iter().enumerate() {
+            let obs: &[f32] = if slots.len() == n {
+                self.venv.observations()
+            } else {
+                self.group_obs.clear();
+                for &e in slots {
+                    self.group_obs
+                        .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
                 }
-                if ends == 0 {
-                    continue;
+                &self.group_obs
+            };
+            self.buffers[g].obs_row_mut(t).copy_from_slice(obs);
+            let out = self.learners[g].outputs(obs, slots.len())?;
+            for (i, &e) in slots.iter().enumerate() {
+                let row = &out[i * width..(i + 1) * width];
+                if masks.is_empty() {
+                    log_softmax(&row[1..], logp);
+                } else {
+                    let mask = &masks[e * na..(e + 1) * na];
+                    self.buffers[g].mask_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(mask);
+                    logits.copy_from_slice(&row[1..]);
+                    mask_logits(logits, mask);
+                    log_softmax(logits, logp);
                 }
-                let v = learner.outputs(&self.final_rows, ends)?;
-                for (k, &e) in self
-                    .truncated
-                    .iter()
-                    .filter(|&&e| group_of[e] == g)
-                    .enumerate()
-                {
-                    let gamma = gae.discount(seconds_of(&self.venv.infos()[e]));
-                    self.rewards[e] += gamma * v[k * width];
-                }
-            }
-            for e in 0..n {
-                self.dones[e] = self.venv.terminated()[e] || self.venv.truncated()[e];
-                if self.dones[e] {
-                    if let Some(info) = self.venv.infos()[e] {
-                        finished.push(info.episode_reward);
-                    }
-                }
-            }
-            for (g, slots) in self.groups.iter().enumerate() {
-                for (i, &e) in slots.iter().enumerate() {
-                    g_rewards[g][i] = self.rewards[e];
-                    g_dones[g][i] = self.dones[e];
-                    self.buffers[g].seconds_row_mut(t)[i] = seconds_of(&self.venv.infos()[e]);
-                }
-                self.buffers[g].push(
-                    &g_actions[g],
-                    &g_logp[g],
-                    &g_values[g],
-                    &g_rewards[g],
-                    &g_dones[g],
-                );
+                self.buffers[g].policy_row_mut(t)[i * na..(i + 1) * na].copy_from_slice(logp);
+                let a = sample(logp, rng);
+                self.actions[e] = a;
+                step.actions[g][i] = a as u32;
+                step.logp[g][i] = logp[a];
+                step.values[g][i] = row[0];
             }
         }
+        Ok(())
+    }
+
+    /// Truncated episodes bootstrap from the value of the observation they
+    /// ended on (by the slot's own learner), added to the step's reward.
+    fn bootstrap_truncated(&mut self) -> Result<()> {
+        let d = self.venv.obs_dim();
+        let width = self.venv.num_actions() + 1;
+        let gae = self.gae();
+        self.truncated.clear();
+        let n = self.config.slots();
+        self.truncated
+            .extend((0..n).filter(|&e| self.venv.truncated()[e]));
+        for (learner, slots) in self.learners.iter().zip(&self.groups) {
+            let ended: Vec<usize> = (self.truncated.iter().copied())
+                .filter(|e| slots.contains(e))
+                .collect();
+            if ended.is_empty() {
+                continue;
+            }
+            self.final_rows.clear();
+            for &e in &ended {
+                self.final_rows
+                    .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
+            }
+            let v = learner.outputs(&self.final_rows, ended.len())?;
+            for (k, &e) in ended.iter().enumerate() {
+                let gamma = gae.discount(seconds_of(&self.venv.infos()[e]));
+                self.rewards[e] += gamma * v[k * width];
+            }
+        }
+        Ok(())
+    }
+
+    /// The step's rewards, ends and seconds, with what `act` chose, into
+    /// each learner's buffer; an ended episode's reward into `finished`.
+    fn store(&mut self, t: usize, step: &mut StepRows, finished: &mut Vec<f32>) {
+        for e in 0..self.config.slots() {
+            self.dones[e] = self.venv.terminated()[e] || self.venv.truncated()[e];
+            if self.dones[e] {
+                if let Some(info) = self.venv.infos()[e] {
+                    finished.push(info.episode_reward);
+                }
+            }
+        }
+        for (g, slots) in self.groups.iter().enumerate() {
+            for (i, &e) in slots.iter().enumerate() {
+                step.rewards[g][i] = self.rewards[e];
+                step.dones[g][i] = self.dones[e];
+                self.buffers[g].seconds_row_mut(t)[i] = seconds_of(&self.venv.infos()[e]);
+            }
+            let b = &mut self.buffers[g];
+            b.push(
+                &step.actions[g],
+                &step.logp[g],
+                &step.values[g],
+                &step.rewards[g],
+                &step.dones[g],
+            );
+        }
+    }
+
+    /// GAE from the values of the last observations, then each learner's
+    /// update by its algorithm.
+    fn train_learners(&mut self, lr: f64, rng: &mut ChaCha8Rng) -> Result<UpdateStats> {
+        let d = self.venv.obs_dim();
+        let width = self.venv.num_actions() + 1;
+        let gae = self.gae();
         let mut stats = Vec::new();
         for (g, slots) in self.groups.iter().enumerate() {
             self.group_obs.clear();
@@ -780,14 +813,20 @@ impl Trainer {
             let out = self.learners[g].outputs(&self.group_obs, slots.len())?;
             let last: Vec<f32> = (0..slots.len()).map(|i| out[i * width]).collect();
             self.buffers[g].compute_gae(&last, gae);
-            stats.push(self.algos[g].update(
-                &mut self.learners[g],
-                &self.buffers[g],
-                lr,
-                &mut rng,
-            )?);
+            let (learner, buffer) = (&mut self.learners[g], &self.buffers[g]);
+            stats.push(self.algos[g].update(learner, buffer, lr, rng)?);
         }
-        let stats = mean_stats(stats);
+        Ok(mean_stats(stats))
+    }
+
+    /// The update's row of `metrics.csv`, and the run's counts advanced.
+    fn record(
+        &mut self,
+        finished: Vec<f32>,
+        stats: UpdateStats,
+        lr: f64,
+        t0: Instant,
+    ) -> UpdateRecord {
         let steps = self.buffers.iter().map(|b| b.len() as u64).sum::<u64>();
         self.state.update += 1;
         self.state.env_steps += steps;
@@ -806,7 +845,7 @@ impl Trainer {
                 recent.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64,
             )
         };
-        Ok(UpdateRecord {
+        UpdateRecord {
             update: self.state.update,
             env_steps: self.state.env_steps,
             wall_seconds: self.wall_seconds(),
@@ -817,6 +856,44 @@ impl Trainer {
             reward_min: min,
             reward_max: max,
             stats,
-        })
+        }
     }
+}
+
+/// One rollout step of every learner's slots, in group order: what `act`
+/// chose and what the step gave, to push into the buffers.
+struct StepRows {
+    actions: Vec<Vec<u32>>,
+    logp: Vec<Vec<f32>>,
+    values: Vec<Vec<f32>>,
+    rewards: Vec<Vec<f32>>,
+    dones: Vec<Vec<bool>>,
+    /// One slot's log-probabilities, and its logits masked.
+    logp_row: Vec<f32>,
+    logits_row: Vec<f32>,
+}
+
+impl StepRows {
+    fn new(groups: &[Vec<usize>], actions: usize) -> Self {
+        let zeros = || {
+            groups
+                .iter()
+                .map(|g| vec![0.0; g.len()])
+                .collect::<Vec<_>>()
+        };
+        Self {
+            actions: groups.iter().map(|g| vec![0; g.len()]).collect(),
+            logp: zeros(),
+            values: zeros(),
+            rewards: zeros(),
+            dones: groups.iter().map(|g| vec![false; g.len()]).collect(),
+            logp_row: vec![0.0; actions],
+            logits_row: vec![0.0; actions],
+        }
+    }
+}
+
+/// A step's mission seconds (0 where the env reported no info).
+fn seconds_of(info: &Option<auditrl_env::StepInfo>) -> f32 {
+    info.map_or(0.0, |i| i.seconds)
 }
