@@ -341,46 +341,14 @@ pub fn run_mission(
     };
     let starts = fleet_starts(&map, n)?;
     let dirty: BTreeSet<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
-    let links = if cfg.share {
-        open_links(&map, n)?
-    } else {
-        (0..n).map(|_| None).collect()
-    };
-    let mut robots: Vec<MissionRobot> = controllers
-        .into_iter()
-        .zip(links)
-        .enumerate()
-        .map(|(i, (controller, link))| -> anyhow::Result<MissionRobot> {
-            let robot = AuditRobot::new(
-                i as RobotId,
-                map.clone(),
-                env_cfg,
-                controller,
-                starts[i],
-                cfg.seed,
-            )?;
-            Ok(MissionRobot {
-                robot,
-                clock: 0.0,
-                link,
-                done: false,
-                lost_at: None,
-                traffic: (0, 0, 0),
-            })
-        })
-        .collect::<Result<_, _>>()?;
-
+    let mut robots = start_robots(&map, controllers, env_cfg, &starts, cfg)?;
     tracing::debug!(
         robots = n,
         share = cfg.share,
         controller = label,
         "mission starts"
     );
-    // Ground truth over the whole fleet.
-    let mut sampled_by: BTreeMap<Cell, RobotId> = BTreeMap::new();
-    let mut found: BTreeSet<Cell> = BTreeSet::new();
-    let mut samples: Vec<(f64, Cell)> = Vec::new();
-    let mut duplicates = 0usize;
+    let mut truth = Truth::default();
     let mut lost = Vec::new();
     let mut end_reason = match cfg.time_budget {
         Some(t) => format!("time budget of {t:.0} s spent"),
@@ -399,40 +367,9 @@ pub fn run_mission(
                 continue;
             }
         }
-        // A lost robot still stands where it stopped.
-        let others: Vec<Cell> = (0..n)
-            .filter(|&q| q != r)
-            .map(|q| robots[q].robot.env.position())
-            .collect();
-        let me = &mut robots[r];
-        if let Some(link) = me.link.as_mut() {
-            for h in link.receive() {
-                if let Heard::Sample { sample, .. } = h {
-                    me.robot.hear(&sample);
-                }
-            }
-        }
-        let step = me.robot.step(&others)?;
-        me.clock += step.seconds;
-        let now = me.clock;
-        me.done = me.robot.steps >= budget || cfg.time_budget.is_some_and(|t| now >= t);
-        let to = step.info.waypoint;
-        if let Some(score) = step.info.score {
-            if sampled_by.insert(to, me.robot.id).is_some() {
-                duplicates += 1;
-            }
-            samples.push((now, to));
-            if dirty.contains(&to) && cfg.time_budget.is_none_or(|t| now <= t) {
-                found.insert(to);
-            }
-            share_sample(&mut robots, r, to, score, now)?;
-        }
-        if let Some(link) = robots[r].link.as_mut() {
-            let (x, y) = map.cell_centre(to);
-            link.publish_pose(to, [x, y, 0.0], now)?;
-        }
+        let now = act(&mut robots, r, &map, &dirty, &mut truth, cfg, budget)?;
         end_time = end_time.max(now.min(cfg.time_budget.unwrap_or(f64::INFINITY)));
-        if !dirty.is_empty() && found.len() as f64 / dirty.len() as f64 >= cfg.recall_target {
+        if !dirty.is_empty() && truth.found.len() as f64 / dirty.len() as f64 >= cfg.recall_target {
             end_reason = format!("recall target {:.0} % reached", cfg.recall_target * 100.0);
             end_time = now;
             break;
@@ -450,14 +387,100 @@ pub fn run_mission(
             budget,
             time_budget: cfg.time_budget,
             dirty: &dirty,
-            samples,
-            duplicates,
+            samples: truth.samples,
+            duplicates: truth.duplicates,
             end_time,
             end_reason,
             lost,
         },
         per_robot,
     ))
+}
+
+/// Every robot at its start, each with its link when the fleet shares.
+fn start_robots(
+    map: &Arc<GridMap>,
+    controllers: Vec<Controller>,
+    env_cfg: EnvConfig,
+    starts: &[Cell],
+    cfg: &MissionConfig,
+) -> anyhow::Result<Vec<MissionRobot>> {
+    let n = controllers.len();
+    let links = if cfg.share {
+        open_links(map, n)?
+    } else {
+        (0..n).map(|_| None).collect()
+    };
+    (controllers.into_iter().zip(links).enumerate())
+        .map(|(i, (controller, link))| {
+            let id = i as RobotId;
+            let robot = AuditRobot::new(id, map.clone(), env_cfg, controller, starts[i], cfg.seed)?;
+            Ok(MissionRobot {
+                robot,
+                clock: 0.0,
+                link,
+                done: false,
+                lost_at: None,
+                traffic: (0, 0, 0),
+            })
+        })
+        .collect()
+}
+
+/// The fleet's ground truth: who sampled each cell first, the dirty cells
+/// found (within the time budget), every sample and the duplicates.
+#[derive(Default)]
+struct Truth {
+    sampled_by: BTreeMap<Cell, RobotId>,
+    found: BTreeSet<Cell>,
+    samples: Vec<(f64, Cell)>,
+    duplicates: usize,
+}
+
+/// Robot `r` hears what reached it, takes one step and, if it sampled,
+/// shares the sample; its pose goes out either way. Returns its clock.
+fn act(
+    robots: &mut [MissionRobot],
+    r: usize,
+    map: &GridMap,
+    dirty: &BTreeSet<Cell>,
+    truth: &mut Truth,
+    cfg: &MissionConfig,
+    budget: u32,
+) -> anyhow::Result<f64> {
+    // A lost robot still stands where it stopped.
+    let others: Vec<Cell> = (0..robots.len())
+        .filter(|&q| q != r)
+        .map(|q| robots[q].robot.env.position())
+        .collect();
+    let me = &mut robots[r];
+    if let Some(link) = me.link.as_mut() {
+        for h in link.receive() {
+            if let Heard::Sample { sample, .. } = h {
+                me.robot.hear(&sample);
+            }
+        }
+    }
+    let step = me.robot.step(&others)?;
+    me.clock += step.seconds;
+    let now = me.clock;
+    me.done = me.robot.steps >= budget || cfg.time_budget.is_some_and(|t| now >= t);
+    let to = step.info.waypoint;
+    if let Some(score) = step.info.score {
+        if truth.sampled_by.insert(to, me.robot.id).is_some() {
+            truth.duplicates += 1;
+        }
+        truth.samples.push((now, to));
+        if dirty.contains(&to) && cfg.time_budget.is_none_or(|t| now <= t) {
+            truth.found.insert(to);
+        }
+        share_sample(robots, r, to, score, now)?;
+    }
+    if let Some(link) = robots[r].link.as_mut() {
+        let (x, y) = map.cell_centre(to);
+        link.publish_pose(to, [x, y, 0.0], now)?;
+    }
+    Ok(now)
 }
 
 fn robot_report(r: &MissionRobot) -> RobotReport {
