@@ -182,11 +182,7 @@ pub fn run(
         "--start {start} is not a free cell of {}",
         map.name
     );
-    let budget = match (a.budget, a.time_budget) {
-        (Some(b), _) => b,
-        (None, Some(_)) => u32::MAX,
-        (None, None) => crate::fleet::mission::default_budget(&map),
-    };
+    let budget = crate::fleet::mission::step_budget(a.budget, a.time_budget, &map);
     let dirty: Vec<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
     join(link, fleet_size)?;
     let mut robot = AuditRobot::new(id, map.clone(), env_cfg, controller, start, a.seed)?;
@@ -250,12 +246,30 @@ pub fn run(
             std::thread::sleep(wake - now);
         }
     };
-    let steps = robot.steps;
+    report_done(link, id, clock(Instant::now()), robot.steps, reason)?;
+    // Stay a moment to serve the set to whoever joins late.
+    let end = Instant::now() + Duration::from_secs_f64(linger.max(0.0));
+    while Instant::now() < end {
+        let _ = link.receive();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+/// The member's last line: why it stopped, its traffic, and how many
+/// samples of each robot's incarnation it holds.
+fn report_done(
+    link: &ZenohLink,
+    id: RobotId,
+    time: f64,
+    steps: u32,
+    reason: String,
+) -> anyhow::Result<()> {
     let traffic = link.traffic();
     print_json(&DoneLine {
         event: "done".into(),
         robot: id,
-        time: clock(Instant::now()),
+        time,
         steps,
         reason,
         messages: traffic.messages,
@@ -266,12 +280,5 @@ pub fn run(
             .sources()
             .map(|((r, e), n)| (r, e, n))
             .collect(),
-    })?;
-    // Stay a moment to serve the set to whoever joins late.
-    let end = Instant::now() + Duration::from_secs_f64(linger.max(0.0));
-    while Instant::now() < end {
-        let _ = link.receive();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Ok(())
+    })
 }

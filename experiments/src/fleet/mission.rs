@@ -189,6 +189,16 @@ pub fn default_budget(map: &GridMap) -> u32 {
     2 * map.free_cells().count() as u32
 }
 
+/// A robot's step budget: the one given; none with a time budget (the
+/// clock ends the mission); else [`default_budget`].
+pub fn step_budget(budget: Option<u32>, time_budget: Option<f64>, map: &GridMap) -> u32 {
+    match (budget, time_budget) {
+        (Some(b), _) => b,
+        (None, Some(_)) => u32::MAX,
+        (None, None) => default_budget(map),
+    }
+}
+
 /// Attempts at opening a mission's sessions: a port found free can be
 /// taken by another process before Zenoh binds it, and one such race
 /// should not end a study of thousands of missions.
@@ -334,11 +344,7 @@ pub fn run_mission(
     }
     let label = controllers[0].label();
     let env_cfg = controllers[0].mission_env(&cfg.heuristic_env);
-    let budget = match (cfg.budget, cfg.time_budget) {
-        (Some(b), _) => b,
-        (None, Some(_)) => u32::MAX,
-        (None, None) => default_budget(&map),
-    };
+    let budget = step_budget(cfg.budget, cfg.time_budget, &map);
     let starts = fleet_starts(&map, n)?;
     let dirty: BTreeSet<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
     let mut robots = start_robots(&map, controllers, env_cfg, &starts, cfg)?;
