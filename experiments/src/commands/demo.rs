@@ -67,19 +67,11 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
         a.steps, a.seed
     );
     let run_dir = train::run(TrainArgs {
-        config: None,
-        profile: "default".into(),
-        algo: "ppo".into(),
         maps: Some(MAPS.into()),
         steps: Some(a.steps),
         seed: Some(a.seed),
-        robots: None,
-        separate_policies: false,
         out: Some(a.out.clone()),
-        set: Vec::new(),
-        resume: None,
-        quiet: false,
-        no_tensorboard: false,
+        ..TrainArgs::default()
     })?;
     // A random policy for context.
     let config = EnvConfig::default();
@@ -168,19 +160,11 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     );
     std::fs::create_dir_all(&a.out)?;
     let learned = train::run(TrainArgs {
-        config: None,
         profile: "mission".into(),
-        algo: "ppo".into(),
-        maps: None,
         steps: Some(a.mission_steps),
         seed: Some(a.seed),
-        robots: None,
-        separate_policies: false,
         out: Some(a.out.join("audit-train")),
-        set: Vec::new(),
-        resume: None,
-        quiet: false,
-        no_tensorboard: false,
+        ..TrainArgs::default()
     })?;
     let mut robots = vec![1];
     if a.robots > 1 {

@@ -137,17 +137,10 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
         train::run(TrainArgs {
             config: Some(file.clone()),
             profile: a.profile.clone(),
-            algo: "ppo".into(),
-            maps: None,
-            steps: None,
             seed: Some(*seed),
-            robots: None,
-            separate_policies: false,
             out: Some(dir.clone()),
-            set: Vec::new(),
-            resume: None,
             quiet: true,
-            no_tensorboard: false,
+            ..TrainArgs::default()
         })
         .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
         .with_context(|| format!("--train {name}, seed {seed}"))

@@ -66,6 +66,28 @@ pub struct TrainArgs {
     pub no_tensorboard: bool,
 }
 
+/// The flags' defaults, for the commands that train on the way (`demo`,
+/// `study --train`): each sets what it needs over these.
+impl Default for TrainArgs {
+    fn default() -> Self {
+        Self {
+            config: None,
+            profile: "default".into(),
+            algo: "ppo".into(),
+            maps: None,
+            steps: None,
+            seed: None,
+            robots: None,
+            separate_policies: false,
+            out: None,
+            set: Vec::new(),
+            resume: None,
+            quiet: false,
+            no_tensorboard: false,
+        }
+    }
+}
+
 /// The config the flags describe.
 pub fn resolve(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let base = TrainConfig::profile_with_algorithm(&a.profile, &a.algo)
@@ -177,22 +199,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         "--steps 0: a run trains for at least one env step"
     );
     let (mut trainer, run_dir) = match &a.resume {
-        Some(path) => {
-            refuse_ignored_on_resume(&a)?;
-            let mut t = checkpoint::resume(path)?;
-            if let Some(s) = a.steps {
-                t.set_total_steps(s).context("--steps")?;
-            }
-            let ck = checkpoint::resolve(path)?;
-            let run_dir = a.out.clone().unwrap_or_else(|| {
-                ck.parent()
-                    .and_then(Path::parent)
-                    .unwrap_or(path)
-                    .to_path_buf()
-            });
-            tracing::info!(from = %ck.display(), update = t.state.update, "resuming");
-            (t, run_dir)
-        }
+        Some(path) => resumed(&a, path)?,
         None => {
             let config = resolve(&a)?;
             let run_dir = a
@@ -202,17 +209,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
             (Trainer::new(config)?, run_dir)
         }
     };
-    for spec in &trainer.config.maps {
-        for one in auditrl_env::expand_spec(spec)? {
-            if let Some(suite) = auditrl_env::suite::held_out_in(&one) {
-                tracing::warn!(
-                    map = one,
-                    suite,
-                    "training on a map of a held-out suite: this policy's figures on that suite are no result (`study` refuses it)"
-                );
-            }
-        }
-    }
+    warn_of_held_out_maps(&trainer.config)?;
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
     let resolved = toml::to_string(&trainer.config)?;
@@ -231,8 +228,69 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         tb.hparams(&hparams_of(&serde_json::to_value(&trainer.config)?))?;
         metrics.tensorboard = Some(tb);
     }
+    train_to_end(&mut trainer, &run_dir, &mut metrics, a.quiet)?;
+    let ck = checkpoint::save(&trainer, &run_dir)?;
+    metrics.flush()?;
+    plot_curve(&run_dir, &metrics.curve);
+    let last = metrics.curve.last().map_or(f64::NAN, |p| p.1);
+    println!(
+        "trained {} env steps in {:.0} s; mean reward of the last {} episodes {:.2}; checkpoint {}",
+        trainer.state.env_steps,
+        trainer.wall_seconds(),
+        trainer.state.recent_rewards.len(),
+        last,
+        ck.display()
+    );
+    Ok(run_dir)
+}
+
+/// The run `--resume` names, at its last checkpoint (its length changed
+/// to `--steps`, if given), and its directory.
+fn resumed(a: &TrainArgs, path: &Path) -> anyhow::Result<(Trainer, PathBuf)> {
+    refuse_ignored_on_resume(a)?;
+    let mut t = checkpoint::resume(path)?;
+    if let Some(s) = a.steps {
+        t.set_total_steps(s).context("--steps")?;
+    }
+    let ck = checkpoint::resolve(path)?;
+    let run_dir = a.out.clone().unwrap_or_else(|| {
+        ck.parent()
+            .and_then(Path::parent)
+            .unwrap_or(path)
+            .to_path_buf()
+    });
+    tracing::info!(from = %ck.display(), update = t.state.update, "resuming");
+    Ok((t, run_dir))
+}
+
+/// Training on a map of a held-out suite is allowed (a user's own study
+/// may want it) but said: `study` refuses such a policy.
+fn warn_of_held_out_maps(config: &TrainConfig) -> anyhow::Result<()> {
+    for spec in &config.maps {
+        for one in auditrl_env::expand_spec(spec)? {
+            if let Some(suite) = auditrl_env::suite::held_out_in(&one) {
+                tracing::warn!(
+                    map = one,
+                    suite,
+                    "training on a map of a held-out suite: this policy's figures on that suite are no result (`study` refuses it)"
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Updates until the run's steps are done, with a checkpoint, the metrics
+/// flushed and the learning curve drawn every `checkpoint_every` updates.
+/// A failed update keeps the last good checkpoint and says where.
+fn train_to_end(
+    trainer: &mut Trainer,
+    run_dir: &Path,
+    metrics: &mut Metrics,
+    quiet: bool,
+) -> anyhow::Result<()> {
     let total = trainer.config.num_updates() * trainer.config.batch_size() as u64;
-    let bar = if a.quiet {
+    let bar = if quiet {
         ProgressBar::hidden()
     } else {
         ProgressBar::new(total)
@@ -252,7 +310,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
             Err(e) => {
                 bar.abandon();
                 metrics.flush()?;
-                plot_curve(&run_dir, &metrics.curve);
+                plot_curve(run_dir, &metrics.curve);
                 return Err(anyhow::Error::new(e).context(format!(
                     "training stopped at update {}; the last good checkpoint is kept in {}",
                     trainer.state.update + 1,
@@ -264,10 +322,10 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         bar.set_position(rec.env_steps);
         bar.set_message(format!("reward {:.2}", rec.reward_mean));
         if every > 0 && rec.update % every == 0 && !trainer.is_done() {
-            checkpoint::save(&trainer, &run_dir)?;
+            checkpoint::save(trainer, run_dir)?;
             metrics.flush()?;
-            plot_curve(&run_dir, &metrics.curve);
-            if a.quiet {
+            plot_curve(run_dir, &metrics.curve);
+            if quiet {
                 tracing::info!(
                     update = rec.update,
                     steps = rec.env_steps,
@@ -278,19 +336,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         }
     }
     bar.finish();
-    let ck = checkpoint::save(&trainer, &run_dir)?;
-    metrics.flush()?;
-    plot_curve(&run_dir, &metrics.curve);
-    let last = metrics.curve.last().map_or(f64::NAN, |p| p.1);
-    println!(
-        "trained {} env steps in {:.0} s; mean reward of the last {} episodes {:.2}; checkpoint {}",
-        trainer.state.env_steps,
-        trainer.wall_seconds(),
-        trainer.state.recent_rewards.len(),
-        last,
-        ck.display()
-    );
-    Ok(run_dir)
+    Ok(())
 }
 
 fn plot_curve(run_dir: &Path, curve: &[(f64, f64)]) {
@@ -400,5 +446,23 @@ impl Metrics {
             tb.flush()?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        train: TrainArgs,
+    }
+
+    #[test]
+    fn the_default_args_are_the_flags_defaults() {
+        let parsed = Flags::try_parse_from(["train"]).unwrap().train;
+        assert_eq!(format!("{parsed:?}"), format!("{:?}", TrainArgs::default()));
     }
 }
