@@ -200,6 +200,24 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
         );
     }
 
+    replay(&a, &mut link, &map, &script)?;
+    let set = link.sampled_set();
+    print_json(&status("final", &link, &set))?;
+    if let Some(path) = &a.out {
+        write_set_csv(path, &set)?;
+    }
+    Ok(())
+}
+
+/// Replays the script (one sample and pose every `--interval-ms`, once
+/// the fleet's members are in), printing the link's status at every
+/// change, until `--linger` seconds after the last sample.
+fn replay(
+    a: &AgentArgs,
+    link: &mut ZenohLink,
+    map: &GridMap,
+    script: &[ScriptedSample],
+) -> anyhow::Result<()> {
     let start = Instant::now();
     if a.wait_members > 1
         && !link.wait_until(Duration::from_secs(30), |v| {
@@ -231,7 +249,7 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
             done_at = Some(now);
         }
         let _ = link.receive();
-        let current = status("status", &link, &link.sampled_set());
+        let current = status("status", link, &link.sampled_set());
         if last.as_ref() != Some(&current) {
             print_json(&current)?;
             last = Some(current);
@@ -250,19 +268,19 @@ pub fn run(a: AgentArgs) -> anyhow::Result<()> {
             v.members.len() != members || v.set.sample_count() != count
         });
     }
-    let set = link.sampled_set();
-    print_json(&status("final", &link, &set))?;
-    if let Some(path) = &a.out {
-        let mut csv = String::from("robot,epoch,seq,row,col,score,time\n");
-        for (robot, s) in set.samples() {
-            csv.push_str(&format!(
-                "{robot},{},{},{},{},{},{}\n",
-                s.epoch, s.seq, s.cell.row, s.cell.col, s.score, s.time
-            ));
-        }
-        std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))?;
-    }
     Ok(())
+}
+
+/// The set a member holds, one sample a row.
+fn write_set_csv(path: &Path, set: &SampledSet) -> anyhow::Result<()> {
+    let mut csv = String::from("robot,epoch,seq,row,col,score,time\n");
+    for (robot, s) in set.samples() {
+        csv.push_str(&format!(
+            "{robot},{},{},{},{},{},{}\n",
+            s.epoch, s.seq, s.cell.row, s.cell.col, s.score, s.time
+        ));
+    }
+    std::fs::write(path, csv).with_context(|| format!("writing {}", path.display()))
 }
 
 #[cfg(test)]
