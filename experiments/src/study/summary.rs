@@ -263,33 +263,7 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         );
     }
     s.push('\n');
-    if !plan.learned.is_empty() && !plan.heuristics.is_empty() {
-        s.push_str(
-            "### Learned against each heuristic (one robot, recall at the budget)\n\n\
-             | learned | heuristic | IQM ratio [95 % CI] | P(learned > heuristic) [95 % CI] | wins / ties / losses |\n|---|---|---|---|---|\n",
-        );
-        for (l, _) in &plan.learned {
-            let x = Cell::of(all, l, 1, true).recall(plan);
-            for h in &plan.heuristics {
-                let y = Cell::of(all, h, 1, true).recall(plan);
-                let o = stats::outcomes(&x, &y);
-                let _ = writeln!(
-                    s,
-                    "| {l} | {h} | {} | {} | {:.2} / {:.2} / {:.2} |",
-                    est(iqm_ratio(&x, &y, rng), 1.0, 2),
-                    est(
-                        stats::probability_of_improvement_ci(&x, &y, REPS, rng),
-                        1.0,
-                        2
-                    ),
-                    o.wins,
-                    o.ties,
-                    o.losses
-                );
-            }
-        }
-        s.push('\n');
-    }
+    learned_vs_heuristics(s, plan, all, rng);
     s.push_str(
         "### Probability of improvement, P(row > column), one robot, recall at the budget\n\n| |",
     );
@@ -317,6 +291,45 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     }
     s.push('\n');
     hindsight(s, &plan.heuristics, &names, &mats);
+}
+
+/// Each learned configuration against each heuristic, one robot: the IQM
+/// ratio with its interval, P(learned > heuristic) and the wins, ties and
+/// losses of its pairs.
+fn learned_vs_heuristics(
+    s: &mut String,
+    plan: &StudyPlan,
+    all: &[MissionRecord],
+    rng: &mut ChaCha8Rng,
+) {
+    if plan.learned.is_empty() || plan.heuristics.is_empty() {
+        return;
+    }
+    s.push_str(
+        "### Learned against each heuristic (one robot, recall at the budget)\n\n\
+         | learned | heuristic | IQM ratio [95 % CI] | P(learned > heuristic) [95 % CI] | wins / ties / losses |\n|---|---|---|---|---|\n",
+    );
+    for (l, _) in &plan.learned {
+        let x = Cell::of(all, l, 1, true).recall(plan);
+        for h in &plan.heuristics {
+            let y = Cell::of(all, h, 1, true).recall(plan);
+            let o = stats::outcomes(&x, &y);
+            let _ = writeln!(
+                s,
+                "| {l} | {h} | {} | {} | {:.2} / {:.2} / {:.2} |",
+                est(iqm_ratio(&x, &y, rng), 1.0, 2),
+                est(
+                    stats::probability_of_improvement_ci(&x, &y, REPS, rng),
+                    1.0,
+                    2
+                ),
+                o.wins,
+                o.ties,
+                o.losses
+            );
+        }
+    }
+    s.push('\n');
 }
 
 /// How high a probability of improvement over each heuristic goes when,
