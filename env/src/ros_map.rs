@@ -152,93 +152,29 @@ pub fn read_map_yaml(path: &Path) -> Result<MapYaml, MapError> {
     let mut occupied_thresh = 0.65;
     let mut free_thresh = 0.196;
     for (i, raw) in text.lines().enumerate() {
-        let line_no = i + 1;
         let line = raw.split('#').next().unwrap_or("");
         if line.trim().is_empty() {
             continue;
         }
         let Some((key, value)) = line.split_once(':') else {
-            return Err(parse_err(path, line_no, 1, "expected `key: value`"));
+            return Err(parse_err(path, i + 1, 1, "expected `key: value`"));
         };
         let key = key.trim();
-        let column = raw.find(value.trim()).map_or(1, |c| c + 1);
-        let value = value.trim().trim_matches(|c| c == '"' || c == '\'');
-        let number = |field: &str| -> Result<f64, MapError> {
-            value
-                .parse::<f64>()
-                .ok()
-                .filter(|v| v.is_finite())
-                .ok_or_else(|| {
-                    parse_err(
-                        path,
-                        line_no,
-                        column,
-                        format!("field `{field}`: expected a number, got {value:?}"),
-                    )
-                })
+        let f = YamlField {
+            path,
+            line: i + 1,
+            column: raw.find(value.trim()).map_or(1, |c| c + 1),
+            key,
+            value: value.trim().trim_matches(|c| c == '"' || c == '\''),
         };
         match key {
-            "image" => image = Some(value.to_string()),
-            "resolution" => {
-                let r = number(key)?;
-                if r <= 0.0 {
-                    return Err(parse_err(
-                        path,
-                        line_no,
-                        column,
-                        "field `resolution`: must be positive",
-                    ));
-                }
-                resolution = Some(r);
-            }
-            "origin" => {
-                let parts: Option<Vec<f64>> = value
-                    .strip_prefix('[')
-                    .and_then(|v| v.strip_suffix(']'))
-                    .and_then(|inner| {
-                        inner
-                            .split(',')
-                            .map(|p| p.trim().parse::<f64>().ok().filter(|x| x.is_finite()))
-                            .collect()
-                    })
-                    .filter(|v: &Vec<f64>| v.len() == 3);
-                let parts = parts.ok_or_else(|| {
-                    parse_err(
-                        path,
-                        line_no,
-                        column,
-                        "field `origin`: expected [x, y, yaw]",
-                    )
-                })?;
-                origin = Some([parts[0], parts[1], parts[2]]);
-            }
-            "negate" => {
-                negate = match value {
-                    "0" | "false" => false,
-                    "1" | "true" => true,
-                    _ => {
-                        return Err(parse_err(
-                            path,
-                            line_no,
-                            column,
-                            format!("field `negate`: expected 0 or 1, got {value:?}"),
-                        ))
-                    }
-                }
-            }
-            "occupied_thresh" => occupied_thresh = number(key)?,
-            "free_thresh" => free_thresh = number(key)?,
-            "mode" => match value {
-                "trinary" | "scale" => {}
-                _ => {
-                    return Err(parse_err(
-                        path,
-                        line_no,
-                        column,
-                        format!("field `mode`: {value:?} is not supported (trinary or scale)"),
-                    ))
-                }
-            },
+            "image" => image = Some(f.value.to_string()),
+            "resolution" => resolution = Some(f.positive()?),
+            "origin" => origin = Some(f.origin()?),
+            "negate" => negate = f.flag()?,
+            "occupied_thresh" => occupied_thresh = f.number()?,
+            "free_thresh" => free_thresh = f.number()?,
+            "mode" => f.mode()?,
             _ => {} // other fields of map_server's format are not needed here
         }
     }
@@ -271,6 +207,66 @@ pub fn read_map_yaml(path: &Path) -> Result<MapYaml, MapError> {
         occupied_thresh,
         free_thresh,
     })
+}
+
+/// One `key: value` line of a map YAML, where it stands for the errors.
+struct YamlField<'a> {
+    path: &'a Path,
+    line: usize,
+    column: usize,
+    key: &'a str,
+    value: &'a str,
+}
+
+impl YamlField<'_> {
+    fn error(&self, message: impl Into<String>) -> MapError {
+        let message = format!("field `{}`: {}", self.key, message.into());
+        parse_err(self.path, self.line, self.column, message)
+    }
+
+    fn number(&self) -> Result<f64, MapError> {
+        (self.value.parse::<f64>().ok())
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| self.error(format!("expected a number, got {:?}", self.value)))
+    }
+
+    fn positive(&self) -> Result<f64, MapError> {
+        let v = self.number()?;
+        if v <= 0.0 {
+            return Err(self.error("must be positive"));
+        }
+        Ok(v)
+    }
+
+    /// `[x, y, yaw]`.
+    fn origin(&self) -> Result<[f64; 3], MapError> {
+        let parts: Option<Vec<f64>> = (self.value.strip_prefix('['))
+            .and_then(|v| v.strip_suffix(']'))
+            .and_then(|inner| {
+                (inner.split(','))
+                    .map(|p| p.trim().parse::<f64>().ok().filter(|x| x.is_finite()))
+                    .collect()
+            })
+            .filter(|v: &Vec<f64>| v.len() == 3);
+        let parts = parts.ok_or_else(|| self.error("expected [x, y, yaw]"))?;
+        Ok([parts[0], parts[1], parts[2]])
+    }
+
+    /// `0`/`1` (or `false`/`true`).
+    fn flag(&self) -> Result<bool, MapError> {
+        match self.value {
+            "0" | "false" => Ok(false),
+            "1" | "true" => Ok(true),
+            v => Err(self.error(format!("expected 0 or 1, got {v:?}"))),
+        }
+    }
+
+    fn mode(&self) -> Result<(), MapError> {
+        match self.value {
+            "trinary" | "scale" => Ok(()),
+            v => Err(self.error(format!("{v:?} is not supported (trinary or scale)"))),
+        }
+    }
 }
 
 /// A greyscale PGM (P2 or P5, maxval up to 65535): (width, height, maxval,
