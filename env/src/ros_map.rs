@@ -431,18 +431,29 @@ impl OccupancyGrid {
             rows,
             cols,
         };
-        // Pixel block of a cell (row counted from the bottom).
-        let block = |rb: usize, c: usize| {
-            let x0 = (c as f64 * px).floor() as usize;
-            let x1 = (((c + 1) as f64 * px).ceil() as usize).max(x0 + 1);
-            let y0 = (rb as f64 * px).floor() as usize;
-            let y1 = (((rb + 1) as f64 * px).ceil() as usize).max(y0 + 1);
-            (x0, x1, y0, y1)
+        let mut obstacle = self.obstacles(&frame, px);
+        let start_cell = start_cell(name, &frame, &obstacle, start)?;
+        wall_unreachable(&mut obstacle, start_cell, rows, cols);
+        let levels = match dirt {
+            DirtSource::Layer(path) => self.dirt_layer(name, path, &frame, px, &obstacle)?,
+            _ => vec![0.0f32; rows * cols],
         };
+        let mut map = GridMap::new(name, rows, cols, obstacle, levels, start_cell)?;
+        map.cell_size = cell_size as f32;
+        if let DirtSource::Model(model, seed, density) = dirt {
+            model.apply_at(&mut map, *density, &mut ChaCha8Rng::seed_from_u64(*seed));
+        }
+        Ok((map, frame))
+    }
+
+    /// Row-major obstacle flags of the grid: a cell is free only when every
+    /// pixel of its block is free (a block past the image's edge is not).
+    fn obstacles(&self, frame: &MapFrame, px: f64) -> Vec<bool> {
+        let (rows, cols) = (frame.rows, frame.cols);
         let mut obstacle = vec![true; rows * cols];
         for rb in 0..rows {
             for c in 0..cols {
-                let (x0, x1, y0, y1) = block(rb, c);
+                let (x0, x1, y0, y1) = block(px, rb, c);
                 let inside = x1 <= self.width && y1 <= self.height;
                 let all_free = inside
                     && (y0..y1).all(|y| {
@@ -451,93 +462,112 @@ impl OccupancyGrid {
                 obstacle[(rows - 1 - rb) * cols + c] = !all_free;
             }
         }
-        let start_cell = match start {
-            Some(p) => {
-                let c = frame.cell_of(p).ok_or_else(|| {
-                    MapError::invalid(
-                        name,
-                        format!(
-                            "start ({:.2}, {:.2}) is off the map",
-                            p.translation.x, p.translation.y
-                        ),
-                    )
-                })?;
-                if obstacle[c.row as usize * cols + c.col as usize] {
-                    return Err(MapError::invalid(
-                        name,
-                        format!(
-                            "start ({:.2}, {:.2}) is not in a free cell",
-                            p.translation.x, p.translation.y
-                        ),
-                    ));
-                }
-                c
-            }
-            None => (0..rows)
-                .rev()
-                .flat_map(|r| (0..cols).map(move |c| (r, c)))
-                .find(|&(r, c)| !obstacle[r * cols + c])
-                .map(|(r, c)| Cell::new(r as u16, c as u16))
-                .ok_or_else(|| MapError::invalid(name, "no free cell at this cell size"))?,
-        };
-        // Wall what the start cannot reach.
-        let mut seen = vec![false; rows * cols];
-        let mut stack = vec![start_cell];
-        seen[start_cell.row as usize * cols + start_cell.col as usize] = true;
-        while let Some(c) = stack.pop() {
-            for (dr, dc) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
-                let (r, cc) = (c.row as i32 + dr, c.col as i32 + dc);
-                if r < 0 || cc < 0 || r >= rows as i32 || cc >= cols as i32 {
+        obstacle
+    }
+
+    /// Each free cell's dirt: the mean of its block's pixels in the layer
+    /// (a PGM of the map's size), rounded to tenths.
+    fn dirt_layer(
+        &self,
+        name: &str,
+        path: &Path,
+        frame: &MapFrame,
+        px: f64,
+        obstacle: &[bool],
+    ) -> Result<Vec<f32>, MapError> {
+        let (w, h, maxval, pixels) = read_pgm(path)?;
+        if (w, h) != (self.width, self.height) {
+            return Err(MapError::invalid(
+                name,
+                format!(
+                    "dirt layer {} is {w} x {h}, the map {} x {}",
+                    path.display(),
+                    self.width,
+                    self.height
+                ),
+            ));
+        }
+        let (rows, cols) = (frame.rows, frame.cols);
+        let mut levels = vec![0.0f32; rows * cols];
+        for rb in 0..rows {
+            for c in 0..cols {
+                let i = (rows - 1 - rb) * cols + c;
+                if obstacle[i] {
                     continue;
                 }
-                let i = r as usize * cols + cc as usize;
-                if !obstacle[i] && !seen[i] {
-                    seen[i] = true;
-                    stack.push(Cell::new(r as u16, cc as u16));
-                }
-            }
-        }
-        for (o, s) in obstacle.iter_mut().zip(&seen) {
-            *o = *o || !*s;
-        }
-        let mut levels = vec![0.0f32; rows * cols];
-        if let DirtSource::Layer(path) = dirt {
-            let (w, h, maxval, pixels) = read_pgm(path)?;
-            if (w, h) != (self.width, self.height) {
-                return Err(MapError::invalid(
-                    name,
-                    format!(
-                        "dirt layer {} is {w} x {h}, the map {} x {}",
-                        path.display(),
-                        self.width,
-                        self.height
-                    ),
-                ));
-            }
-            for rb in 0..rows {
-                for c in 0..cols {
-                    let i = (rows - 1 - rb) * cols + c;
-                    if obstacle[i] {
-                        continue;
+                let (x0, x1, y0, y1) = block(px, rb, c);
+                let mut sum = 0.0;
+                for y in y0..y1 {
+                    for x in x0..x1 {
+                        // The layer is an image: its row 0 is the top.
+                        sum += pixels[(h - 1 - y) * w + x] as f64 / maxval as f64;
                     }
-                    let (x0, x1, y0, y1) = block(rb, c);
-                    let mut sum = 0.0;
-                    for y in y0..y1 {
-                        for x in x0..x1 {
-                            // The layer is an image: its row 0 is the top.
-                            sum += pixels[(h - 1 - y) * w + x] as f64 / maxval as f64;
-                        }
-                    }
-                    let mean = sum / ((y1 - y0) * (x1 - x0)) as f64;
-                    levels[i] = ((mean * 10.0).round() / 10.0) as f32;
                 }
+                let mean = sum / ((y1 - y0) * (x1 - x0)) as f64;
+                levels[i] = ((mean * 10.0).round() / 10.0) as f32;
             }
         }
-        let mut map = GridMap::new(name, rows, cols, obstacle, levels, start_cell)?;
-        map.cell_size = cell_size as f32;
-        if let DirtSource::Model(model, seed, density) = dirt {
-            model.apply_at(&mut map, *density, &mut ChaCha8Rng::seed_from_u64(*seed));
+        Ok(levels)
+    }
+}
+
+/// The pixel block (x0, x1, y0, y1) of the cell in grid column `c`, row
+/// `rb` counted from the bottom, at `px` pixels a cell side.
+fn block(px: f64, rb: usize, c: usize) -> (usize, usize, usize, usize) {
+    let x0 = (c as f64 * px).floor() as usize;
+    let x1 = (((c + 1) as f64 * px).ceil() as usize).max(x0 + 1);
+    let y0 = (rb as f64 * px).floor() as usize;
+    let y1 = (((rb + 1) as f64 * px).ceil() as usize).max(y0 + 1);
+    (x0, x1, y0, y1)
+}
+
+/// The start: the free cell under `start`, or without one the first free
+/// cell from the top row down.
+fn start_cell(
+    name: &str,
+    frame: &MapFrame,
+    obstacle: &[bool],
+    start: Option<&Isometry2<f64>>,
+) -> Result<Cell, MapError> {
+    let (rows, cols) = (frame.rows, frame.cols);
+    let Some(p) = start else {
+        return (0..rows)
+            .rev()
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .find(|&(r, c)| !obstacle[r * cols + c])
+            .map(|(r, c)| Cell::new(r as u16, c as u16))
+            .ok_or_else(|| MapError::invalid(name, "no free cell at this cell size"));
+    };
+    let (x, y) = (p.translation.x, p.translation.y);
+    let c = frame
+        .cell_of(p)
+        .ok_or_else(|| MapError::invalid(name, format!("start ({x:.2}, {y:.2}) is off the map")))?;
+    if obstacle[c.row as usize * cols + c.col as usize] {
+        let message = format!("start ({x:.2}, {y:.2}) is not in a free cell");
+        return Err(MapError::invalid(name, message));
+    }
+    Ok(c)
+}
+
+/// Walls every cell the start cannot reach by 4-neighbour moves.
+fn wall_unreachable(obstacle: &mut [bool], start: Cell, rows: usize, cols: usize) {
+    let mut seen = vec![false; rows * cols];
+    let mut stack = vec![start];
+    seen[start.row as usize * cols + start.col as usize] = true;
+    while let Some(c) = stack.pop() {
+        for (dr, dc) in [(-1i32, 0i32), (1, 0), (0, -1), (0, 1)] {
+            let (r, cc) = (c.row as i32 + dr, c.col as i32 + dc);
+            if r < 0 || cc < 0 || r >= rows as i32 || cc >= cols as i32 {
+                continue;
+            }
+            let i = r as usize * cols + cc as usize;
+            if !obstacle[i] && !seen[i] {
+                seen[i] = true;
+                stack.push(Cell::new(r as u16, cc as u16));
+            }
         }
-        Ok((map, frame))
+    }
+    for (o, s) in obstacle.iter_mut().zip(&seen) {
+        *o = *o || !*s;
     }
 }
