@@ -511,7 +511,8 @@ impl Episode {
             Ok(m) => m,
             Err(e) => return Ok(Some(format!("{e:#}"))),
         };
-        self.failed_goals += moved.result.starts_with("failed") as usize;
+        // A goal that was sent and did not take the robot there failed.
+        self.failed_goals += (moved.goal.is_some() && moved.blocked) as usize;
         self.cell = moved.cell;
         self.env.relocate(self.cell, &mut self.obs)?;
         let score = match sample.then(|| robot.sample(id)).transpose() {
