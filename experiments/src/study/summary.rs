@@ -159,6 +159,7 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     let scalings = Scalings::of(plan, all);
     fleets(&mut s, plan, all, &scalings, &mut rng);
     learned_fleets(&mut s, plan, all, &scalings);
+    fleets_by_family(&mut s, plan, &scalings);
     per_map(&mut s, plan, &scalings);
     auditrl_agents::checkpoint::write_atomic(
         &out.join("per-map.csv"),
@@ -392,8 +393,8 @@ fn columns(m: &[Vec<f64>], keep: &[usize]) -> Vec<Vec<f64>> {
 /// One robot's recall at the budget by map family: where a learned policy
 /// leads and where a sweep is as good (over all maps, a family where no
 /// rule can know where dirt is caps every P(learned > heuristic)).
-fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
-    let names = plan.controllers();
+/// The plan's maps by family, in the order the families first appear.
+fn families(plan: &StudyPlan) -> Vec<(String, Vec<usize>)> {
     let mut families: Vec<(String, Vec<usize>)> = Vec::new();
     for (j, map) in plan.maps.iter().enumerate() {
         let f = family(map);
@@ -402,6 +403,12 @@ fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
             None => families.push((f, vec![j])),
         }
     }
+    families
+}
+
+fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+    let names = plan.controllers();
+    let families = families(plan);
     let mats: Vec<Vec<Vec<f64>>> = names
         .iter()
         .map(|c| Cell::of(all, c, 1, true).recall(plan))
@@ -549,6 +556,45 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
         }
     }
     s.push('\n');
+}
+
+/// Each fleet size's time to 90 % recall by map family, sharing: the
+/// median over the family's maps of each map's median over seeds, and how
+/// many of its maps got there (where not all did). Where a lone robot's
+/// lead by the budget does not carry into a fleet shows here.
+fn fleets_by_family(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
+    let names = plan.controllers();
+    for &n in plan.robots.iter().filter(|&&n| n > 1) {
+        let _ = write!(
+            s,
+            "### By map family, {n} robots sharing: time to 90 % recall, median over maps (s)\n\n| family | maps |"
+        );
+        for c in &names {
+            let _ = write!(s, " {c} |");
+        }
+        let _ = write!(s, "\n|---|---|{}\n", "---|".repeat(names.len()));
+        for (f, maps) in &families(plan) {
+            let _ = write!(s, "| {f} | {} |", maps.len());
+            for c in &names {
+                let Some(per_map) = scalings.get(c, n, true) else {
+                    s.push_str(" - |");
+                    continue;
+                };
+                let reached: Vec<f64> = maps.iter().filter_map(|&m| per_map[m].t90).collect();
+                match reached.len() {
+                    0 => s.push_str(" - |"),
+                    k if k == maps.len() => {
+                        let _ = write!(s, " {:.0} |", stats::median(&reached));
+                    }
+                    k => {
+                        let _ = write!(s, " {:.0} ({k}) |", stats::median(&reached));
+                    }
+                }
+            }
+            s.push('\n');
+        }
+        s.push('\n');
+    }
 }
 
 /// A fleet's time to 90 % recall on one map against the same controller
@@ -904,5 +950,36 @@ mod tests {
                 && s.contains("| 0.33 / 0.50 / 0.17 | 0.75x (0.50-1.00, 2 maps) |"),
             "{s}"
         );
+    }
+
+    #[test]
+    fn fleet_times_are_told_by_family() {
+        let plan = StudyPlan {
+            maps_spec: String::new(),
+            maps: ["gen:a:seed=1", "gen:a:seed=2", "gen:b:seed=1"]
+                .map(String::from)
+                .into(),
+            learned: vec![("l".into(), Vec::new())],
+            checkpoints: Vec::new(),
+            heuristics: Vec::new(),
+            robots: vec![1, 4],
+            seeds: 1,
+            budget: 1.0 / 3.0,
+            horizon: 1.5,
+            sample: false,
+            seed: 0,
+            env: auditrl_env::EnvConfig::default(),
+            code: String::new(),
+        };
+        let all: Vec<MissionRecord> = [Some(100.0), Some(200.0), None]
+            .into_iter()
+            .enumerate()
+            .map(|(m, t)| mission("l", 4, m, 0, t))
+            .collect();
+        let mut s = String::new();
+        fleets_by_family(&mut s, &plan, &Scalings::of(&plan, &all));
+        assert!(s.contains("| gen:a | 2 | 150 |"), "{s}");
+        // No map of family b reached 90 %.
+        assert!(s.contains("| gen:b | 1 | - |"), "{s}");
     }
 }
