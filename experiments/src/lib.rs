@@ -16,6 +16,32 @@ pub fn code_differs(recorded: Option<&str>) -> String {
     )
 }
 
+/// The widest vector extension of the CPU this runs on, by which `gemm`
+/// (under candle's products) picks its kernels (its caches set the block
+/// sizes too): a seed's weights are bit for bit the same on one machine
+/// and can differ on another CPU (README, "Threads"), so training logs it.
+pub fn cpu_vectors() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return "x86_64 avx512f";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            return "x86_64 avx2+fma";
+        }
+        "x86_64 sse"
+    }
+    #[cfg(target_arch = "aarch64")]
+    {
+        "aarch64 neon"
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
+    {
+        std::env::consts::ARCH
+    }
+}
+
 pub mod cli;
 pub mod commands;
 pub mod config;

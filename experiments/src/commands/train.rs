@@ -218,6 +218,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         seed = trainer.config.seed,
         code = crate::CODE,
         threads = crate::cli::threads(),
+        cpu = crate::cpu_vectors(),
         run = %run_dir.display(),
         config = %serde_json::to_string(&trainer.config)?,
         "train"
