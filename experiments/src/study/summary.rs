@@ -866,6 +866,26 @@ mod tests {
         assert_eq!(vs_alone_text(&none, &mut rng), "-");
     }
 
+    /// A plan of one learned configuration `l` beside `heuristics`, in
+    /// missions of 1 and 4 robots.
+    fn plan(maps: &[&str], heuristics: &[&str], seeds: usize) -> StudyPlan {
+        StudyPlan {
+            maps_spec: String::new(),
+            maps: maps.iter().map(|m| m.to_string()).collect(),
+            learned: vec![("l".into(), Vec::new())],
+            checkpoints: Vec::new(),
+            heuristics: heuristics.iter().map(|h| h.to_string()).collect(),
+            robots: vec![1, 4],
+            seeds,
+            budget: 1.0 / 3.0,
+            horizon: 1.5,
+            sample: false,
+            seed: 0,
+            env: auditrl_env::EnvConfig::default(),
+            code: String::new(),
+        }
+    }
+
     fn mission(
         controller: &str,
         robots: usize,
@@ -897,21 +917,7 @@ mod tests {
 
     #[test]
     fn learned_fleets_are_set_against_each_heuristic_fleet_map_by_map() {
-        let plan = StudyPlan {
-            maps_spec: String::new(),
-            maps: vec!["m0".into(), "m1".into(), "m2".into()],
-            learned: vec![("l".into(), Vec::new())],
-            checkpoints: Vec::new(),
-            heuristics: vec!["h".into()],
-            robots: vec![1, 4],
-            seeds: 2,
-            budget: 1.0 / 3.0,
-            horizon: 1.5,
-            sample: false,
-            seed: 0,
-            env: auditrl_env::EnvConfig::default(),
-            code: String::new(),
-        };
+        let plan = plan(&["m0", "m1", "m2"], &["h"], 2);
         // Map 0: the learned fleet is sooner; map 1: level; map 2: the
         // learned fleet never gets there, the heuristic's seed 1 does.
         let times = [
@@ -954,23 +960,7 @@ mod tests {
 
     #[test]
     fn fleet_times_are_told_by_family() {
-        let plan = StudyPlan {
-            maps_spec: String::new(),
-            maps: ["gen:a:seed=1", "gen:a:seed=2", "gen:b:seed=1"]
-                .map(String::from)
-                .into(),
-            learned: vec![("l".into(), Vec::new())],
-            checkpoints: Vec::new(),
-            heuristics: Vec::new(),
-            robots: vec![1, 4],
-            seeds: 1,
-            budget: 1.0 / 3.0,
-            horizon: 1.5,
-            sample: false,
-            seed: 0,
-            env: auditrl_env::EnvConfig::default(),
-            code: String::new(),
-        };
+        let plan = plan(&["gen:a:seed=1", "gen:a:seed=2", "gen:b:seed=1"], &[], 1);
         let all: Vec<MissionRecord> = [Some(100.0), Some(200.0), None]
             .into_iter()
             .enumerate()
