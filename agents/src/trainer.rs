@@ -699,21 +699,12 @@ impl Trainer {
         step: &mut StepRows,
         rng: &mut ChaCha8Rng,
     ) -> Result<()> {
-        let (n, d) = (self.config.slots(), self.venv.obs_dim());
+        let d = self.venv.obs_dim();
         let na = self.venv.num_actions();
         let width = na + 1;
         let (logp, logits) = (&mut step.logp_row, &mut step.logits_row);
         for (g, slots) in self.groups.iter().enumerate() {
-            let obs: &[f32] = if slots.len() == n {
-                self.venv.observations()
-            } else {
-                self.group_obs.clear();
-                for &e in slots {
-                    self.group_obs
-                        .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
-                }
-                &self.group_obs
-            };
+            let obs = rows_of(self.venv.observations(), slots, d, &mut self.group_obs);
             self.buffers[g].obs_row_mut(t).copy_from_slice(obs);
             let out = self.learners[g].outputs(obs, slots.len())?;
             for (i, &e) in slots.iter().enumerate() {
@@ -755,12 +746,9 @@ impl Trainer {
             if ended.is_empty() {
                 continue;
             }
-            self.final_rows.clear();
-            for &e in &ended {
-                self.final_rows
-                    .extend_from_slice(&self.venv.final_observations()[e * d..(e + 1) * d]);
-            }
-            let v = learner.outputs(&self.final_rows, ended.len())?;
+            let finals = self.venv.final_observations();
+            let rows = rows_of(finals, &ended, d, &mut self.final_rows);
+            let v = learner.outputs(rows, ended.len())?;
             for (k, &e) in ended.iter().enumerate() {
                 let gamma = gae.discount(seconds_of(&self.venv.infos()[e]));
                 self.rewards[e] += gamma * v[k * width];
@@ -805,12 +793,8 @@ impl Trainer {
         let gae = self.gae();
         let mut stats = Vec::new();
         for (g, slots) in self.groups.iter().enumerate() {
-            self.group_obs.clear();
-            for &e in slots {
-                self.group_obs
-                    .extend_from_slice(&self.venv.observations()[e * d..(e + 1) * d]);
-            }
-            let out = self.learners[g].outputs(&self.group_obs, slots.len())?;
+            let obs = rows_of(self.venv.observations(), slots, d, &mut self.group_obs);
+            let out = self.learners[g].outputs(obs, slots.len())?;
             let last: Vec<f32> = (0..slots.len()).map(|i| out[i * width]).collect();
             self.buffers[g].compute_gae(&last, gae);
             let (learner, buffer) = (&mut self.learners[g], &self.buffers[g]);
@@ -891,6 +875,19 @@ impl StepRows {
             logits_row: vec![0.0; actions],
         }
     }
+}
+
+/// The rows `slots` (ascending) of `rows`, `d` floats each: `rows`
+/// itself when they are all of it, else gathered into `scratch`.
+fn rows_of<'a>(rows: &'a [f32], slots: &[usize], d: usize, scratch: &'a mut Vec<f32>) -> &'a [f32] {
+    if slots.len() * d == rows.len() {
+        return rows;
+    }
+    scratch.clear();
+    for &e in slots {
+        scratch.extend_from_slice(&rows[e * d..(e + 1) * d]);
+    }
+    scratch
 }
 
 /// A step's mission seconds (0 where the env reported no info).
