@@ -324,7 +324,7 @@ struct Plan {
     size_checkpoints: BTreeMap<usize, PathBuf>,
     shares: &'static [bool],
     lose: Option<(RobotId, f64)>,
-    processes: ProcessOptions,
+    kill: Option<(RobotId, f64)>,
 }
 
 impl Plan {
@@ -338,22 +338,11 @@ impl Plan {
         let mode = EvalMode::new(a.sample, !a.sample);
         let controller =
             ControllerSpec::from_flags(a.checkpoint.as_deref(), a.baseline.as_deref(), mode)?;
-        let processes = ProcessOptions {
-            controller: controller.clone(),
-            speedup: a.speedup,
-            recall: a.recall,
-            budget: a.budget,
-            time_budget: a.time_budget,
-            seed: a.seed,
-            sample_actions: a.sample,
-            kill: a
-                .kill
-                .as_deref()
-                .map(|s| parse_robot_at("kill", s))
-                .transpose()?,
-            restart_after: a.restart_after,
-            wall_limit: Duration::from_secs(1800),
-        };
+        let kill = a
+            .kill
+            .as_deref()
+            .map(|s| parse_robot_at("kill", s))
+            .transpose()?;
         let mut size_checkpoints = BTreeMap::new();
         for s in &a.size_checkpoints {
             let (n, dir) = s
@@ -376,7 +365,7 @@ impl Plan {
             size_checkpoints,
             shares,
             lose,
-            processes,
+            kill,
         })
     }
 
@@ -403,7 +392,15 @@ impl Plan {
         if a.processes {
             let processes = ProcessOptions {
                 controller: self.controller_for(n),
-                ..self.processes.clone()
+                speedup: a.speedup,
+                recall: a.recall,
+                budget: a.budget,
+                time_budget: a.time_budget,
+                seed: a.seed,
+                sample_actions: a.sample,
+                kill: self.kill,
+                restart_after: a.restart_after,
+                wall_limit: Duration::from_secs(1800),
             };
             return run_processes(map.clone(), spec, n, share, &processes)
                 .with_context(|| format!("{n} robot processes on {}", map.name));
