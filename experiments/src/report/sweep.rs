@@ -256,18 +256,18 @@ fn summary_md(runs: &Runs, reps: usize, rng: &mut ChaCha8Rng) -> String {
     md.push_str("\n|---|");
     md.push_str(&"---|".repeat(algos.len()));
     md.push('\n');
-    for x in &algos {
+    let returns: Vec<Vec<Vec<f64>>> = (algos.iter())
+        .map(|a| runs.matrix(a, &normalised_return))
+        .collect();
+    for (i, x) in algos.iter().enumerate() {
         let _ = write!(md, "| {x} |");
-        for y in &algos {
-            if x == y {
+        for j in 0..algos.len() {
+            if i == j {
                 md.push_str(" - |");
                 continue;
             }
-            let (mx, my) = (
-                runs.matrix(x, &normalised_return),
-                runs.matrix(y, &normalised_return),
-            );
-            let e = stats::probability_of_improvement_ci(&mx, &my, reps.min(5_000), rng);
+            let (mx, my) = (&returns[i], &returns[j]);
+            let e = stats::probability_of_improvement_ci(mx, my, reps.min(5_000), rng);
             let _ = write!(md, " {:.2} [{:.2}, {:.2}] |", e.value, e.lo, e.hi);
         }
         md.push('\n');

@@ -564,6 +564,7 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
 /// lead by the budget does not carry into a fleet shows here.
 fn fleets_by_family(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
     let names = plan.controllers();
+    let families = families(plan);
     for &n in plan.robots.iter().filter(|&&n| n > 1) {
         let _ = write!(
             s,
@@ -573,7 +574,7 @@ fn fleets_by_family(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
             let _ = write!(s, " {c} |");
         }
         let _ = write!(s, "\n|---|---|{}\n", "---|".repeat(names.len()));
-        for (f, maps) in &families(plan) {
+        for (f, maps) in &families {
             let _ = write!(s, "| {f} | {} |", maps.len());
             for c in &names {
                 let Some(per_map) = scalings.get(c, n, true) else {
