@@ -27,7 +27,7 @@
 //! Collisions. A robot may not move into a cell another robot stands on: it
 //! stays (a collision in its trial table).
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -394,7 +394,6 @@ pub fn run_mission(
             time_budget: cfg.time_budget,
             dirty: &dirty,
             samples: truth.samples,
-            duplicates: truth.duplicates,
             end_time,
             end_reason,
             lost,
@@ -433,14 +432,12 @@ fn start_robots(
         .collect()
 }
 
-/// The fleet's ground truth: who sampled each cell first, the dirty cells
-/// found (within the time budget), every sample and the duplicates.
+/// The fleet's ground truth: the dirty cells found (within the time
+/// budget) and every sample.
 #[derive(Default)]
 struct Truth {
-    sampled_by: BTreeMap<Cell, RobotId>,
     found: BTreeSet<Cell>,
     samples: Vec<(f64, Cell)>,
-    duplicates: usize,
 }
 
 /// Robot `r` hears what reached it, takes one step and, if it sampled,
@@ -473,9 +470,6 @@ fn act(
     me.done = me.robot.steps >= budget || cfg.time_budget.is_some_and(|t| now >= t);
     let to = step.info.waypoint;
     if let Some(score) = step.info.score {
-        if truth.sampled_by.insert(to, me.robot.id).is_some() {
-            truth.duplicates += 1;
-        }
         truth.samples.push((now, to));
         if dirty.contains(&to) && cfg.time_budget.is_none_or(|t| now <= t) {
             truth.found.insert(to);
@@ -523,7 +517,6 @@ pub struct Outcomes<'a> {
     pub dirty: &'a BTreeSet<Cell>,
     /// (time the sample completed, cell), every robot's.
     pub samples: Vec<(f64, Cell)>,
-    pub duplicates: usize,
     pub end_time: f64,
     pub end_reason: String,
     pub lost: Vec<(RobotId, f64, Vec<RobotId>)>,
@@ -540,12 +533,14 @@ pub fn assemble(o: Outcomes<'_>, per_robot: Vec<RobotReport>) -> MissionReport {
         time_budget,
         dirty,
         mut samples,
-        duplicates,
         end_time,
         end_reason,
         lost,
     } = o;
     let n = per_robot.len();
+    // Samples of a cell already sampled, by any robot, at any time.
+    let distinct: BTreeSet<Cell> = samples.iter().map(|&(_, c)| c).collect();
+    let duplicates = samples.len() - distinct.len();
     // The recall curve, in mission time.
     samples.sort_by(|a, b| a.0.total_cmp(&b.0));
     // A sample that completes after the time budget does not count.

@@ -10,7 +10,7 @@
 //! with the same seed can differ; the in-process mission is the
 //! reproducible one.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
@@ -510,12 +510,6 @@ fn write_up(
         }
         per_robot.push(robot_report(i as RobotId, s, trial));
     }
-    samples.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut first: BTreeMap<Cell, f64> = BTreeMap::new();
-    let duplicates = samples
-        .iter()
-        .filter(|&&(t, c)| first.insert(c, t).is_some())
-        .count();
     let reasons: BTreeSet<String> = seen
         .iter()
         .filter_map(|s| s.done.as_ref().map(|d| d.reason.clone()))
@@ -539,7 +533,6 @@ fn write_up(
             time_budget: o.time_budget,
             dirty,
             samples,
-            duplicates,
             end_time,
             end_reason,
             lost,
