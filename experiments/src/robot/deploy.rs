@@ -474,7 +474,6 @@ struct Episode {
     obs: Vec<f32>,
     trial: Trial,
     waypoints: Vec<DeployWaypoint>,
-    reward: f64,
     failed_goals: usize,
     cell: Cell,
     start_pose: PoseMsg,
@@ -497,8 +496,8 @@ impl Episode {
         controller: &mut Controller,
         robot: &mut Robot,
         step: u32,
-        dirty_threshold: f32,
     ) -> anyhow::Result<Option<String>> {
+        let dirty_threshold = self.env_cfg.sensor.dirty_threshold;
         let action = controller.choose(&self.env, &self.obs, &[], &mut self.rng)?;
         let sample = action & 1 == 1;
         let (dr, dc) = self.env_cfg.action_set.deltas()[action >> 1];
@@ -542,8 +541,7 @@ impl Episode {
             dirty: s as f32 > dirty_threshold,
             unique,
         });
-        self.reward += self.env_cfg.reward.terms(moved.blocked, outcome).total() as f64;
-        self.trial.total_reward = self.reward;
+        self.trial.total_reward += self.env_cfg.reward.terms(moved.blocked, outcome).total() as f64;
         let rec = self.trial.waypoints.last().copied().context("a waypoint")?;
         tracing::info!(
             waypoint = rec.index,
@@ -608,7 +606,6 @@ pub fn run_deploy(
         env,
         obs,
         waypoints: Vec::new(),
-        reward: 0.0,
         failed_goals: 0,
         cell: start,
         start_pose,
@@ -619,15 +616,16 @@ pub fn run_deploy(
     let mut ended = format!("{max_steps} steps done");
     let mut complete = true;
     for step in 0..max_steps {
-        if let Some(why) = run.step(controller, &mut robot, step, cfg.dirty_threshold)? {
+        if let Some(why) = run.step(controller, &mut robot, step)? {
             (ended, complete) = (why, false);
             break;
         }
-        if run.reward >= episode.max_reward as f64 {
+        if run.trial.total_reward >= episode.max_reward as f64 {
             ended = format!("reward cap {} reached", episode.max_reward);
             break;
         }
     }
+    let reward = run.trial.total_reward;
     Ok(DeployReport {
         robot: cfg.robot.clone(),
         map: map.name.clone(),
@@ -637,7 +635,7 @@ pub fn run_deploy(
         robot_time_s: robot.last_time - robot.first_time.unwrap_or(0.0),
         wall_time_s: started.elapsed().as_secs_f64(),
         failed_goals: run.failed_goals,
-        episode_reward: run.reward,
+        episode_reward: reward,
         refused: robot.refused,
         ended,
         complete,
