@@ -230,9 +230,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         metrics.tensorboard = Some(tb);
     }
     train_to_end(&mut trainer, &run_dir, &mut metrics, a.quiet)?;
-    let ck = checkpoint::save(&trainer, &run_dir)?;
-    metrics.flush()?;
-    plot_curve(&run_dir, &metrics.curve);
+    let ck = save_run(&trainer, &run_dir, &mut metrics)?;
     let last = metrics.curve.last().map_or(f64::NAN, |p| p.1);
     println!(
         "trained {} env steps in {:.0} s; mean reward of the last {} episodes {:.2}; checkpoint {}",
@@ -323,9 +321,7 @@ fn train_to_end(
         bar.set_position(rec.env_steps);
         bar.set_message(format!("reward {:.2}", rec.reward_mean));
         if every > 0 && rec.update % every == 0 && !trainer.is_done() {
-            checkpoint::save(trainer, run_dir)?;
-            metrics.flush()?;
-            plot_curve(run_dir, &metrics.curve);
+            save_run(trainer, run_dir, metrics)?;
             if quiet {
                 tracing::info!(
                     update = rec.update,
@@ -338,6 +334,15 @@ fn train_to_end(
     }
     bar.finish();
     Ok(())
+}
+
+/// A checkpoint, the metrics flushed and the learning curve drawn: the
+/// run directory as it stands; returns the checkpoint's path.
+fn save_run(trainer: &Trainer, run_dir: &Path, metrics: &mut Metrics) -> anyhow::Result<PathBuf> {
+    let ck = checkpoint::save(trainer, run_dir)?;
+    metrics.flush()?;
+    plot_curve(run_dir, &metrics.curve);
+    Ok(ck)
 }
 
 fn plot_curve(run_dir: &Path, curve: &[(f64, f64)]) {
