@@ -344,6 +344,19 @@ fn heuristic_robot_processes_share_their_samples() {
     assert!(alone[0]["duplicates"].as_u64().unwrap() > 0, "{}", alone[0]);
     let shared = fleet(&heuristic_args("coverage", &map, &out, &fast[..3]));
     assert_few_wall_clock_duplicates(&shared[0], &alone[0]);
+    // With a time budget only the clock ends a robot, in both runtimes.
+    let timed = ["--share-only", "--time-budget", "300"];
+    let in_process = fleet(&heuristic_args("coverage", &map, &out, &timed));
+    let processes = fleet(&heuristic_args(
+        "coverage",
+        &map,
+        &out,
+        &[&timed[..], &fast[..3]].concat(),
+    ));
+    for m in [&in_process[0], &processes[0]] {
+        assert_eq!(m["budget"], Value::Null, "{m}");
+        assert_eq!(m["time_budget"], 300.0, "{m}");
+    }
 }
 
 #[test]

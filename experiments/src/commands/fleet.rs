@@ -628,7 +628,7 @@ mod tests {
             controller: "coverage".into(),
             robots,
             share: true,
-            budget: 10,
+            budget: Some(10),
             time_budget: None,
             samples_per_find: None,
             sample_times: Vec::new(),

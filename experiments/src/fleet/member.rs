@@ -204,7 +204,7 @@ pub fn run(
         if !dirty.is_empty() && found as f64 / dirty.len() as f64 >= a.recall {
             break format!("recall target {:.0} % reached", a.recall * 100.0);
         }
-        if robot.steps >= budget {
+        if budget.is_some_and(|b| robot.steps >= b) {
             break "budget spent".to_string();
         }
         let started = clock(Instant::now());

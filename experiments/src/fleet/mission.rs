@@ -127,7 +127,8 @@ pub struct MissionReport {
     pub controller: String,
     pub robots: usize,
     pub share: bool,
-    pub budget: u32,
+    /// Steps per robot; none when only the time budget ends the mission.
+    pub budget: Option<u32>,
     /// Mission seconds per robot, if the mission had a time budget.
     pub time_budget: Option<f64>,
     pub dirty_cells: usize,
@@ -190,12 +191,13 @@ pub fn default_budget(map: &GridMap) -> u32 {
 }
 
 /// A robot's step budget: the one given; none with a time budget (the
-/// clock ends the mission); else [`default_budget`].
-pub fn step_budget(budget: Option<u32>, time_budget: Option<f64>, map: &GridMap) -> u32 {
+/// clock ends the mission); else [`default_budget`]. Both runtimes (and a
+/// restarted robot process) take it from here, so they stop alike.
+pub fn step_budget(budget: Option<u32>, time_budget: Option<f64>, map: &GridMap) -> Option<u32> {
     match (budget, time_budget) {
-        (Some(b), _) => b,
-        (None, Some(_)) => u32::MAX,
-        (None, None) => default_budget(map),
+        (Some(b), _) => Some(b),
+        (None, Some(_)) => None,
+        (None, None) => Some(default_budget(map)),
     }
 }
 
@@ -449,7 +451,7 @@ fn act(
     dirty: &BTreeSet<Cell>,
     truth: &mut Truth,
     cfg: &MissionConfig,
-    budget: u32,
+    budget: Option<u32>,
 ) -> anyhow::Result<f64> {
     // A lost robot still stands where it stopped.
     let others: Vec<Cell> = (0..robots.len())
@@ -467,7 +469,8 @@ fn act(
     let step = me.robot.step(&others)?;
     me.clock += step.seconds;
     let now = me.clock;
-    me.done = me.robot.steps >= budget || cfg.time_budget.is_some_and(|t| now >= t);
+    me.done =
+        budget.is_some_and(|b| me.robot.steps >= b) || cfg.time_budget.is_some_and(|t| now >= t);
     let to = step.info.waypoint;
     if let Some(score) = step.info.score {
         truth.samples.push((now, to));
@@ -511,7 +514,7 @@ pub struct Outcomes<'a> {
     pub map: String,
     pub controller: String,
     pub share: bool,
-    pub budget: u32,
+    pub budget: Option<u32>,
     pub time_budget: Option<f64>,
     /// The map's truly dirty cells.
     pub dirty: &'a BTreeSet<Cell>,

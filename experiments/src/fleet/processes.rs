@@ -26,7 +26,7 @@ use serde_json::Value;
 
 use crate::fleet::controller::ControllerSpec;
 use crate::fleet::member::{DoneLine, StepLine, SyncedLine};
-use crate::fleet::mission::{assemble, default_budget, MissionReport, Outcomes, RobotReport};
+use crate::fleet::mission::{assemble, step_budget, MissionReport, Outcomes, RobotReport};
 
 #[derive(Debug, Clone)]
 pub struct ProcessOptions {
@@ -417,7 +417,7 @@ impl<'a> Supervisor<'a> {
             .last()
             .map_or(self.starts[ki], |s| s.record.cell);
         let used = self.seen[ki].steps.len() as u32;
-        let budget = self.o.budget.unwrap_or_else(|| default_budget(self.map));
+        let budget = step_budget(self.o.budget, self.o.time_budget, self.map);
         // Join the robots still up, and wait to see them all.
         let connect: Vec<u16> = if self.share {
             (self.procs.iter().enumerate())
@@ -427,14 +427,7 @@ impl<'a> Supervisor<'a> {
         } else {
             Vec::new()
         };
-        let extra = [
-            "--start".to_string(),
-            format!("{},{}", last_cell.row, last_cell.col),
-            "--clock-offset".to_string(),
-            self.now.to_string(),
-            "--budget".to_string(),
-            budget.saturating_sub(used).to_string(),
-        ];
+        let extra = resume_args(last_cell, self.now, budget, used);
         let mut o2 = self.o.clone();
         o2.budget = None; // the remaining budget is in `extra`
         self.procs[ki] = Some(self.spawn(ki, connect.len() + 1, &connect, &extra, &o2)?);
@@ -485,6 +478,22 @@ impl<'a> Supervisor<'a> {
 /// A robot lost in a mission: its id, when, and the members that saw it go.
 type Lost = (RobotId, f64, Vec<RobotId>);
 
+/// The flags that resume a restarted robot where it stood: its cell, its
+/// clock and the steps it has left, if steps end it (with a time budget
+/// only the clock does, as in an in-process mission).
+fn resume_args(cell: Cell, now: f64, budget: Option<u32>, used: u32) -> Vec<String> {
+    let mut args = vec![
+        "--start".to_string(),
+        format!("{},{}", cell.row, cell.col),
+        "--clock-offset".to_string(),
+        now.to_string(),
+    ];
+    if let Some(b) = budget {
+        args.extend(["--budget".to_string(), b.saturating_sub(used).to_string()]);
+    }
+    args
+}
+
 /// The write-up, as for an in-process mission.
 #[allow(clippy::too_many_arguments)]
 fn write_up(
@@ -529,7 +538,7 @@ fn write_up(
             map: map.name.clone(),
             controller: o.controller.label(),
             share,
-            budget: o.budget.unwrap_or_else(|| default_budget(map)),
+            budget: step_budget(o.budget, o.time_budget, map),
             time_budget: o.time_budget,
             dirty,
             samples,
@@ -561,5 +570,23 @@ fn robot_report(robot: RobotId, s: &Seen, trial: Trial) -> RobotReport {
         bytes_sent: bytes,
         payloads_dropped: s.done.as_ref().map_or(0, |d| d.drops),
         trial,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_restarted_robot_keeps_the_steps_it_had_left_and_no_step_limit_with_a_time_budget() {
+        let cell = Cell::new(2, 5);
+        let with_steps = resume_args(cell, 47.5, Some(28), 6);
+        assert_eq!(
+            with_steps,
+            ["--start", "2,5", "--clock-offset", "47.5", "--budget", "22"]
+        );
+        let map = GridMap::parse("t", "#####\n#S..#\n#####\n").unwrap();
+        let timed = resume_args(cell, 47.5, step_budget(None, Some(300.0), &map), 6);
+        assert_eq!(timed, ["--start", "2,5", "--clock-offset", "47.5"]);
     }
 }
