@@ -151,6 +151,9 @@ fn join(link: &ZenohLink, fleet_size: usize) -> anyhow::Result<()> {
     })
 }
 
+/// Runs one robot of a fleet mission until it stops, printing a line per
+/// step and a last one, then stays `linger` wall seconds to serve the
+/// fleet's set to whoever joins late.
 pub fn run(
     a: &MemberArgs,
     link: &mut ZenohLink,
@@ -159,6 +162,40 @@ pub fn run(
     fleet_size: usize,
     linger: f64,
 ) -> anyhow::Result<()> {
+    check(a)?;
+    let map = Arc::new(map);
+    let id = link.robot();
+    let env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
+    let start = start_cell(a, &map, id, fleet_size)?;
+    let mut member = Member {
+        a,
+        budget: crate::fleet::mission::step_budget(a.budget, a.time_budget, &map),
+        dirty: map.dirty_cells(env_cfg.sensor.dirty_threshold).collect(),
+        others: BTreeMap::new(),
+        t0: Instant::now(),
+        robot: AuditRobot::new(id, map, env_cfg, controller, start, a.seed)?,
+    };
+    join(link, fleet_size)?;
+    member.t0 = Instant::now();
+    let reason = loop {
+        let members = member.listen(link);
+        if let Some(reason) = member.stop_reason() {
+            break reason;
+        }
+        let done_at = member.step(link, members)?;
+        member.sleep_until(done_at);
+    };
+    let now = member.clock(Instant::now());
+    report_done(link, id, now, member.robot.steps, reason)?;
+    let end = Instant::now() + Duration::from_secs_f64(linger.max(0.0));
+    while Instant::now() < end {
+        let _ = link.receive();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+fn check(a: &MemberArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         a.speedup.is_finite() && a.speedup > 0.0,
         "--speedup must be a positive number, got {}",
@@ -170,52 +207,97 @@ pub fn run(
             "--time-budget must be a positive number of mission seconds, got {t}"
         );
     }
-    let map = Arc::new(map);
-    let id = link.robot();
-    let env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
+    Ok(())
+}
+
+/// `--start`, or the fleet's start cell for this robot's id.
+fn start_cell(
+    a: &MemberArgs,
+    map: &GridMap,
+    id: RobotId,
+    fleet_size: usize,
+) -> anyhow::Result<Cell> {
     let start = match &a.start {
         Some(s) => parse_cell(s)?,
-        None => fleet_starts(&map, fleet_size.max(id as usize + 1))?[id as usize],
+        None => fleet_starts(map, fleet_size.max(id as usize + 1))?[id as usize],
     };
     anyhow::ensure!(
         map.contains(start) && !map.is_obstacle(start),
         "--start {start} is not a free cell of {}",
         map.name
     );
-    let budget = crate::fleet::mission::step_budget(a.budget, a.time_budget, &map);
-    let dirty: Vec<Cell> = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
-    join(link, fleet_size)?;
-    let mut robot = AuditRobot::new(id, map.clone(), env_cfg, controller, start, a.seed)?;
-    let mut others: BTreeMap<RobotId, Cell> = BTreeMap::new();
-    let t0 = Instant::now();
-    let clock = |t: Instant| a.clock_offset + t.duration_since(t0).as_secs_f64() * a.speedup;
-    let reason = loop {
+    Ok(start)
+}
+
+/// A robot process's state between steps.
+struct Member<'a> {
+    a: &'a MemberArgs,
+    budget: Option<u32>,
+    /// The map's truly dirty cells, for the fleet's recall target.
+    dirty: Vec<Cell>,
+    /// Where the other members last said they stood.
+    others: BTreeMap<RobotId, Cell>,
+    /// The wall time its mission clock started (after the join).
+    t0: Instant,
+    robot: AuditRobot,
+}
+
+impl Member<'_> {
+    /// Mission seconds at wall time `t`.
+    fn clock(&self, t: Instant) -> f64 {
+        self.a.clock_offset + t.duration_since(self.t0).as_secs_f64() * self.a.speedup
+    }
+
+    /// Takes in what reached it (samples into its observation, the
+    /// others' poses) and returns the members as it sees them.
+    fn listen(&mut self, link: &mut ZenohLink) -> Vec<RobotId> {
         for h in link.receive() {
             match h {
-                Heard::Sample { sample, .. } => robot.hear(&sample),
+                Heard::Sample { sample, .. } => self.robot.hear(&sample),
                 Heard::Pose { robot, pose } => {
-                    others.insert(robot, pose.cell);
+                    self.others.insert(robot, pose.cell);
                 }
             }
         }
         let members = link.members();
-        others.retain(|r, _| members.contains(r) && *r != id);
-        let found = dirty.iter().filter(|&&c| robot.env.is_sampled(c)).count();
-        if !dirty.is_empty() && found as f64 / dirty.len() as f64 >= a.recall {
-            break format!("recall target {:.0} % reached", a.recall * 100.0);
+        let id = link.robot();
+        self.others.retain(|r, _| members.contains(r) && *r != id);
+        members
+    }
+
+    /// Why it stops now, if it does: the fleet's recall target, its steps
+    /// or its time spent.
+    fn stop_reason(&self) -> Option<String> {
+        let found = self
+            .dirty
+            .iter()
+            .filter(|&&c| self.robot.env.is_sampled(c))
+            .count();
+        if !self.dirty.is_empty() && found as f64 / self.dirty.len() as f64 >= self.a.recall {
+            return Some(format!(
+                "recall target {:.0} % reached",
+                self.a.recall * 100.0
+            ));
         }
-        if budget.is_some_and(|b| robot.steps >= b) {
-            break "budget spent".to_string();
+        if self.budget.is_some_and(|b| self.robot.steps >= b) {
+            return Some("budget spent".to_string());
         }
-        let started = clock(Instant::now());
-        if let Some(t) = a.time_budget.filter(|&t| started >= t) {
-            break format!("time budget of {t:.0} s spent");
-        }
-        let occupied: Vec<Cell> = others.values().copied().collect();
-        let step = robot.step(&occupied)?;
+        let now = self.clock(Instant::now());
+        (self.a.time_budget)
+            .filter(|&t| now >= t)
+            .map(|t| format!("time budget of {t:.0} s spent"))
+    }
+
+    /// Acts, publishes its pose and sample as the action starts (the
+    /// sample stamped with the time it completes), prints the step and
+    /// returns that time.
+    fn step(&mut self, link: &mut ZenohLink, members: Vec<RobotId>) -> anyhow::Result<f64> {
+        let started = self.clock(Instant::now());
+        let occupied: Vec<Cell> = self.others.values().copied().collect();
+        let step = self.robot.step(&occupied)?;
         let to = step.info.waypoint;
         let done_at = started + step.seconds;
-        let (x, y) = map.cell_centre(to);
+        let (x, y) = self.robot.env.map().cell_centre(to);
         link.publish_pose(to, [x, y, 0.0], started)?;
         let sample_id = match step.info.score {
             Some(score) => {
@@ -227,33 +309,30 @@ pub fn run(
         let traffic = link.traffic();
         print_json(&StepLine {
             event: "step".into(),
-            robot: id,
+            robot: link.robot(),
             time: done_at,
-            record: *robot.trial.waypoints.last().context("a waypoint")?,
+            record: *self.robot.trial.waypoints.last().context("a waypoint")?,
             truly_dirty: step.info.truly_dirty,
             vetoed: step.vetoed,
-            heard: robot.heard,
-            members: members.clone(),
+            heard: self.robot.heard,
+            members,
             messages: traffic.messages,
             bytes: traffic.payload_bytes,
             sample_id,
         })?;
-        // Until the action is done, in wall time.
-        let wall = Duration::from_secs_f64(((done_at - a.clock_offset) / a.speedup).max(0.0));
-        let wake = t0 + wall;
+        Ok(done_at)
+    }
+
+    /// Sleeps until mission time `t` in wall time: the action takes as
+    /// long as the motion model says, `speedup` times faster.
+    fn sleep_until(&self, t: f64) {
+        let wall = Duration::from_secs_f64(((t - self.a.clock_offset) / self.a.speedup).max(0.0));
+        let wake = self.t0 + wall;
         let now = Instant::now();
         if wake > now {
             std::thread::sleep(wake - now);
         }
-    };
-    report_done(link, id, clock(Instant::now()), robot.steps, reason)?;
-    // Stay a moment to serve the set to whoever joins late.
-    let end = Instant::now() + Duration::from_secs_f64(linger.max(0.0));
-    while Instant::now() < end {
-        let _ = link.receive();
-        std::thread::sleep(Duration::from_millis(20));
     }
-    Ok(())
 }
 
 /// The member's last line: why it stopped, its traffic, and how many
