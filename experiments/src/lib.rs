@@ -1,7 +1,9 @@
 //! auditrl-experiments: the `auditrl` command line (one file per command
 //! under `commands/`, each parsing flags and calling a runtime), the fleet
 //! runtime (`fleet/`: controllers, missions, robot processes), the robot
-//! runtime (`robot/`: deploy, the emulated robot) and reports (`report/`).
+//! runtime (`robot/`: deploy, the emulated robot), the training runtime
+//! (`training/`: a run directory trained to the end) and reports
+//! (`report/`).
 
 /// The code this binary was built from: the crate version and `git
 /// describe --always --dirty` (see `build.rs`). A study's plan records it.
@@ -49,4 +51,5 @@ pub mod fleet;
 pub mod report;
 pub mod robot;
 pub mod study;
+pub mod training;
 pub mod zenoh_args;

@@ -15,8 +15,8 @@ use auditrl_env::{load_map, EnvConfig, Trial};
 use clap::Args;
 
 use super::eval::{self, EvalArgs};
-use super::train::{self, TrainArgs};
 use crate::study::{self, StudyPlan};
+use crate::training::{self, RunOptions, TrainSource};
 
 #[derive(Debug, Args)]
 pub struct DemoArgs {
@@ -66,13 +66,13 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
          then evaluated.\n",
         a.steps, a.seed
     );
-    let run_dir = train::run(TrainArgs {
+    let paper = TrainSource {
         maps: Some(MAPS.into()),
         steps: Some(a.steps),
         seed: Some(a.seed),
-        out: Some(a.out.clone()),
-        ..TrainArgs::default()
-    })?;
+        ..TrainSource::default()
+    };
+    let run_dir = training::train(&paper, Some(a.out.clone()), RunOptions::default())?;
     // A random policy for context.
     let config = EnvConfig::default();
     let mut random = Vec::new();
@@ -159,13 +159,17 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         a.robots
     );
     std::fs::create_dir_all(&a.out)?;
-    let learned = train::run(TrainArgs {
+    let mission = TrainSource {
         profile: "mission".into(),
         steps: Some(a.mission_steps),
         seed: Some(a.seed),
-        out: Some(a.out.join("audit-train")),
-        ..TrainArgs::default()
-    })?;
+        ..TrainSource::default()
+    };
+    let learned = training::train(
+        &mission,
+        Some(a.out.join("audit-train")),
+        RunOptions::default(),
+    )?;
     let mut robots = vec![1];
     if a.robots > 1 {
         robots.push(a.robots);

@@ -10,8 +10,8 @@ use auditrl_agents::baselines::BASELINES;
 use auditrl_env::EnvConfig;
 use clap::Args;
 
-use super::train::{self, TrainArgs};
 use crate::study::{self, StudyPlan};
+use crate::training::{self, RunOptions, TrainSource};
 
 #[derive(Debug, Args)]
 pub struct StudyArgs {
@@ -134,16 +134,19 @@ fn train_all(a: &StudyArgs) -> anyhow::Result<Vec<(String, Vec<PathBuf>)>> {
     study::in_parallel(a.jobs, todo.len(), |i| {
         let (name, file, seed, dir) = &todo[i];
         tracing::info!(config = name, seed, out = %dir.display(), "study: training");
-        train::run(TrainArgs {
+        let source = TrainSource {
             config: Some(file.clone()),
             profile: a.profile.clone(),
             seed: Some(*seed),
-            out: Some(dir.clone()),
+            ..TrainSource::default()
+        };
+        let quiet = RunOptions {
             quiet: true,
-            ..TrainArgs::default()
-        })
-        .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
-        .with_context(|| format!("--train {name}, seed {seed}"))
+            ..RunOptions::default()
+        };
+        training::train(&source, Some(dir.clone()), quiet)
+            .and_then(|_| Ok(std::fs::write(dir.join("trained"), b"")?))
+            .with_context(|| format!("--train {name}, seed {seed}"))
     })?;
     Ok(out)
 }
