@@ -28,7 +28,7 @@ use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::config::set_dotted;
-use crate::report::sweep::{read_result, summarise, RunResult};
+use crate::report::sweep::{read_result, summarise, RunResult, TrialSummaryRecord};
 use crate::report::tensorboard::{hparams_of, update_scalars, EventWriter};
 
 #[derive(Debug, Args)]
@@ -267,89 +267,31 @@ fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
 /// Trains (unless a baseline) and evaluates one run; writes its result.json.
 fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
     let dir = run_dir(&a.out, algo, seed);
-    std::fs::create_dir_all(&dir)?;
-    let maps: Vec<String> = {
-        let mut v = Vec::new();
-        for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            v.extend(auditrl_env::expand_spec(spec)?);
-        }
-        v
-    };
-    let mut curve = Vec::new();
-    let mut per_map = BTreeMap::new();
-    let (env_steps, max_reward);
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut maps = Vec::new();
+    for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        maps.extend(auditrl_env::expand_spec(spec)?);
+    }
+    let (curve, env_steps, max_reward, per_map);
     if let Ok(baseline) = Baseline::by_name(algo) {
         let env = EnvConfig::default();
-        max_reward = env.episode.max_reward as f64;
-        env_steps = 0;
-        for spec in &maps {
-            let map = Arc::new(load_map(spec)?);
-            let trials = (0..a.episodes.max(1))
-                .map(|ep| run_baseline(baseline, map.clone(), env, eval_seed(seed, ep)))
-                .collect::<Result<Vec<Trial>, _>>()?;
-            per_map.insert(
-                spec.clone(),
-                TrialSummary::of(&trials.iter().collect::<Vec<_>>()).into(),
-            );
-        }
+        (curve, env_steps, max_reward) = (Vec::new(), 0, env.episode.max_reward as f64);
+        per_map = evaluate(&maps, a.episodes, seed, |map, s| {
+            Ok(run_baseline(baseline, map, env, s)?)
+        })?;
     } else {
-        let base = TrainConfig::with_algorithm(algo)?;
-        let mut table = toml::Table::try_from(&base)?;
-        for s in &a.set {
-            set_dotted(&mut table, s)?;
-        }
-        let mut config: TrainConfig = table
-            .try_into()
-            .map_err(|e: toml::de::Error| anyhow::anyhow!("--set: {e}"))?;
-        config.seed = seed;
-        config.total_steps = a.steps;
-        config.maps = maps.clone();
-        config.checkpoint_every = 0;
-        config.validate()?;
-        max_reward = config.env.episode.max_reward as f64;
-        let mut trainer = Trainer::new(config)?;
-        // This run's TensorBoard events, in its own directory.
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
-        let mut tb = EventWriter::create(&dir)?;
-        tb.hparams(&hparams_of(&serde_json::json!({
-            "algorithm_name": algo, "seed": seed, "config": &trainer.config,
-        })))?;
-        while !trainer.is_done() {
-            let r = trainer.run_update()?;
-            tb.scalars(r.env_steps, &update_scalars(&r))?;
-            // Updates in which no episode ended have no reward to show.
-            if r.reward_mean.is_finite() {
-                curve.push((r.env_steps as f64, r.reward_mean));
-            }
-        }
-        tb.flush()?;
+        let trainer;
+        (trainer, curve) = train(a, algo, seed, &maps, &dir)?;
         env_steps = trainer.state.env_steps;
-        checkpoint::save(&trainer, &dir)?;
+        max_reward = trainer.config.env.episode.max_reward as f64;
         let policy = Policy::load(&dir)?;
         let mode = EvalMode {
             act: ActMode::Sample,
             loop_guard: true,
         };
-        for spec in &maps {
-            let map = Arc::new(load_map(spec)?);
-            let trials = (0..a.episodes.max(1))
-                .map(|ep| {
-                    run_trial(
-                        &policy,
-                        map.clone(),
-                        *policy.env_config(),
-                        mode,
-                        eval_seed(seed, ep),
-                    )
-                    .map(|t| t.0)
-                })
-                .collect::<Result<Vec<Trial>, _>>()?;
-            per_map.insert(
-                spec.clone(),
-                TrialSummary::of(&trials.iter().collect::<Vec<_>>()).into(),
-            );
-        }
+        per_map = evaluate(&maps, a.episodes, seed, |map, s| {
+            Ok(run_trial(&policy, map, *policy.env_config(), mode, s)?.0)
+        })?;
     }
     let result = RunResult {
         algo: algo.into(),
@@ -365,6 +307,69 @@ fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
         serde_json::to_string(&result)?.as_bytes(),
     )?;
     Ok(())
+}
+
+/// Trains `algo` (its defaults, then `--set`) on the sweep's maps, with
+/// its TensorBoard events in `dir` and its checkpoint saved there; returns
+/// the trainer and the (env steps, mean episode reward) of every update
+/// in which an episode ended.
+fn train(
+    a: &SweepRunArgs,
+    algo: &str,
+    seed: u64,
+    maps: &[String],
+    dir: &Path,
+) -> anyhow::Result<(Trainer, Vec<(f64, f64)>)> {
+    let mut table = toml::Table::try_from(TrainConfig::with_algorithm(algo)?)?;
+    for s in &a.set {
+        set_dotted(&mut table, s)?;
+    }
+    let mut config: TrainConfig = table
+        .try_into()
+        .map_err(|e: toml::de::Error| anyhow::anyhow!("--set: {e}"))?;
+    config.seed = seed;
+    config.total_steps = a.steps;
+    config.maps = maps.to_vec();
+    config.checkpoint_every = 0;
+    config.validate()?;
+    let mut trainer = Trainer::new(config)?;
+    let mut tb = EventWriter::create(dir)?;
+    tb.hparams(&hparams_of(&serde_json::json!({
+        "algorithm_name": algo, "seed": seed, "config": &trainer.config,
+    })))?;
+    let mut curve = Vec::new();
+    while !trainer.is_done() {
+        let r = trainer.run_update()?;
+        tb.scalars(r.env_steps, &update_scalars(&r))?;
+        if r.reward_mean.is_finite() {
+            curve.push((r.env_steps as f64, r.reward_mean));
+        }
+    }
+    tb.flush()?;
+    checkpoint::save(&trainer, dir)?;
+    Ok((trainer, curve))
+}
+
+/// Per map, the summary of `episodes` (at least one) trials that `trial`
+/// runs at the evaluation seeds of `seed`.
+fn evaluate(
+    maps: &[String],
+    episodes: usize,
+    seed: u64,
+    trial: impl Fn(Arc<auditrl_env::GridMap>, u64) -> anyhow::Result<Trial>,
+) -> anyhow::Result<BTreeMap<String, TrialSummaryRecord>> {
+    let mut per_map = BTreeMap::new();
+    for spec in maps {
+        let map = Arc::new(load_map(spec)?);
+        let trials = (0..episodes.max(1))
+            .map(|ep| trial(map.clone(), eval_seed(seed, ep)))
+            .collect::<anyhow::Result<Vec<Trial>>>()?;
+        per_map.insert(
+            spec.clone(),
+            TrialSummary::of(&trials.iter().collect::<Vec<_>>()).into(),
+        );
+    }
+    Ok(per_map)
 }
 
 /// Evaluation seeds apart from training seeds.
