@@ -162,32 +162,67 @@ pub fn steps_per_second(
 }
 
 fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
-    use auditrl_agents::parallel::set_threads;
-    use auditrl_agents::NetworkConfig;
-
     if cfg!(debug_assertions) {
         tracing::warn!("a debug build: figures mean nothing; use cargo run --release");
     }
     let n = crate::cli::threads();
-    let counts = if n > 1 { vec![1, n] } else { vec![1] };
+    let t = ThreadTable {
+        counts: if n > 1 { vec![1, n] } else { vec![1] },
+        n,
+    };
     println!(
         "bench train: 1 thread and --threads {n}, paper network 100-512-512-512-9, minibatch {}",
         a.minibatch
     );
-    let header = |what: &str| {
-        let cols: Vec<String> = counts.iter().map(|t| format!("{t} thread(s)")).collect();
+    let net = auditrl_agents::NetworkConfig::default();
+    let rate_512 = gemm_rows(&t, &a)?;
+    update_rows(&t, &a, &net, &rate_512)?;
+    // A robot's decision (batch 1) and a rollout step of the paper's 20 envs.
+    t.header("inference (forward pass), decisions/s");
+    for batch in [1usize, 20] {
+        let v =
+            t.at_each(&mut || inference_rate(&net, OBS_DIM, ACTIONS, batch, a.seconds / 3.0))?;
+        t.row(format!("batch of {batch}"), &v, 0);
+    }
+    t.header("end-to-end training (paper profile: 20 envs, 64 steps per rollout, 16 epochs, minibatch 128), env steps/s");
+    let v = t.at_each(&mut || end_to_end(a.updates))?;
+    t.row(format!("{} updates", a.updates), &v, 0);
+    Ok(())
+}
+
+/// The paper network's input and action counts, as the benchmark sizes it.
+const OBS_DIM: usize = 100;
+const ACTIONS: usize = 8;
+
+/// A markdown table with a column per thread count (1 and `--threads`)
+/// and the speed-up between them.
+struct ThreadTable {
+    counts: Vec<usize>,
+    /// `--threads`, restored after each measurement.
+    n: usize,
+}
+
+impl ThreadTable {
+    fn header(&self, what: &str) {
+        let cols: Vec<String> = self
+            .counts
+            .iter()
+            .map(|t| format!("{t} thread(s)"))
+            .collect();
+        let up = self.n > 1;
         println!(
             "\n| {what} | {} |{}",
             cols.join(" | "),
-            if n > 1 { " speed-up |" } else { "" }
+            if up { " speed-up |" } else { "" }
         );
         println!(
             "|---|{}{}",
-            "---|".repeat(counts.len()),
-            if n > 1 { "---|" } else { "" }
+            "---|".repeat(self.counts.len()),
+            if up { "---|" } else { "" }
         );
-    };
-    let row = |what: String, v: &[f64], digits: usize| {
+    }
+
+    fn row(&self, what: String, v: &[f64], digits: usize) {
         let cells: Vec<String> = v.iter().map(|x| format!("{x:.digits$}")).collect();
         let up = if v.len() > 1 {
             format!(" {:.2}x |", v[1] / v[0])
@@ -195,22 +230,27 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
             String::new()
         };
         println!("| {what} | {} |{up}", cells.join(" | "));
-    };
-    let at_each = |f: &mut dyn FnMut() -> anyhow::Result<f64>| -> anyhow::Result<Vec<f64>> {
+    }
+
+    /// `f` measured at each thread count.
+    fn at_each(&self, f: &mut dyn FnMut() -> anyhow::Result<f64>) -> anyhow::Result<Vec<f64>> {
+        use auditrl_agents::parallel::set_threads;
         let mut out = Vec::new();
-        for &t in &counts {
+        for &t in &self.counts {
             set_threads(t)?;
             out.push(f()?);
         }
-        set_threads(n)?;
+        set_threads(self.n)?;
         Ok(out)
-    };
-    let net_cfg = NetworkConfig::default();
-    let (obs_dim, na, mb) = (100usize, 8usize, a.minibatch);
-    // 1. The network's products (auditrl's blocked products, as training
-    //    runs them), best of three runs.
-    header("GEMM (m x k x n), GFLOP/s");
-    let mut rate_512 = vec![0.0; counts.len()];
+    }
+}
+
+/// The network's products (auditrl's blocked products, as training runs
+/// them), best of three runs; returns the 128 x 512 x 512 rates.
+fn gemm_rows(t: &ThreadTable, a: &TrainBenchArgs) -> anyhow::Result<Vec<f64>> {
+    let mb = a.minibatch;
+    t.header("GEMM (m x k x n), GFLOP/s");
+    let mut rate_512 = vec![0.0; t.counts.len()];
     for (m, k, nn) in [
         (mb, 100, 512),
         (mb, 512, 512),
@@ -218,26 +258,37 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         (512, mb, 512),
         (mb, 512, 100),
     ] {
-        let v = at_each(&mut || gemm_rate(m, k, nn, a.seconds / 10.0))?;
+        let v = t.at_each(&mut || gemm_rate(m, k, nn, a.seconds / 10.0))?;
         if (m, k, nn) == (mb, 512, 512) {
             rate_512 = v.clone();
         }
-        row(format!("{m} x {k} x {nn}"), &v, 1);
+        t.row(format!("{m} x {k} x {nn}"), &v, 1);
     }
-    // 2. The PPO update, and its share of two rooflines: every core at the
-    //    one-thread 128x512x512 rate (perfect scaling), and the rate that
-    //    product reaches on the threads themselves (the issue's "sgemm at
-    //    N threads" limit).
-    let flop_per_sample = update_flop_per_sample(&net_cfg, obs_dim, na);
-    header(&format!(
+    Ok(rate_512)
+}
+
+/// The PPO update, and its share of two rooflines: every core at the
+/// one-thread 128x512x512 rate (perfect scaling), and the rate that
+/// product reaches on the threads themselves (the "sgemm at N threads"
+/// limit).
+fn update_rows(
+    t: &ThreadTable,
+    a: &TrainBenchArgs,
+    net: &auditrl_agents::NetworkConfig,
+    rate_512: &[f64],
+) -> anyhow::Result<()> {
+    let mb = a.minibatch;
+    let flop_per_sample = update_flop_per_sample(net, OBS_DIM, ACTIONS);
+    t.header(&format!(
         "PPO update (forward + backward + Adam), minibatch {mb}"
     ));
-    let v = at_each(&mut || update_rate(&net_cfg, obs_dim, na, mb, a.seconds))?;
-    row("samples/s, median of 3 runs".into(), &v, 0);
+    let v = t.at_each(&mut || update_rate(net, OBS_DIM, ACTIONS, mb, a.seconds))?;
+    t.row("samples/s, median of 3 runs".into(), &v, 0);
     let per_sample = |gflops: f64| gflops * 1e9 / flop_per_sample;
-    let ideal: Vec<f64> = counts
+    let ideal: Vec<f64> = t
+        .counts
         .iter()
-        .map(|&t| t as f64 * per_sample(rate_512[0]))
+        .map(|&c| c as f64 * per_sample(rate_512[0]))
         .collect();
     let measured: Vec<f64> = rate_512.iter().map(|&r| per_sample(r)).collect();
     for (name, what, roofline) in [
@@ -248,22 +299,11 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
             &measured,
         ),
     ] {
-        row(format!("{name} roofline ({what}), samples/s"), roofline, 0);
+        t.row(format!("{name} roofline ({what}), samples/s"), roofline, 0);
         let share: Vec<f64> = v.iter().zip(roofline).map(|(s, r)| 100.0 * s / r).collect();
-        row(format!("share of the {name} roofline, %"), &share, 0);
+        t.row(format!("share of the {name} roofline, %"), &share, 0);
     }
     println!("| MFLOP per sample | {:.2} |", flop_per_sample / 1e6);
-    // 3. Inference: a robot's decision (batch 1) and a rollout step of the
-    //    paper's 20 envs.
-    header("inference (forward pass), decisions/s");
-    for batch in [1usize, 20] {
-        let v = at_each(&mut || inference_rate(&net_cfg, obs_dim, na, batch, a.seconds / 3.0))?;
-        row(format!("batch of {batch}"), &v, 0);
-    }
-    // 4. End-to-end training with the paper's settings.
-    header("end-to-end training (paper profile: 20 envs, 64 steps per rollout, 16 epochs, minibatch 128), env steps/s");
-    let v = at_each(&mut || end_to_end(a.updates))?;
-    row(format!("{} updates", a.updates), &v, 0);
     Ok(())
 }
 
