@@ -59,53 +59,12 @@ pub fn load_map_framed(
             format!("a suite is {n} maps; give it where a list of maps is taken (--maps)"),
         ));
     }
-    // A ROS map_server map: `map.yaml`, or `map.yaml@CELL` for cells of
-    // CELL metres (default 0.5), then optionally `:DIRT`, `:dirt=D`,
-    // `:seed=N` for its dirt model (default near-obstacles, seed 0).
     if let Some(end) = [".yaml", ".yml"]
         .iter()
         .filter_map(|ext| spec.find(ext).map(|i| i + ext.len()))
         .min()
     {
-        let (file, rest) = spec.split_at(end);
-        let (cell, opts) = match rest.split_once(':') {
-            Some((c, o)) => (c, Some(o)),
-            None => (rest, None),
-        };
-        let cell = match cell.strip_prefix('@') {
-            Some(c) => c
-                .parse::<f64>()
-                .map_err(|_| MapError::spec(spec, format!("cell size {c:?} is not a number")))?,
-            None if cell.is_empty() => 0.5,
-            None => {
-                return Err(MapError::spec(
-                    spec,
-                    format!("{cell:?} after the file: expected @CELL or :DIRT"),
-                ))
-            }
-        };
-        let path = Path::new(file);
-        let mut name = path
-            .file_stem()
-            .map_or(file.into(), |s| s.to_string_lossy())
-            .into_owned();
-        let grid = crate::ros_map::load_occupancy(path)?;
-        let dirt = match (dirt_layer, opts) {
-            (Some(layer), None) => crate::ros_map::DirtSource::Layer(layer.to_path_buf()),
-            (Some(_), Some(o)) => {
-                return Err(MapError::spec(
-                    spec,
-                    format!("dirt options {o:?} and a dirt layer: give one"),
-                ))
-            }
-            (None, o) => {
-                if let Some(o) = o {
-                    name = format!("{name}:{o}");
-                }
-                ros_dirt_model(spec, o.unwrap_or_default())?
-            }
-        };
-        return grid.to_grid_map(&name, cell, None, &dirt);
+        return load_ros_map(spec, end, dirt_layer);
     }
 
     let path = Path::new(spec);
@@ -120,6 +79,56 @@ pub fn load_map_framed(
             BUILTIN.map(|(n, _)| n).join(", ")
         ),
     ))
+}
+
+/// A ROS map_server map: `map.yaml`, or `map.yaml@CELL` for cells of
+/// CELL metres (default 0.5), then optionally `:DIRT`, `:dirt=D`,
+/// `:seed=N` for its dirt model (default near-obstacles, seed 0), or a
+/// dirt layer instead; `end` is where the file's name ends in `spec`.
+fn load_ros_map(
+    spec: &str,
+    end: usize,
+    dirt_layer: Option<&Path>,
+) -> Result<(GridMap, MapFrame), MapError> {
+    let (file, rest) = spec.split_at(end);
+    let (cell, opts) = match rest.split_once(':') {
+        Some((c, o)) => (c, Some(o)),
+        None => (rest, None),
+    };
+    let cell = match cell.strip_prefix('@') {
+        Some(c) => c
+            .parse::<f64>()
+            .map_err(|_| MapError::spec(spec, format!("cell size {c:?} is not a number")))?,
+        None if cell.is_empty() => 0.5,
+        None => {
+            return Err(MapError::spec(
+                spec,
+                format!("{cell:?} after the file: expected @CELL or :DIRT"),
+            ))
+        }
+    };
+    let path = Path::new(file);
+    let mut name = path
+        .file_stem()
+        .map_or(file.into(), |s| s.to_string_lossy())
+        .into_owned();
+    let grid = crate::ros_map::load_occupancy(path)?;
+    let dirt = match (dirt_layer, opts) {
+        (Some(layer), None) => crate::ros_map::DirtSource::Layer(layer.to_path_buf()),
+        (Some(_), Some(o)) => {
+            return Err(MapError::spec(
+                spec,
+                format!("dirt options {o:?} and a dirt layer: give one"),
+            ))
+        }
+        (None, o) => {
+            if let Some(o) = o {
+                name = format!("{name}:{o}");
+            }
+            ros_dirt_model(spec, o.unwrap_or_default())?
+        }
+    };
+    grid.to_grid_map(&name, cell, None, &dirt)
 }
 
 /// The dirt model of a ROS map from its spec's options
