@@ -179,10 +179,11 @@ pub fn run(
     member.t0 = Instant::now();
     let reason = loop {
         let members = member.listen(link);
-        if let Some(reason) = member.stop_reason() {
+        let now = member.clock(Instant::now());
+        if let Some(reason) = member.stop_reason(now) {
             break reason;
         }
-        let done_at = member.step(link, members)?;
+        let done_at = member.step(link, members, now)?;
         member.sleep_until(done_at);
     };
     let now = member.clock(Instant::now());
@@ -265,9 +266,9 @@ impl Member<'_> {
         members
     }
 
-    /// Why it stops now, if it does: the fleet's recall target, its steps
-    /// or its time spent.
-    fn stop_reason(&self) -> Option<String> {
+    /// Why it stops at mission time `now`, if it does: the fleet's recall
+    /// target, its steps or its time spent.
+    fn stop_reason(&self, now: f64) -> Option<String> {
         let found = self
             .dirty
             .iter()
@@ -282,17 +283,20 @@ impl Member<'_> {
         if self.budget.is_some_and(|b| self.robot.steps >= b) {
             return Some("budget spent".to_string());
         }
-        let now = self.clock(Instant::now());
         (self.a.time_budget)
             .filter(|&t| now >= t)
             .map(|t| format!("time budget of {t:.0} s spent"))
     }
 
-    /// Acts, publishes its pose and sample as the action starts (the
-    /// sample stamped with the time it completes), prints the step and
-    /// returns that time.
-    fn step(&mut self, link: &mut ZenohLink, members: Vec<RobotId>) -> anyhow::Result<f64> {
-        let started = self.clock(Instant::now());
+    /// Acts at mission time `started`, publishes its pose and sample as
+    /// the action starts (the sample stamped with the time it completes),
+    /// prints the step and returns that time.
+    fn step(
+        &mut self,
+        link: &mut ZenohLink,
+        members: Vec<RobotId>,
+        started: f64,
+    ) -> anyhow::Result<f64> {
         let occupied: Vec<Cell> = self.others.values().copied().collect();
         let step = self.robot.step(&occupied)?;
         let to = step.info.waypoint;
