@@ -420,9 +420,7 @@ pub fn resume(path: &Path) -> Result<Trainer> {
         ));
     }
     let sp = dir.join("state.json");
-    let text = std::fs::read_to_string(&sp).map_err(io(&sp))?;
-    let state: ResumeState = serde_json::from_str(&text)
-        .map_err(|e| AgentError::checkpoint(&sp, format!("malformed: {e}")))?;
+    let state = read_state(&sp)?;
     venv.restore(&state.envs)
         .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
     let k = train.policies();
@@ -443,43 +441,57 @@ pub fn resume(path: &Path) -> Result<Trainer> {
             None => load_network_of(&dir, &config, g)?,
         };
         let mut learner = Learner::new(net, train.adam, train.max_grad_norm);
-        let op = dir.join(optimizer_file(g));
-        let moments = candle_core::safetensors::load(&op, learner.net.device())
-            .map_err(|e| AgentError::checkpoint(&op, format!("cannot read: {e}")))?;
-        let names = learner.net.parameter_names();
-        for (i, name) in names.iter().enumerate() {
-            for (which, slot) in [("m", &mut learner.adam.m[i]), ("v", &mut learner.adam.v[i])] {
-                let key = format!("{which}.{name}");
-                let t = moments
-                    .get(&key)
-                    .ok_or_else(|| AgentError::checkpoint(&op, format!("no tensor `{key}`")))?;
-                let v = t.flatten_all()?.to_vec1::<f32>()?;
-                if v.len() != slot.len() {
-                    return Err(AgentError::checkpoint(
-                        &op,
-                        format!("`{key}` has {} values, needs {}", v.len(), slot.len()),
-                    ));
-                }
-                *slot = v;
-            }
-        }
-        learner.adam.t = if g == 0 {
-            state.adam_t
-        } else {
-            state.more_learners[g - 1].0
-        };
+        restore_moments(&mut learner, &dir.join(optimizer_file(g)))?;
+        learner.adam.t = state.learner(g).0;
         learners.push(learner);
     }
     let mut trainer = Trainer::assemble(train, venv, learners, config.state);
     for g in 0..k {
-        let s = if g == 0 {
-            &state.algorithm
-        } else {
-            &state.more_learners[g - 1].1
-        };
         trainer
-            .load_algorithm_state(g, s)
+            .load_algorithm_state(g, state.learner(g).1)
             .map_err(|e| AgentError::checkpoint(&sp, e.to_string()))?;
     }
     Ok(trainer)
+}
+
+fn read_state(sp: &Path) -> Result<ResumeState> {
+    let text = std::fs::read_to_string(sp).map_err(io(sp))?;
+    serde_json::from_str(&text).map_err(|e| AgentError::checkpoint(sp, format!("malformed: {e}")))
+}
+
+impl ResumeState {
+    /// Learner `g`'s Adam step count and algorithm state.
+    fn learner(&self, g: usize) -> (u64, &serde_json::Value) {
+        if g == 0 {
+            (self.adam_t, &self.algorithm)
+        } else {
+            let (t, s) = &self.more_learners[g - 1];
+            (*t, s)
+        }
+    }
+}
+
+/// Adam's moments of every parameter of `learner`, from its optimizer
+/// file `op` (each `m.NAME` and `v.NAME` of the parameter's size).
+fn restore_moments(learner: &mut Learner, op: &Path) -> Result<()> {
+    let moments = candle_core::safetensors::load(op, learner.net.device())
+        .map_err(|e| AgentError::checkpoint(op, format!("cannot read: {e}")))?;
+    let names = learner.net.parameter_names();
+    for (i, name) in names.iter().enumerate() {
+        for (which, slot) in [("m", &mut learner.adam.m[i]), ("v", &mut learner.adam.v[i])] {
+            let key = format!("{which}.{name}");
+            let t = moments
+                .get(&key)
+                .ok_or_else(|| AgentError::checkpoint(op, format!("no tensor `{key}`")))?;
+            let v = t.flatten_all()?.to_vec1::<f32>()?;
+            if v.len() != slot.len() {
+                return Err(AgentError::checkpoint(
+                    op,
+                    format!("`{key}` has {} values, needs {}", v.len(), slot.len()),
+                ));
+            }
+            *slot = v;
+        }
+    }
+    Ok(())
 }
