@@ -273,12 +273,51 @@ impl YamlField<'_> {
 /// pixels row-major with row 0 at the top).
 pub fn read_pgm(path: &Path) -> Result<(usize, usize, u16, Vec<u16>), MapError> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    let bad = |m: &str| MapError::Invalid {
+    let bad = |m: String| MapError::Invalid {
         map: path.display().to_string(),
         message: format!("PGM: {m}"),
     };
-    // Header: magic, width, height, maxval, separated by whitespace and
-    // comments, then one whitespace byte.
+    let (fields, pos) = pgm_header(&bytes).ok_or_else(|| bad("the header ends early".into()))?;
+    let binary = match fields[0].as_str() {
+        "P5" => true,
+        "P2" => false,
+        m => {
+            return Err(bad(format!(
+                "magic {m:?}: only greyscale P5 and P2 are read"
+            )))
+        }
+    };
+    let num = |s: &str, what: &str| -> Result<usize, MapError> {
+        s.parse::<usize>()
+            .ok()
+            .filter(|&v| v > 0)
+            .ok_or_else(|| bad(format!("{what} {s:?} is not a positive integer")))
+    };
+    let (w, h) = (num(&fields[1], "width")?, num(&fields[2], "height")?);
+    let maxval = num(&fields[3], "maxval")?;
+    if maxval > 65535 {
+        return Err(bad(format!("maxval {maxval} is above 65535")));
+    }
+    if w.checked_mul(h).is_none_or(|n| n > 100_000_000) {
+        return Err(bad(format!("{w} x {h} pixels is too large")));
+    }
+    let data = &bytes[pos.min(bytes.len())..];
+    let pixels = if binary {
+        pgm_binary_pixels(data, w, h, maxval)
+    } else {
+        pgm_text_pixels(data, w, h)
+    }
+    .map_err(bad)?;
+    if let Some(p) = pixels.iter().find(|&&p| p as usize > maxval) {
+        return Err(bad(format!("pixel value {p} above maxval {maxval}")));
+    }
+    Ok((w, h, maxval as u16, pixels))
+}
+
+/// The header's four fields (magic, width, height, maxval), separated by
+/// whitespace and comments, and where the pixels start (after one
+/// whitespace byte); `None` if the file ends first.
+fn pgm_header(bytes: &[u8]) -> Option<(Vec<String>, usize)> {
     let mut pos = 0;
     let mut fields = Vec::new();
     while fields.len() < 4 {
@@ -296,71 +335,43 @@ pub fn read_pgm(path: &Path) -> Result<(usize, usize, u16, Vec<u16>), MapError> 
             pos += 1;
         }
         if start == pos {
-            return Err(bad("the header ends early"));
+            return None;
         }
         fields.push(String::from_utf8_lossy(&bytes[start..pos]).into_owned());
     }
-    pos += 1; // the single whitespace byte before binary data
-    let binary = match fields[0].as_str() {
-        "P5" => true,
-        "P2" => false,
-        m => {
-            return Err(bad(&format!(
-                "magic {m:?}: only greyscale P5 and P2 are read"
-            )))
-        }
-    };
-    let num = |s: &str, what: &str| -> Result<usize, MapError> {
-        s.parse::<usize>()
-            .ok()
-            .filter(|&v| v > 0)
-            .ok_or_else(|| bad(&format!("{what} {s:?} is not a positive integer")))
-    };
-    let (w, h) = (num(&fields[1], "width")?, num(&fields[2], "height")?);
-    let maxval = num(&fields[3], "maxval")?;
-    if maxval > 65535 {
-        return Err(bad(&format!("maxval {maxval} is above 65535")));
-    }
-    if w.checked_mul(h).is_none_or(|n| n > 100_000_000) {
-        return Err(bad(&format!("{w} x {h} pixels is too large")));
-    }
+    Some((fields, pos + 1))
+}
+
+/// P5's pixels: a byte each below maxval 256, else two, big-endian.
+fn pgm_binary_pixels(data: &[u8], w: usize, h: usize, maxval: usize) -> Result<Vec<u16>, String> {
     let n = w * h;
-    let pixels: Vec<u16> = if binary {
-        let per = if maxval < 256 { 1 } else { 2 };
-        let data = bytes
-            .get(pos.min(bytes.len())..)
-            .filter(|d| d.len() >= n * per)
-            .ok_or_else(|| {
-                bad(&format!(
-                    "{} pixel bytes for {w} x {h}",
-                    bytes.len().saturating_sub(pos)
-                ))
-            })?;
-        if per == 1 {
-            data[..n].iter().map(|&b| b as u16).collect()
-        } else {
-            data[..2 * n]
-                .chunks_exact(2)
-                .map(|c| u16::from_be_bytes([c[0], c[1]]))
-                .collect()
-        }
-    } else {
-        let text = String::from_utf8_lossy(&bytes[pos.min(bytes.len())..]);
-        let v: Vec<u16> = text
-            .split_ascii_whitespace()
-            .take(n)
-            .map(|t| t.parse::<u16>())
-            .collect::<Result<_, _>>()
-            .map_err(|_| bad("a pixel value is not a number"))?;
-        if v.len() < n {
-            return Err(bad(&format!("{} pixel values for {w} x {h}", v.len())));
-        }
-        v
-    };
-    if let Some(p) = pixels.iter().find(|&&p| p as usize > maxval) {
-        return Err(bad(&format!("pixel value {p} above maxval {maxval}")));
+    let per = if maxval < 256 { 1 } else { 2 };
+    if data.len() < n * per {
+        return Err(format!("{} pixel bytes for {w} x {h}", data.len()));
     }
-    Ok((w, h, maxval as u16, pixels))
+    Ok(if per == 1 {
+        data[..n].iter().map(|&b| b as u16).collect()
+    } else {
+        data[..2 * n]
+            .chunks_exact(2)
+            .map(|c| u16::from_be_bytes([c[0], c[1]]))
+            .collect()
+    })
+}
+
+/// P2's pixels: numbers separated by whitespace.
+fn pgm_text_pixels(data: &[u8], w: usize, h: usize) -> Result<Vec<u16>, String> {
+    let n = w * h;
+    let v: Vec<u16> = String::from_utf8_lossy(data)
+        .split_ascii_whitespace()
+        .take(n)
+        .map(|t| t.parse::<u16>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| "a pixel value is not a number".to_string())?;
+    if v.len() < n {
+        return Err(format!("{} pixel values for {w} x {h}", v.len()));
+    }
+    Ok(v)
 }
 
 /// Loads `map.yaml` and its image as map_server would.

@@ -217,6 +217,10 @@ fn malformed_yaml_and_pgm_name_the_file_and_the_field() {
         ("P6\n1 1\n255\n", "only greyscale"),
         ("P2\n1 1\n", "header ends early"),
         ("P2\n1 1\n10\n11\n", "above maxval"),
+        ("P5\n2 2\n255\nab", "2 pixel bytes for 2 x 2"),
+        ("P5\n2 2\n300\nabcdef", "6 pixel bytes for 2 x 2"),
+        ("P5\n0 2\n255\n", "width \"0\" is not a positive integer"),
+        ("P5\n2 2\n70000\n", "maxval 70000 is above 65535"),
     ] {
         std::fs::write(d.join("img/map.pgm"), pgm).unwrap();
         let e = load_occupancy(&yaml).unwrap_err().to_string();
