@@ -202,14 +202,18 @@ pub fn expand_spec(spec: &str) -> Result<Vec<String>, MapError> {
         .collect())
 }
 
-/// Resolves a comma-separated list of maps, e.g. `paper-1,paper-2` or
-/// `gen:10x10:clusters:seed=0..20`.
-pub fn load_maps(list: &str) -> Result<Vec<GridMap>, MapError> {
-    let mut maps = Vec::new();
+/// A comma-separated list of map specs, e.g. `paper-1,paper-2` or
+/// `gen:10x10:clusters:seed=0..20,suite:heldout-v1`, each expanded by
+/// [`expand_spec`]; empty items are skipped.
+pub fn expand_list(list: &str) -> Result<Vec<String>, MapError> {
+    let mut all = Vec::new();
     for spec in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        for one in expand_spec(spec)? {
-            maps.push(load_map(&one)?);
-        }
+        all.extend(expand_spec(spec)?);
     }
-    Ok(maps)
+    Ok(all)
+}
+
+/// Resolves a comma-separated list of maps ([`expand_list`]).
+pub fn load_maps(list: &str) -> Result<Vec<GridMap>, MapError> {
+    expand_list(list)?.iter().map(|s| load_map(s)).collect()
 }

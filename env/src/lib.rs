@@ -36,7 +36,7 @@ pub mod vec_env;
 
 pub use action::{Action, ActionSet};
 pub use audit_env::{AuditEnv, EnvCore, EnvSnapshot, StepInfo, Transition};
-pub use catalog::{expand_spec, load_map, load_map_framed, load_maps};
+pub use catalog::{expand_list, expand_spec, load_map, load_map_framed, load_maps};
 pub use config::EnvConfig;
 pub use digest::Fnv1a;
 pub use dirt::DirtModel;

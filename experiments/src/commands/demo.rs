@@ -128,14 +128,8 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
 
 fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.robots >= 1, "--robots 0: a fleet has at least one robot");
-    let maps: Vec<String> = match &a.maps {
-        Some(m) => {
-            let mut v = Vec::new();
-            for spec in m.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-                v.extend(auditrl_env::expand_spec(spec)?);
-            }
-            v
-        }
+    let maps = match &a.maps {
+        Some(m) => auditrl_env::expand_list(m)?,
         None => {
             let mut v = Vec::new();
             for spec in demo_maps()? {
@@ -149,8 +143,8 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
          audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
          masked actions, choosing the next cell to sample among target waypoints that simple \
          rules propose, seeing what open floor, walls and corners have yielded so far, trained \
-         on maps of other sizes and densities; {} env steps, where the profile and the study \
-         train 6 M), acting \
+         on maps of other sizes and densities; {} env steps, where the profile trains 6 M and \
+         the study's A2C 18 M), acting \
          greedily as in deployment, beside the heuristics, alone and as a \
          fleet of {} sharing over Zenoh or not, at a time budget of a third of what one \
          coverage robot needs to sample every free cell.\n",

@@ -81,7 +81,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         };
         env_config.validate()?;
         let mut per_map = Vec::new();
-        for spec in expand(a.maps.as_deref().unwrap_or_default())? {
+        for spec in auditrl_env::expand_list(a.maps.as_deref().unwrap_or_default())? {
             let map = Arc::new(load_map(&spec)?);
             let trials = (0..a.episodes)
                 .map(|ep| {
@@ -108,7 +108,7 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
     let policy = Policy::load(checkpoint)?;
     let mode = EvalMode::new(!a.greedy, !a.no_loop_guard);
     let maps = match &a.maps {
-        Some(m) => expand(m)?,
+        Some(m) => auditrl_env::expand_list(m)?,
         None => {
             let mut v = Vec::new();
             for spec in &policy.config.train.maps {
@@ -134,15 +134,6 @@ pub fn evaluate(a: &EvalArgs) -> anyhow::Result<EvalResult> {
         label: mode.label().into(),
         per_map,
     })
-}
-
-/// A comma-separated list of maps, seed ranges expanded.
-fn expand(list: &str) -> anyhow::Result<Vec<String>> {
-    let mut v = Vec::new();
-    for spec in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        v.extend(auditrl_env::expand_spec(spec)?);
-    }
-    Ok(v)
 }
 
 /// The header of a summary table (see `summary_row`).

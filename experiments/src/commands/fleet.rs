@@ -12,7 +12,7 @@ use std::time::Duration;
 use anyhow::Context;
 use auditrl_agents::evaluation::EvalMode;
 use auditrl_comms::RobotId;
-use auditrl_env::{expand_spec, load_map, GridMap, Trial};
+use auditrl_env::{expand_list, load_map, GridMap, Trial};
 use clap::Args;
 
 use crate::fleet::controller::ControllerSpec;
@@ -259,11 +259,7 @@ fn mean_comparison(all: &[MissionReport]) -> String {
 
 /// Runs every mission of `a`, writes the reports and returns them.
 pub fn missions(a: &FleetArgs) -> anyhow::Result<Vec<MissionReport>> {
-    let mut specs = Vec::new();
-    for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        specs.extend(expand_spec(spec)?);
-    }
-    let maps: Vec<(String, Arc<GridMap>)> = specs
+    let maps: Vec<(String, Arc<GridMap>)> = expand_list(&a.maps)?
         .into_iter()
         .map(|s| load_map(&s).map(|m| (s, Arc::new(m))))
         .collect::<Result<_, _>>()?;

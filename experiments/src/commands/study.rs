@@ -157,14 +157,7 @@ fn plan(a: &StudyArgs) -> anyhow::Result<StudyPlan> {
         .maps
         .clone()
         .unwrap_or_else(|| format!("suite:{}", a.suite));
-    let mut maps = Vec::new();
-    for spec in maps_spec
-        .split(',')
-        .map(str::trim)
-        .filter(|s| !s.is_empty())
-    {
-        maps.extend(auditrl_env::expand_spec(spec)?);
-    }
+    let maps = auditrl_env::expand_list(&maps_spec)?;
     anyhow::ensure!(!maps.is_empty(), "--maps {maps_spec:?} names no map");
     for h in &a.baselines {
         anyhow::ensure!(

@@ -268,10 +268,7 @@ fn sweep(a: &SweepRunArgs) -> anyhow::Result<()> {
 fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
     let dir = run_dir(&a.out, algo, seed);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut maps = Vec::new();
-    for spec in a.maps.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        maps.extend(auditrl_env::expand_spec(spec)?);
-    }
+    let maps = auditrl_env::expand_list(&a.maps)?;
     let (curve, env_steps, max_reward, per_map);
     if let Ok(baseline) = Baseline::by_name(algo) {
         let env = EnvConfig::default();
