@@ -166,10 +166,7 @@ fn bench_train(a: TrainBenchArgs) -> anyhow::Result<()> {
         tracing::warn!("a debug build: figures mean nothing; use cargo run --release");
     }
     let n = crate::cli::threads();
-    let t = ThreadTable {
-        counts: if n > 1 { vec![1, n] } else { vec![1] },
-        n,
-    };
+    let t = ThreadTable::new(n);
     println!(
         "bench train: 1 thread and --threads {n}, paper network 100-512-512-512-9, minibatch {}",
         a.minibatch
@@ -203,6 +200,12 @@ struct ThreadTable {
 }
 
 impl ThreadTable {
+    /// Columns for 1 thread and, if more, `n`.
+    fn new(n: usize) -> Self {
+        let counts = if n > 1 { vec![1, n] } else { vec![1] };
+        Self { counts, n }
+    }
+
     fn header(&self, what: &str) {
         let cols: Vec<String> = self
             .counts

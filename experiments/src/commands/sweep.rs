@@ -269,27 +269,25 @@ fn one_run(a: &SweepRunArgs, algo: &str, seed: u64) -> anyhow::Result<()> {
     let dir = run_dir(&a.out, algo, seed);
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let maps = auditrl_env::expand_list(&a.maps)?;
-    let (curve, env_steps, max_reward, per_map);
-    if let Ok(baseline) = Baseline::by_name(algo) {
+    let (curve, env_steps, max_reward, per_map) = if let Ok(baseline) = Baseline::by_name(algo) {
         let env = EnvConfig::default();
-        (curve, env_steps, max_reward) = (Vec::new(), 0, env.episode.max_reward as f64);
-        per_map = evaluate(&maps, a.episodes, seed, |map, s| {
+        let per_map = evaluate(&maps, a.episodes, seed, |map, s| {
             Ok(run_baseline(baseline, map, env, s)?)
         })?;
+        (Vec::new(), 0, env.episode.max_reward as f64, per_map)
     } else {
-        let trainer;
-        (trainer, curve) = train(a, algo, seed, &maps, &dir)?;
-        env_steps = trainer.state.env_steps;
-        max_reward = trainer.config.env.episode.max_reward as f64;
+        let (trainer, curve) = train(a, algo, seed, &maps, &dir)?;
         let policy = Policy::load(&dir)?;
         let mode = EvalMode {
             act: ActMode::Sample,
             loop_guard: true,
         };
-        per_map = evaluate(&maps, a.episodes, seed, |map, s| {
+        let per_map = evaluate(&maps, a.episodes, seed, |map, s| {
             Ok(run_trial(&policy, map, *policy.env_config(), mode, s)?.0)
         })?;
-    }
+        let max_reward = trainer.config.env.episode.max_reward as f64;
+        (curve, trainer.state.env_steps, max_reward, per_map)
+    };
     let result = RunResult {
         algo: algo.into(),
         seed,

@@ -20,12 +20,8 @@ pub struct TrainArgs {
     /// Continue the run in this directory (or from this checkpoint).
     #[arg(long)]
     pub resume: Option<PathBuf>,
-    /// No progress bar (logs a line per checkpoint instead).
-    #[arg(long)]
-    pub quiet: bool,
-    /// No TensorBoard event file beside metrics.csv.
-    #[arg(long)]
-    pub no_tensorboard: bool,
+    #[command(flatten)]
+    pub run: RunOptions,
 }
 
 /// Runs `train` and returns the run directory.
@@ -34,17 +30,13 @@ pub fn run(a: TrainArgs) -> anyhow::Result<PathBuf> {
         a.source.steps != Some(0),
         "--steps 0: a run trains for at least one env step"
     );
-    let o = RunOptions {
-        quiet: a.quiet,
-        no_tensorboard: a.no_tensorboard,
-    };
     match &a.resume {
         Some(path) => {
             let (trainer, run_dir) = resumed(&a, path)?;
-            training::train_in(trainer, &run_dir, o)?;
+            training::train_in(trainer, &run_dir, a.run)?;
             Ok(run_dir)
         }
-        None => training::train(&a.source, a.out.clone(), o),
+        None => training::train(&a.source, a.out.clone(), a.run),
     }
 }
 

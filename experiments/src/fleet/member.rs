@@ -167,16 +167,18 @@ pub fn run(
     let id = link.robot();
     let env_cfg = controller.mission_env(&auditrl_env::EnvConfig::default());
     let start = start_cell(a, &map, id, fleet_size)?;
+    let budget = crate::fleet::mission::step_budget(a.budget, a.time_budget, &map);
+    let dirty = map.dirty_cells(env_cfg.sensor.dirty_threshold).collect();
+    join(link, fleet_size)?;
+    let robot = AuditRobot::new(id, map, env_cfg, controller, start, a.seed)?;
     let mut member = Member {
         a,
-        budget: crate::fleet::mission::step_budget(a.budget, a.time_budget, &map),
-        dirty: map.dirty_cells(env_cfg.sensor.dirty_threshold).collect(),
+        budget,
+        dirty,
         others: BTreeMap::new(),
         t0: Instant::now(),
-        robot: AuditRobot::new(id, map, env_cfg, controller, start, a.seed)?,
+        robot,
     };
-    join(link, fleet_size)?;
-    member.t0 = Instant::now();
     let reason = loop {
         let members = member.listen(link);
         let now = member.clock(Instant::now());
@@ -238,7 +240,8 @@ struct Member<'a> {
     dirty: Vec<Cell>,
     /// Where the other members last said they stood.
     others: BTreeMap<RobotId, Cell>,
-    /// The wall time its mission clock started (after the join).
+    /// The wall time its mission clock started (after the join, once its
+    /// robot is built).
     t0: Instant,
     robot: AuditRobot,
 }

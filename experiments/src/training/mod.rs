@@ -79,12 +79,15 @@ impl Default for TrainSource {
     }
 }
 
-/// How a run is shown and logged as it trains.
-#[derive(Debug, Clone, Copy, Default)]
+/// How a run is shown and logged as it trains (the `train` command's
+/// `--quiet` and `--no-tensorboard`).
+#[derive(Debug, Args, Clone, Copy, Default)]
 pub struct RunOptions {
-    /// No progress bar (a log line per checkpoint instead).
+    /// No progress bar (logs a line per checkpoint instead).
+    #[arg(long)]
     pub quiet: bool,
     /// No TensorBoard event file beside metrics.csv.
+    #[arg(long)]
     pub no_tensorboard: bool,
 }
 
