@@ -129,26 +129,65 @@ impl Target {
 pub type Targets = [Option<Target>; TARGET_RULES];
 
 /// Finds the targets on one map: what the rules need of the map, computed
-/// once, and the search's buffers.
+/// once, what they need of the samples, kept up to date cell by cell
+/// ([`Tally`]), and the search's buffers.
 #[derive(Debug, Clone)]
 pub struct TargetFinder {
     /// Per cell, obstacles or map edges among its 4 neighbours.
     walls: Vec<u8>,
-    /// Per cell, its 8 neighbours found dirty at the last search: counted
-    /// once from the finds, so the search looks a count up for every cell
-    /// it meets instead of reading 8 neighbours.
-    dirty_near: Vec<u8>,
+    /// Free cells of each kind: 0, 1, 2+ obstacles among the 4 neighbours.
+    kind_cells: [u32; 3],
     probes: Vec<bool>,
     yields: bool,
     territory: Option<Vec<bool>>,
     /// With the `likely` rule: its rate, none offered yet (the robot's
     /// timings).
     likely: Option<BestRate>,
-    /// With the `fresh` rule: each cell's region, and per region its
-    /// sampled cells at the last search.
-    fresh: Option<(Vec<u8>, Vec<u32>)>,
+    /// With the `fresh` rule: each cell's region.
+    fresh: Option<Vec<u8>>,
+    tally: Tally,
     first: Vec<u8>,
     queue: VecDeque<(Cell, u32)>,
+}
+
+/// What the rules need of the sampled channel, counted once and then
+/// brought up to date by the cells that changed since the last search: a
+/// robot samples one cell a step, and a pass over the whole map for each
+/// count was most of a step's time.
+///
+/// A cell is *open* when it is free and its sampled value is 0; it counts
+/// as sampled (for its neighbours and the yields) when the value is above 0.
+#[derive(Debug, Clone, Default)]
+struct Tally {
+    /// The sampled channel these counts are of (each value's bits); empty:
+    /// to be counted again from nothing (a new territory).
+    seen: Vec<u32>,
+    /// Per cell, its 8 neighbours found dirty.
+    dirty_near: Vec<u8>,
+    /// Per cell, its 8 neighbours sampled.
+    sampled_near: Vec<u8>,
+    /// Per base rule, the open cells it wants: anywhere, in the territory.
+    wanted: [[u32; BASE_RULES]; 2],
+    /// Per kind of free cell (as `TargetFinder::kind_cells`): sampled, and
+    /// found dirty.
+    done: [u32; 3],
+    dirty: [u32; 3],
+    /// With `fresh`, per region: its cells sampled, and its open cells
+    /// anywhere and in the territory.
+    region_sampled: Vec<u32>,
+    region_open: [Vec<u32>; 2],
+}
+
+/// Adds one to `x`, or takes one away.
+fn bump<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + From<u8>>(
+    x: &mut T,
+    add: bool,
+) {
+    *x = if add {
+        *x + T::from(1)
+    } else {
+        *x - T::from(1)
+    };
 }
 
 /// Sentinel of `TargetFinder::first`: not reached yet.
@@ -159,14 +198,20 @@ impl TargetFinder {
     /// cells the one with the most dirt found around it is taken (see
     /// `EnvConfig::target_yields`).
     pub fn new(map: &GridMap, yields: bool) -> Self {
+        let walls: Vec<u8> = map.cells().map(|c| map.walls_around(c) as u8).collect();
+        let mut kind_cells = [0; 3];
+        for c in map.free_cells() {
+            kind_cells[walls[map.index(c)].min(2) as usize] += 1;
+        }
         Self {
             yields,
-            walls: map.cells().map(|c| map.walls_around(c) as u8).collect(),
-            dirty_near: vec![0; map.len()],
+            walls,
+            kind_cells,
             probes: probe_cells(map, PROBE_SPACING),
             territory: None,
             likely: None,
             fresh: None,
+            tally: Tally::default(),
             first: vec![UNSEEN; map.len()],
             queue: VecDeque::new(),
         }
@@ -182,8 +227,8 @@ impl TargetFinder {
     /// The finder with the `fresh` rule too (after `likely` if any).
     pub fn with_fresh(mut self, map: &GridMap) -> Self {
         let r = FRESH_REGIONS;
-        let region_of = map.cells().map(|c| map.region(c, r) as u8).collect();
-        self.fresh = Some((region_of, vec![0; r * r]));
+        self.fresh = Some(map.cells().map(|c| map.region(c, r) as u8).collect());
+        self.tally.seen.clear();
         self
     }
 
@@ -210,6 +255,7 @@ impl TargetFinder {
     /// whole map (a lone robot).
     pub fn set_territory(&mut self, territory: Option<Vec<bool>>) {
         self.territory = territory;
+        self.tally.seen.clear();
     }
 
     /// The targets of a robot on `pos` (breadth-first with the moves
@@ -225,22 +271,16 @@ impl TargetFinder {
         // Per rule, the best target in the territory and anywhere.
         let mut mine: Targets = [None; TARGET_RULES];
         let mut any: Targets = [None; TARGET_RULES];
-        self.count_dirty_near(map, sampled, sensor);
+        self.catch_up(map, sampled, sensor);
         // With `likely`: the estimate and the best rate in the territory
         // and anywhere.
         let mut likely = self
             .likely
             .map(|rate| (DirtEstimate::new(map, sampled, sensor), rate, rate));
-        if let Some((region_of, count)) = self.fresh.as_mut() {
-            count.fill(0);
-            for (&r, &v) in region_of.iter().zip(sampled) {
-                count[r as usize] += (v > 0.0) as u32;
-            }
-        }
         let (kinds, n) = self.nearest_kinds();
         let kinds = &kinds[..n];
         // The targets returned: the territory's while it has cells left.
-        let (left_mine, left_any) = self.wanted_left(map, sampled, kinds);
+        let (left_mine, left_any) = self.wanted_left(kinds);
         let in_mine = left_mine[0];
         let left = if in_mine { left_mine } else { left_any };
         self.first.fill(UNSEEN);
@@ -326,44 +366,133 @@ impl TargetFinder {
         }
     }
 
-    /// Per rule of `kinds`, whether an unsampled free cell it wants is
-    /// left in the territory, then anywhere: without one, the search
-    /// would go on to the last cell it can reach looking for it.
+    /// Per rule of `kinds`, whether an open cell it wants is left in the
+    /// territory, then anywhere: without one, the search would go on to
+    /// the last cell it can reach looking for it.
     fn wanted_left(
         &self,
-        map: &GridMap,
-        sampled: &[f32],
         kinds: &[(usize, TargetRule)],
     ) -> ([bool; BASE_RULES + 1], [bool; BASE_RULES + 1]) {
+        let t = &self.tally;
         let (mut mine, mut any) = ([false; BASE_RULES + 1], [false; BASE_RULES + 1]);
-        for (i, (&v, &obstacle)) in sampled.iter().zip(map.obstacles()).enumerate() {
-            if v != 0.0 || obstacle {
-                continue;
-            }
-            let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
-            for (j, &(_, rule)) in kinds.iter().enumerate() {
-                if (!any[j] || (in_territory && !mine[j])) && self.wants(rule, i) {
-                    any[j] = true;
-                    mine[j] |= in_territory;
-                }
-            }
+        for (j, &(_, rule)) in kinds.iter().enumerate() {
+            let left = |w: usize| match rule {
+                // A region with nothing sampled and an open cell.
+                TargetRule::Fresh => (t.region_sampled.iter().zip(&t.region_open[w]))
+                    .any(|(&done, &open)| done == 0 && open > 0),
+                _ => t.wanted[w][rule as usize] > 0,
+            };
+            (any[j], mine[j]) = (left(0), left(1));
         }
         (mine, any)
     }
 
-    /// Counts, for every cell, its 8 neighbours found dirty
-    /// (`dirty_near`): one pass over the sampled channel, then 8 cells
-    /// for each dirty find.
-    fn count_dirty_near(&mut self, map: &GridMap, sampled: &[f32], sensor: &SensorConfig) {
-        self.dirty_near.fill(0);
-        // Most cells are unsampled: they are skipped by index, before a
-        // cell is made of it.
-        let sampled_cells = (0..map.len()).filter(|&i| sampled[i] > 0.0);
-        for c in sampled_cells.map(|i| map.cell_at(i)) {
-            if found_dirty(map, c, sampled, sensor) {
-                for n in neighbours8(map, c) {
-                    self.dirty_near[map.index(n)] += 1;
+    /// Brings the tally up to date with `sampled`: the cells whose value
+    /// changed since the last search, or every cell after a new territory.
+    fn catch_up(&mut self, map: &GridMap, sampled: &[f32], sensor: &SensorConfig) {
+        if self.tally.seen.len() != sampled.len() {
+            self.count_from_nothing(map);
+        }
+        for i in 0..sampled.len() {
+            if self.tally.seen[i] != sampled[i].to_bits() {
+                self.recount(map, i, sampled[i], sensor);
+            }
+        }
+    }
+
+    /// The tally of a map with nothing sampled: every free cell open.
+    fn count_from_nothing(&mut self, map: &GridMap) {
+        let regions = self
+            .fresh
+            .as_ref()
+            .map_or(0, |_| FRESH_REGIONS * FRESH_REGIONS);
+        self.tally = Tally {
+            seen: vec![0; map.len()],
+            dirty_near: vec![0; map.len()],
+            sampled_near: vec![0; map.len()],
+            region_sampled: vec![0; regions],
+            region_open: [vec![0; regions], vec![0; regions]],
+            ..Tally::default()
+        };
+        for (i, &obstacle) in map.obstacles().iter().enumerate() {
+            if !obstacle {
+                self.count_open(i, true);
+            }
+        }
+    }
+
+    /// Cell `i` now holds `v`: its old value's part of the tally out, the
+    /// new one's in.
+    fn recount(&mut self, map: &GridMap, i: usize, v: f32, sensor: &SensorConfig) {
+        let old = f32::from_bits(self.tally.seen[i]);
+        self.count_value(map, i, old, sensor, false);
+        self.tally.seen[i] = v.to_bits();
+        self.count_value(map, i, v, sensor, true);
+    }
+
+    /// Adds (or takes away) what cell `i` holding the sampled value `v`
+    /// gives the tally.
+    fn count_value(&mut self, map: &GridMap, i: usize, v: f32, sensor: &SensorConfig, add: bool) {
+        let free = !map.obstacles()[i];
+        if v == 0.0 {
+            if free {
+                self.count_open(i, add);
+            }
+            return;
+        }
+        if v <= 0.0 {
+            return;
+        }
+        let dirty = sensor.is_dirty(2.0 * v - 1.0);
+        let t = &mut self.tally;
+        if free {
+            let kind = self.walls[i].min(2) as usize;
+            bump(&mut t.done[kind], add);
+            if dirty {
+                bump(&mut t.dirty[kind], add);
+            }
+        }
+        if let Some(region_of) = &self.fresh {
+            bump(&mut t.region_sampled[region_of[i] as usize], add);
+        }
+        for n in neighbours8(map, map.cell_at(i)) {
+            let j = map.index(n);
+            bump(&mut t.sampled_near[j], add);
+            if !dirty {
+                continue;
+            }
+            let wanted_before = t.dirty_near[j] > 0;
+            bump(&mut t.dirty_near[j], add);
+            // An open neighbour is now next to dirt, or no longer.
+            let open = !map.obstacles()[j] && f32::from_bits(t.seen[j]) == 0.0;
+            if open && wanted_before != (t.dirty_near[j] > 0) {
+                let in_territory = self.territory.as_ref().is_none_or(|t| t[j]);
+                let rule = TargetRule::NextToDirt as usize;
+                bump(&mut t.wanted[0][rule], add);
+                if in_territory {
+                    bump(&mut t.wanted[1][rule], add);
                 }
+            }
+        }
+    }
+
+    /// Adds (or takes away) the open cell `i`: the rules that want it and,
+    /// with `fresh`, its region's open cells.
+    fn count_open(&mut self, i: usize, add: bool) {
+        let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
+        for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
+            if self.wants(rule, i) {
+                bump(&mut self.tally.wanted[0][k], add);
+                if in_territory {
+                    bump(&mut self.tally.wanted[1][k], add);
+                }
+            }
+        }
+        if let Some(region_of) = &self.fresh {
+            let r = region_of[i] as usize;
+            bump(&mut self.tally.region_open[0][r], add);
+            if in_territory {
+                bump(&mut self.tally.region_open[1][r], add);
             }
         }
     }
@@ -373,10 +502,21 @@ impl TargetFinder {
     /// around it; then (every rule) the first in sweep order.
     fn tie_key(&self, rule: TargetRule, map: &GridMap, c: Cell) -> (usize, (u16, i32)) {
         let around = match rule {
-            TargetRule::NextToDirt if self.yields => self.dirty_near[map.index(c)] as usize,
+            TargetRule::NextToDirt if self.yields => self.tally.dirty_near[map.index(c)] as usize,
             _ => 0,
         };
         (8 - around, sweep_key(c))
+    }
+
+    /// Per kind of free cell (0, 1, 2+ obstacles among its 4 neighbours):
+    /// the share sampled, then the share of the sampled found dirty, at the
+    /// last search.
+    fn write_yields(&self, out: &mut [f32]) {
+        let t = &self.tally;
+        for k in 0..3 {
+            out[k] = t.done[k] as f32 / (self.kind_cells[k] as f32).max(1.0);
+            out[3 + k] = t.dirty[k] as f32 / (t.done[k] as f32).max(1.0);
+        }
     }
 
     /// Whether `rule` wants the cell of index `i` (an unsampled free cell).
@@ -385,12 +525,12 @@ impl TargetFinder {
             TargetRule::Nearest => true,
             TargetRule::Wall => self.walls[i] >= 1,
             TargetRule::Corner => self.walls[i] >= 2,
-            TargetRule::NextToDirt => self.dirty_near[i] > 0,
+            TargetRule::NextToDirt => self.tally.dirty_near[i] > 0,
             TargetRule::Probe => self.probes[i],
             TargetRule::Fresh => self
                 .fresh
                 .as_ref()
-                .is_some_and(|(region_of, count)| count[region_of[i] as usize] == 0),
+                .is_some_and(|region_of| self.tally.region_sampled[region_of[i] as usize] == 0),
             // Weighed apart: the best rate, not the nearest it wants.
             TargetRule::Likely => false,
         }
@@ -410,6 +550,8 @@ impl TargetFinder {
 /// chance of dirt of its cell ([`DirtEstimate::chance`], 0 if none); its
 /// rate the expected dirt per second of the way there and its sample
 /// ([`BestRate::rate`]) over the best of the targets' (0 if none).
+/// `finder`'s last search must have been of `sampled`: the neighbour
+/// counts and yields are its tally's.
 pub fn write_features(
     finder: &TargetFinder,
     targets: &Targets,
@@ -419,13 +561,19 @@ pub fn write_features(
     sampled: &[f32],
     out: &mut [f32],
 ) {
+    debug_assert!(finder
+        .tally
+        .seen
+        .iter()
+        .zip(sampled)
+        .all(|(&b, v)| b == v.to_bits()));
     let (rules, sensor) = (config.target_rules(), &config.sensor);
     let (rows, cols) = (map.rows() as f32, map.cols() as f32);
     let (per_rule, rest) = out.split_at_mut(rules * TARGET_FEATURES);
     let (estimated, yields) = rest.split_at_mut(config.estimate_features() * rules);
     if config.target_yields {
         let (yields, clustering) = yields.split_at_mut(YIELD_FEATURES);
-        write_yields(map, &finder.walls, sampled, sensor, yields);
+        finder.write_yields(yields);
         if config.target_clustering {
             write_clustering(map, sampled, sensor, clustering);
         }
@@ -459,45 +607,14 @@ pub fn write_features(
             f.fill(0.0);
             continue;
         };
-        let (mut dirty, mut done) = (0.0, 0.0);
-        for n in neighbours8(map, t.cell) {
-            dirty += found_dirty(map, n, sampled, sensor) as u8 as f32;
-            done += (sampled[map.index(n)] > 0.0) as u8 as f32;
-        }
+        let (i, tally) = (map.index(t.cell), &finder.tally);
         f[0] = 1.0;
         f[1] = t.moves as f32 / (rows + cols);
         f[2] = (t.cell.row as f32 - pos.row as f32) / rows;
         f[3] = (t.cell.col as f32 - pos.col as f32) / cols;
-        f[4] = finder.walls[map.index(t.cell)] as f32 / 4.0;
-        f[5] = dirty / 8.0;
-        f[6] = done / 8.0;
-    }
-}
-
-/// Per kind of free cell (0, 1, 2+ obstacles among its 4 neighbours): the
-/// share sampled, then the share of the sampled found dirty.
-fn write_yields(
-    map: &GridMap,
-    walls: &[u8],
-    sampled: &[f32],
-    sensor: &SensorConfig,
-    out: &mut [f32],
-) {
-    let mut cells = [0.0f32; 3];
-    let mut done = [0.0f32; 3];
-    let mut dirty = [0.0f32; 3];
-    for c in map.free_cells() {
-        let i = map.index(c);
-        let k = walls[i].min(2) as usize;
-        cells[k] += 1.0;
-        if sampled[i] > 0.0 {
-            done[k] += 1.0;
-            dirty[k] += found_dirty(map, c, sampled, sensor) as u8 as f32;
-        }
-    }
-    for k in 0..3 {
-        out[k] = done[k] / cells[k].max(1.0);
-        out[3 + k] = dirty[k] / done[k].max(1.0);
+        f[4] = finder.walls[i] as f32 / 4.0;
+        f[5] = tally.dirty_near[i] as f32 / 8.0;
+        f[6] = tally.sampled_near[i] as f32 / 8.0;
     }
 }
 
@@ -804,6 +921,93 @@ mod tests {
                     assert_eq!(from_next, Some(t.moves - 1), "{spec}, case {case}");
                 }
                 assert!(t[rules..].iter().all(Option::is_none));
+            }
+        }
+    }
+
+    /// The features a target's neighbours and the yields give, by their
+    /// definition: counted from `sampled` with nothing saved.
+    fn features_by_definition(map: &GridMap, sampled: &[f32], targets: &Targets) -> Vec<f32> {
+        let sensor = SensorConfig::default();
+        let mut out = Vec::new();
+        for t in targets[..BASE_RULES].iter().flatten() {
+            let near = |f: &dyn Fn(Cell) -> bool| {
+                neighbours8(map, t.cell).filter(|&n| f(n)).count() as f32 / 8.0
+            };
+            out.push(near(&|n| found_dirty(map, n, sampled, &sensor)));
+            out.push(near(&|n| sampled[map.index(n)] > 0.0));
+        }
+        let (mut cells, mut done, mut dirty) = ([0.0f32; 3], [0.0f32; 3], [0.0f32; 3]);
+        for c in map.free_cells() {
+            let k = map.walls_around(c).min(2);
+            cells[k] += 1.0;
+            if sampled[map.index(c)] > 0.0 {
+                done[k] += 1.0;
+                dirty[k] += found_dirty(map, c, sampled, &sensor) as u8 as f32;
+            }
+        }
+        out.extend((0..3).map(|k| done[k] / cells[k].max(1.0)));
+        out.extend((0..3).map(|k| dirty[k] / done[k].max(1.0)));
+        out
+    }
+
+    #[test]
+    fn one_finder_kept_through_a_mission_finds_what_a_fresh_one_would() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let map = GenSpec::parse("gen:14x14:clusters:rooms:seed=4")
+            .unwrap()
+            .generate()
+            .unwrap();
+        let free: Vec<Cell> = map.free_cells().collect();
+        let deltas = ActionSet::Compass.deltas();
+        let config = EnvConfig {
+            target_waypoints: true,
+            target_yields: true,
+            ..EnvConfig::default()
+        };
+        let sensor = SensorConfig::default();
+        for fresh in [false, true] {
+            let mut kept = TargetFinder::new(&map, true);
+            if fresh {
+                kept = kept.with_fresh(&map);
+            }
+            let mut sampled = vec![0.0; map.len()];
+            for step in 0..400 {
+                match step {
+                    // A fleet's split, then the whole map again.
+                    100 => kept.set_territory(Some(map.cells().map(|c| c.col < 7).collect())),
+                    250 => kept.set_territory(None),
+                    // A new episode: nothing sampled.
+                    200 => sampled.fill(0.0),
+                    _ => {}
+                }
+                // One to three cells sampled a step (a fleet's shared ones
+                // too), now and then one sampled before read again.
+                for _ in 0..rng.random_range(1..=3) {
+                    let c = free[rng.random_range(0..free.len())];
+                    let score = if rng.random_bool(0.3) { 0.9 } else { -0.9 };
+                    sampled[map.index(c)] = crate::sampled_value(score);
+                }
+                let pos = free[rng.random_range(0..free.len())];
+                let mut new = kept.clone();
+                new.tally.seen.clear();
+                let got = kept.find(&map, pos, &sampled, &sensor, deltas);
+                let want = new.find(&map, pos, &sampled, &sensor, deltas);
+                assert_eq!(got, want, "step {step}, fresh {fresh}");
+                let mut obs = vec![0.0; config.targets_len()];
+                write_features(&kept, &got, &config, &map, pos, &sampled, &mut obs);
+                let per_rule = obs[..BASE_RULES * TARGET_FEATURES].chunks(TARGET_FEATURES);
+                let mut features: Vec<f32> = per_rule
+                    .filter(|f| f[0] == 1.0)
+                    .flat_map(|f| [f[5], f[6]])
+                    .collect();
+                features.extend(&obs[BASE_RULES * TARGET_FEATURES..]);
+                assert_eq!(
+                    features,
+                    features_by_definition(&map, &sampled, &got),
+                    "step {step}"
+                );
             }
         }
     }
