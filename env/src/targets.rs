@@ -393,9 +393,9 @@ impl TargetFinder {
         if self.tally.seen.len() != sampled.len() {
             self.count_from_nothing(map);
         }
-        for i in 0..sampled.len() {
-            if self.tally.seen[i] != sampled[i].to_bits() {
-                self.recount(map, i, sampled[i], sensor);
+        for (i, &v) in sampled.iter().enumerate() {
+            if self.tally.seen[i] != v.to_bits() {
+                self.recount(map, i, v, sensor);
             }
         }
     }
