@@ -393,9 +393,19 @@ impl TargetFinder {
         if self.tally.seen.len() != sampled.len() {
             self.count_from_nothing(map);
         }
-        for (i, &v) in sampled.iter().enumerate() {
-            if self.tally.seen[i] != v.to_bits() {
-                self.recount(map, i, v, sensor);
+        // Whole chunks compared first (a loop the compiler vectorises):
+        // most steps change one cell or none.
+        const CHUNK: usize = 32;
+        for start in (0..sampled.len()).step_by(CHUNK) {
+            let end = (start + CHUNK).min(sampled.len());
+            let (seen, now) = (&self.tally.seen[start..end], &sampled[start..end]);
+            if seen.iter().zip(now).fold(0, |d, (&b, v)| d | (b ^ v.to_bits())) == 0 {
+                continue;
+            }
+            for (i, &v) in (start..end).zip(now) {
+                if self.tally.seen[i] != v.to_bits() {
+                    self.recount(map, i, v, sensor);
+                }
             }
         }
     }
