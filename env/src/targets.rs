@@ -399,7 +399,11 @@ impl TargetFinder {
         for start in (0..sampled.len()).step_by(CHUNK) {
             let end = (start + CHUNK).min(sampled.len());
             let (seen, now) = (&self.tally.seen[start..end], &sampled[start..end]);
-            if seen.iter().zip(now).fold(0, |d, (&b, v)| d | (b ^ v.to_bits())) == 0 {
+            let differ = seen
+                .iter()
+                .zip(now)
+                .fold(0, |d, (&b, v)| d | (b ^ v.to_bits()));
+            if differ == 0 {
                 continue;
             }
             for (i, &v) in (start..end).zip(now) {
