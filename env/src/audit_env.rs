@@ -280,6 +280,36 @@ impl EnvCore {
         );
     }
 
+    /// Moves by movement `m` of the action set unless an obstacle, the map's
+    /// edge or an `occupied` cell is in the way; false for a collision.
+    fn move_by(&mut self, m: usize, occupied: &[Cell]) -> bool {
+        let (dr, dc) = self.deltas[m];
+        if (dr, dc) == (0, 0) {
+            return true;
+        }
+        match self.map.offset(self.pos, dr, dc) {
+            Some(next) if !self.map.is_obstacle(next) && !occupied.contains(&next) => {
+                self.pos = next;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Samples the robot's cell: the sensor's score and what it was (a
+    /// first sample of the cell is recorded in the sampled channel).
+    fn sample_here(&mut self) -> (f32, SampleOutcome) {
+        let i = self.map.index(self.pos);
+        let sensor = &self.config.sensor;
+        let score = sensor.score(self.map.dirt_levels()[i], &mut self.rng);
+        let unique = self.sampled[i] == 0.0;
+        if unique {
+            self.sampled[i] = sampled_value(score);
+        }
+        let dirty = sensor.is_dirty(score);
+        (score, SampleOutcome { dirty, unique })
+    }
+
     /// Takes one step and updates `obs`, which must hold the observation this
     /// env wrote last (by `reset_into` or `step_into`): only what changed is
     /// written.
@@ -351,36 +381,11 @@ impl EnvCore {
             sample: action & 1 == 1,
         };
         let from = self.pos;
-        let (dr, dc) = self.deltas[act.movement];
-        let mut collided = false;
-        if (dr, dc) != (0, 0) {
-            match self.map.offset(from, dr, dc) {
-                Some(next) if !self.map.is_obstacle(next) && !occupied.contains(&next) => {
-                    self.pos = next
-                }
-                _ => collided = true,
-            }
-        }
+        let collided = !self.move_by(act.movement, occupied);
         let to = self.pos;
         let i = self.map.index(to);
-        let mut score = None;
-        let mut unique = false;
-        let mut outcome = None;
-        if act.sample {
-            let s = self
-                .config
-                .sensor
-                .score(self.map.dirt_levels()[i], &mut self.rng);
-            unique = self.sampled[i] == 0.0;
-            if unique {
-                self.sampled[i] = sampled_value(s);
-            }
-            score = Some(s);
-            outcome = Some(SampleOutcome {
-                dirty: self.config.sensor.is_dirty(s),
-                unique,
-            });
-        }
+        let (score, outcome) = act.sample.then(|| self.sample_here()).unzip();
+        let unique = outcome.is_some_and(|o| o.unique);
         let terms = self.config.reward.terms(collided, outcome);
         let reward = terms.total();
         let moved = if to == from { 0.0 } else { 1.0 };

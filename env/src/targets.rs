@@ -292,12 +292,7 @@ impl TargetFinder {
             // cell left (`likely` weighs every cell: it searches the whole
             // map).
             let best = if in_mine { &mine } else { &any };
-            if likely.is_none()
-                && kinds
-                    .iter()
-                    .zip(left)
-                    .all(|(&(k, _), left)| !left || best[k].is_some_and(|t| t.moves < d))
-            {
+            if likely.is_none() && all_found(kinds, &left, best, d) {
                 break;
             }
             let i = map.index(c);
@@ -315,36 +310,9 @@ impl TargetFinder {
                     }
                     anywhere.offer(c, d, chance);
                 }
-                for &(k, rule) in kinds {
-                    let better = |b: &Option<Target>| match b {
-                        None => true,
-                        Some(t) => {
-                            t.moves == d
-                                && self.tie_key(rule, map, c) < self.tie_key(rule, map, t.cell)
-                        }
-                    };
-                    let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
-                    if (m || a) && self.wants(rule, i) {
-                        if m {
-                            mine[k] = Some(target);
-                        }
-                        if a {
-                            any[k] = Some(target);
-                        }
-                    }
-                }
+                self.offer(map, kinds, target, in_territory, [&mut mine, &mut any]);
             }
-            for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
-                let Some(n) = map.offset(c, dr, dc) else {
-                    continue;
-                };
-                let j = map.index(n);
-                if map.is_obstacle(n) || self.first[j] != UNSEEN {
-                    continue;
-                }
-                self.first[j] = if c == pos { p as u8 } else { self.first[i] };
-                self.queue.push_back((n, d + 1));
-            }
+            self.reach_from(map, pos, (c, d), deltas);
         }
         let as_target = |best: &BestRate| {
             best.best().map(|(cell, moves)| Target {
@@ -363,6 +331,58 @@ impl TargetFinder {
             mine
         } else {
             any
+        }
+    }
+
+    /// Queues the cells one move from `c` (`d` moves from `pos`) that the
+    /// search has not reached yet, each with the first move towards it.
+    #[inline]
+    fn reach_from(&mut self, map: &GridMap, pos: Cell, (c, d): (Cell, u32), deltas: &[(i32, i32)]) {
+        let i = map.index(c);
+        for (p, &(dr, dc)) in deltas.iter().enumerate().skip(1) {
+            let Some(n) = map.offset(c, dr, dc) else {
+                continue;
+            };
+            let j = map.index(n);
+            if map.is_obstacle(n) || self.first[j] != UNSEEN {
+                continue;
+            }
+            self.first[j] = if c == pos { p as u8 } else { self.first[i] };
+            self.queue.push_back((n, d + 1));
+        }
+    }
+
+    /// Offers an open cell the search reached to each rule of `kinds`: it
+    /// becomes the rule's target in the territory (if it lies there) and
+    /// anywhere where the rule wants it and it is nearer than the target
+    /// so far, or as near and first by the rule's tie key.
+    #[inline]
+    fn offer(
+        &self,
+        map: &GridMap,
+        kinds: &[(usize, TargetRule)],
+        target: Target,
+        in_territory: bool,
+        [mine, any]: [&mut Targets; 2],
+    ) {
+        let (c, i) = (target.cell, map.index(target.cell));
+        for &(k, rule) in kinds {
+            let better = |b: &Option<Target>| match b {
+                None => true,
+                Some(t) => {
+                    t.moves == target.moves
+                        && self.tie_key(rule, map, c) < self.tie_key(rule, map, t.cell)
+                }
+            };
+            let (m, a) = (better(&mine[k]) && in_territory, better(&any[k]));
+            if (m || a) && self.wants(rule, i) {
+                if m {
+                    mine[k] = Some(target);
+                }
+                if a {
+                    any[k] = Some(target);
+                }
+            }
         }
     }
 
@@ -549,6 +569,17 @@ impl TargetFinder {
             TargetRule::Likely => false,
         }
     }
+}
+
+/// Whether the search can stop at a layer `d` moves away: every rule of
+/// `kinds` has a target nearer (in `best`) or wants no cell `left`.
+fn all_found(
+    kinds: &[(usize, TargetRule)],
+    left: &[bool; BASE_RULES + 1],
+    best: &Targets,
+    d: u32,
+) -> bool {
+    (kinds.iter().zip(left)).all(|(&(k, _), &left)| !left || best[k].is_some_and(|t| t.moves < d))
 }
 
 /// Writes the features of the `config.target_rules()` rules' targets (found
