@@ -243,46 +243,10 @@ impl VecEnv {
     /// its robots' rewards sum to `max_reward` per robot (terminated) or after
     /// `max_steps` (truncated), for all its robots at once.
     fn step_fleets(&mut self, actions: &[usize]) -> Result<(), EnvError> {
-        let (d, n) = (self.obs_dim, self.robots);
+        let n = self.robots;
         for lo in (0..self.envs.len()).step_by(n) {
-            for (r, &action) in actions.iter().enumerate().skip(lo).take(n) {
-                self.occupied.clear();
-                if !self.pass_through {
-                    self.occupied.extend(
-                        (lo..lo + n)
-                            .filter(|&q| q != r)
-                            .map(|q| self.envs[q].position()),
-                    );
-                }
-                let row = &mut self.obs[r * d..(r + 1) * d];
-                let info = self.envs[r].step_among(action, row, &self.occupied)?;
-                self.rewards[r] = info.reward;
-                self.infos[r] = Some(info);
-                if self.pass_through {
-                    // Two robots may stand on one cell: share at once, so
-                    // the later one's sample of it is a repeat.
-                    self.share(lo, r);
-                }
-            }
-            if !self.pass_through {
-                for r in lo..lo + n {
-                    self.share(lo, r);
-                }
-            }
-            let total: f32 = self.envs[lo..lo + n]
-                .iter()
-                .map(EnvCore::episode_reward)
-                .sum();
-            let terminated = total >= self.fleet_episode.max_reward * n as f32;
-            // The fleet's clock is its slowest robot's.
-            let seconds = self.envs[lo..lo + n]
-                .iter()
-                .map(EnvCore::elapsed)
-                .fold(0.0, f32::max);
-            let truncated = !terminated
-                && self
-                    .fleet_episode
-                    .out_of_time(self.envs[lo].steps(), seconds);
+            self.move_fleet(lo, &actions[lo..lo + n])?;
+            let (terminated, truncated) = self.fleet_episode_over(lo);
             for r in lo..lo + n {
                 self.terminated[r] = terminated;
                 self.truncated[r] = truncated;
@@ -292,31 +256,81 @@ impl VecEnv {
                 }
             }
             if terminated || truncated {
-                // The final observations show the others where they stand
-                // after this step (the bootstrap's V(s_final) reads them).
-                self.refresh_group(lo);
-                self.final_obs[lo * d..(lo + n) * d]
-                    .copy_from_slice(&self.obs[lo * d..(lo + n) * d]);
-                let mut m = self.map_index[lo];
-                if !self.pool.is_empty() {
-                    let groups = (self.envs.len() / n) as u64;
-                    let k = self.episodes[lo] + 1;
-                    m = ((lo / n) as u64 + k * groups) as usize % self.pool.len();
-                    for r in lo..lo + n {
-                        self.episodes[r] = k;
-                        self.map_index[r] = m;
-                        self.envs[r].switch_map(&self.pool[m]);
-                    }
-                }
-                for r in lo..lo + n {
-                    let row = &mut self.obs[r * d..(r + 1) * d];
-                    self.envs[r].reset_at(None, self.starts[m][r - lo], row);
-                    keep_to_territory(&mut self.envs[r], &self.territories, m, r - lo, row);
-                }
+                self.next_fleet_episode(lo);
             }
             self.refresh_group(lo);
         }
         Ok(())
+    }
+
+    /// The robots of the fleet from env `lo` take `actions` in id order,
+    /// then share their samples (at once with `pass_through`).
+    fn move_fleet(&mut self, lo: usize, actions: &[usize]) -> Result<(), EnvError> {
+        let (d, n) = (self.obs_dim, self.robots);
+        for (r, &action) in (lo..).zip(actions) {
+            self.occupied.clear();
+            if !self.pass_through {
+                self.occupied.extend(
+                    (lo..lo + n)
+                        .filter(|&q| q != r)
+                        .map(|q| self.envs[q].position()),
+                );
+            }
+            let row = &mut self.obs[r * d..(r + 1) * d];
+            let info = self.envs[r].step_among(action, row, &self.occupied)?;
+            self.rewards[r] = info.reward;
+            self.infos[r] = Some(info);
+            if self.pass_through {
+                // Two robots may stand on one cell: share at once, so
+                // the later one's sample of it is a repeat.
+                self.share(lo, r);
+            }
+        }
+        if !self.pass_through {
+            for r in lo..lo + n {
+                self.share(lo, r);
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the episode of the fleet from env `lo` is over: terminated
+    /// (its rewards sum to `max_reward` per robot), truncated (out of
+    /// steps or time).
+    fn fleet_episode_over(&self, lo: usize) -> (bool, bool) {
+        let fleet = &self.envs[lo..lo + self.robots];
+        let total: f32 = fleet.iter().map(EnvCore::episode_reward).sum();
+        let terminated = total >= self.fleet_episode.max_reward * self.robots as f32;
+        // The fleet's clock is its slowest robot's.
+        let seconds = fleet.iter().map(EnvCore::elapsed).fold(0.0, f32::max);
+        let truncated = !terminated && self.fleet_episode.out_of_time(fleet[0].steps(), seconds);
+        (terminated, truncated)
+    }
+
+    /// Keeps the final observations of the fleet from env `lo`, then starts
+    /// its next episode (on the pool's next map, if any).
+    fn next_fleet_episode(&mut self, lo: usize) {
+        let (d, n) = (self.obs_dim, self.robots);
+        // The final observations show the others where they stand
+        // after this step (the bootstrap's V(s_final) reads them).
+        self.refresh_group(lo);
+        self.final_obs[lo * d..(lo + n) * d].copy_from_slice(&self.obs[lo * d..(lo + n) * d]);
+        let mut m = self.map_index[lo];
+        if !self.pool.is_empty() {
+            let groups = (self.envs.len() / n) as u64;
+            let k = self.episodes[lo] + 1;
+            m = ((lo / n) as u64 + k * groups) as usize % self.pool.len();
+            for r in lo..lo + n {
+                self.episodes[r] = k;
+                self.map_index[r] = m;
+                self.envs[r].switch_map(&self.pool[m]);
+            }
+        }
+        for r in lo..lo + n {
+            let row = &mut self.obs[r * d..(r + 1) * d];
+            self.envs[r].reset_at(None, self.starts[m][r - lo], row);
+            keep_to_territory(&mut self.envs[r], &self.territories, m, r - lo, row);
+        }
     }
 
     /// Keeps every fleet robot's target waypoints to its territory, from
