@@ -179,15 +179,12 @@ struct Tally {
 }
 
 /// Adds one to `x`, or takes one away.
-fn bump<T: Copy + std::ops::Add<Output = T> + std::ops::Sub<Output = T> + From<u8>>(
-    x: &mut T,
-    add: bool,
-) {
-    *x = if add {
-        *x + T::from(1)
+fn bump<T: From<u8> + std::ops::AddAssign + std::ops::SubAssign>(x: &mut T, add: bool) {
+    if add {
+        *x += T::from(1);
     } else {
-        *x - T::from(1)
-    };
+        *x -= T::from(1);
+    }
 }
 
 /// Sentinel of `TargetFinder::first`: not reached yet.
@@ -475,7 +472,7 @@ impl TargetFinder {
             return;
         }
         if v <= 0.0 {
-            return;
+            return; // neither open nor sampled (no sample value is below 0)
         }
         let dirty = sensor.is_dirty(2.0 * v - 1.0);
         let t = &mut self.tally;
