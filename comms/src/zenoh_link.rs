@@ -833,7 +833,11 @@ impl FleetLink for ZenohLink {
 /// fleet closing at once ([`ZenohLink::close_all`]) waits until nothing
 /// has reached any member for this long; one fixed wait was outlasted by
 /// the backlog of 8-robot missions (figures: HISTORY.md, session 26).
-const SETTLE: Duration = Duration::from_millis(20);
+/// 5 ms since session 32 (20 ms before): no such line in 2,352 sharing
+/// missions of 4 and 8 learned, coverage, corner and bayes robots and 392
+/// of 8 random and wall-follow ones (`study --jobs 2`, a third of them
+/// beside a training), and the same mission records.
+const SETTLE: Duration = Duration::from_millis(5);
 
 /// The longest a closing fleet waits for its members to go quiet.
 pub const QUIET_MAX: Duration = Duration::from_secs(1);
@@ -860,6 +864,11 @@ impl ZenohLink {
     pub fn close_all(links: impl IntoIterator<Item = ZenohLink>) {
         let mut links: Vec<ZenohLink> = links.into_iter().collect();
         links.iter_mut().for_each(Self::leave);
+        if let [lone] = links.as_mut_slice() {
+            // No other session sends to it: nothing can be in flight.
+            lone.settled = true;
+            return;
+        }
         let heard = |links: &[ZenohLink]| -> u64 {
             links
                 .iter()
