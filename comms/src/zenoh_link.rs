@@ -833,11 +833,10 @@ impl FleetLink for ZenohLink {
 /// fleet closing at once ([`ZenohLink::close_all`]) waits until nothing
 /// has reached any member for this long; one fixed wait was outlasted by
 /// the backlog of 8-robot missions (figures: HISTORY.md, session 26).
-/// 5 ms since session 32 (20 ms before): no such line in 2,352 sharing
-/// missions of 4 and 8 learned, coverage, corner and bayes robots and 392
-/// of 8 random and wall-follow ones (`study --jobs 2`, a third of them
-/// beside a training), and the same mission records.
-const SETTLE: Duration = Duration::from_millis(5);
+/// 5 ms was tried in session 32: no such line in 2,744 sharing missions
+/// of small studies, but 102 in one run of study-v18's plan (24,010
+/// missions; none with 20 ms in two runs).
+const SETTLE: Duration = Duration::from_millis(20);
 
 /// The longest a closing fleet waits for its members to go quiet.
 pub const QUIET_MAX: Duration = Duration::from_secs(1);
