@@ -299,7 +299,7 @@ impl TargetFinder {
                     moves: d,
                     first_move: self.first[i] as usize,
                 };
-                let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
+                let in_territory = within(&self.territory, i);
                 if let Some((e, in_mine, anywhere)) = likely.as_mut() {
                     let chance = e.chance(c);
                     if in_territory {
@@ -474,7 +474,7 @@ impl TargetFinder {
         if v <= 0.0 {
             return; // neither open nor sampled (no sample value is below 0)
         }
-        let dirty = sensor.is_dirty(2.0 * v - 1.0);
+        let dirty = reads_dirty(v, sensor);
         let t = &mut self.tally;
         if free {
             let kind = self.walls[i].min(2) as usize;
@@ -497,7 +497,7 @@ impl TargetFinder {
             // An open neighbour is now next to dirt, or no longer.
             let open = !map.obstacles()[j] && f32::from_bits(t.seen[j]) == 0.0;
             if open && wanted_before != (t.dirty_near[j] > 0) {
-                let in_territory = self.territory.as_ref().is_none_or(|t| t[j]);
+                let in_territory = within(&self.territory, j);
                 let rule = TargetRule::NextToDirt as usize;
                 bump(&mut t.wanted[0][rule], add);
                 if in_territory {
@@ -510,7 +510,7 @@ impl TargetFinder {
     /// Adds (or takes away) the open cell `i`: the rules that want it and,
     /// with `fresh`, its region's open cells.
     fn count_open(&mut self, i: usize, add: bool) {
-        let in_territory = self.territory.as_ref().is_none_or(|t| t[i]);
+        let in_territory = within(&self.territory, i);
         for (k, &rule) in TargetRule::ALL[..BASE_RULES].iter().enumerate() {
             if self.wants(rule, i) {
                 bump(&mut self.tally.wanted[0][k], add);
@@ -696,8 +696,17 @@ pub fn write_clustering(map: &GridMap, sampled: &[f32], sensor: &SensorConfig, o
 
 /// The cell was sampled and its first sample read dirty.
 pub fn found_dirty(map: &GridMap, c: Cell, sampled: &[f32], sensor: &SensorConfig) -> bool {
-    let v = sampled[map.index(c)];
+    reads_dirty(sampled[map.index(c)], sensor)
+}
+
+/// A sampled-channel value `v` is a sample that read dirty (0: none).
+fn reads_dirty(v: f32, sensor: &SensorConfig) -> bool {
     v > 0.0 && sensor.is_dirty(2.0 * v - 1.0)
+}
+
+/// Whether cell `i` lies in `territory` (none: the whole map).
+fn within(territory: &Option<Vec<bool>>, i: usize) -> bool {
+    territory.as_ref().is_none_or(|t| t[i])
 }
 
 /// The 8 neighbours of `c` on the map.
