@@ -27,6 +27,19 @@ impl MapError {
             message: message.into(),
         }
     }
+    pub(crate) fn parse(
+        source: &str,
+        line: usize,
+        column: usize,
+        message: impl Into<String>,
+    ) -> Self {
+        Self::Parse {
+            source_name: source.to_string(),
+            line,
+            column,
+            message: message.into(),
+        }
+    }
     pub(crate) fn spec(spec: &str, message: impl Into<String>) -> Self {
         Self::Spec {
             spec: spec.to_string(),

@@ -236,23 +236,11 @@ impl GridMap {
     /// Parses the plain-text map format. `source` names the file (or
     /// built-in) in error messages.
     pub fn parse(source: &str, text: &str) -> Result<Self, MapError> {
-        let mut rows: Vec<(usize, &str)> = Vec::new();
-        for (i, line) in text.lines().enumerate() {
-            let line = line.trim_end();
-            if line.trim_start().starts_with(';') || line.trim().is_empty() {
-                continue;
-            }
-            rows.push((i + 1, line));
-        }
-        if rows.is_empty() {
-            return Err(MapError::Parse {
-                source_name: source.into(),
-                line: 1,
-                column: 1,
-                message: "the map has no rows".into(),
-            });
-        }
-        let width = rows[0].1.chars().count();
+        let rows = content_rows(text);
+        let Some(&(first_line, first_row)) = rows.first() else {
+            return Err(MapError::parse(source, 1, 1, "the map has no rows"));
+        };
+        let width = first_row.chars().count();
         let height = rows.len();
         if width > MAX_SIDE || height > MAX_SIDE {
             return Err(MapError::invalid(
@@ -266,57 +254,29 @@ impl GridMap {
         for (r, &(line_no, line)) in rows.iter().enumerate() {
             let n = line.chars().count();
             if n != width {
-                return Err(MapError::Parse {
-                    source_name: source.into(),
-                    line: line_no,
-                    column: n.min(width) + 1,
-                    message: format!(
-                        "row has {n} cells but the first row (line {}) has {width}",
-                        rows[0].0
-                    ),
-                });
+                let message =
+                    format!("row has {n} cells but the first row (line {first_line}) has {width}");
+                return Err(MapError::parse(source, line_no, n.min(width) + 1, message));
             }
             for (c, ch) in line.chars().enumerate() {
-                let (obs, level) = match ch {
-                    '#' => (true, 0.0),
-                    '.' => (false, 0.0),
-                    '1'..='9' => (false, (ch as u8 - b'0') as f32 / 10.0),
-                    '*' => (false, 1.0),
-                    'S' => {
-                        if let Some(prev) = start {
-                            return Err(MapError::Parse {
-                                source_name: source.into(),
-                                line: line_no,
-                                column: c + 1,
-                                message: format!("a second start 'S'; the first is at {prev}"),
-                            });
-                        }
-                        start = Some(Cell::new(r as u16, c as u16));
-                        (false, 0.0)
+                let at = |message: String| MapError::parse(source, line_no, c + 1, message);
+                if ch == 'S' {
+                    if let Some(prev) = start {
+                        return Err(at(format!("a second start 'S'; the first is at {prev}")));
                     }
-                    other => {
-                        return Err(MapError::Parse {
-                            source_name: source.into(),
-                            line: line_no,
-                            column: c + 1,
-                            message: format!(
-                                "unknown character {other:?}; expected one of # . 1-9 * S"
-                            ),
-                        })
-                    }
-                };
+                    start = Some(Cell::new(r as u16, c as u16));
+                }
+                let (obs, level) = symbol(ch).ok_or_else(|| {
+                    at(format!(
+                        "unknown character {ch:?}; expected one of # . 1-9 * S"
+                    ))
+                })?;
                 obstacle.push(obs);
                 dirt.push(level);
             }
         }
-        let Some(start) = start else {
-            return Err(MapError::Parse {
-                source_name: source.into(),
-                line: rows[0].0,
-                column: 1,
-                message: "the map has no start 'S'".into(),
-            });
-        };
+        let start = start
+            .ok_or_else(|| MapError::parse(source, first_line, 1, "the map has no start 'S'"))?;
         Self::new(map_name(source), height, width, obstacle, dirt, start)
     }
 
@@ -395,6 +355,27 @@ impl GridMap {
             }
         }
         n
+    }
+}
+
+/// The map's rows with their 1-based line numbers: comment lines (`;`)
+/// and blank lines left out, trailing spaces trimmed.
+fn content_rows(text: &str) -> Vec<(usize, &str)> {
+    text.lines()
+        .enumerate()
+        .map(|(i, line)| (i + 1, line.trim_end()))
+        .filter(|(_, line)| !line.trim_start().starts_with(';') && !line.trim().is_empty())
+        .collect()
+}
+
+/// A map character's (obstacle, dirt level); the start `S` is clean floor.
+fn symbol(ch: char) -> Option<(bool, f32)> {
+    match ch {
+        '#' => Some((true, 0.0)),
+        '.' | 'S' => Some((false, 0.0)),
+        '1'..='9' => Some((false, (ch as u8 - b'0') as f32 / 10.0)),
+        '*' => Some((false, 1.0)),
+        _ => None,
     }
 }
 

@@ -127,12 +127,7 @@ impl MapFrame {
 }
 
 fn parse_err(path: &Path, line: usize, column: usize, message: impl Into<String>) -> MapError {
-    MapError::Parse {
-        source_name: path.display().to_string(),
-        line,
-        column,
-        message: message.into(),
-    }
+    MapError::parse(&path.display().to_string(), line, column, message)
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> MapError {

@@ -128,16 +128,7 @@ fn paper_setting(a: &DemoArgs) -> anyhow::Result<()> {
 
 fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(a.robots >= 1, "--robots 0: a fleet has at least one robot");
-    let maps = match &a.maps {
-        Some(m) => auditrl_env::expand_list(m)?,
-        None => {
-            let mut v = Vec::new();
-            for spec in demo_maps()? {
-                v.extend(auditrl_env::expand_spec(&spec)?);
-            }
-            v
-        }
-    };
+    let maps = mission_maps(a)?;
     println!(
         "auditrl demo, part 2: audit missions on {} maps no policy was trained on. A learned \
          audit policy (the `mission` profile: time-budget episodes, +1 per dirty cell found, \
@@ -164,6 +155,38 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
         Some(a.out.join("audit-train")),
         RunOptions::default(),
     )?;
+    let plan = mission_plan(a, maps, learned)?;
+    let out = a.out.join("study");
+    // A demo run is not resumed: its missions are made anew.
+    let _ = std::fs::remove_dir_all(&out);
+    study::open_or_check(&out, &plan)?;
+    study::run_missions(&out, &plan, &plan.missions(), 2)?;
+    let (records, _) = study::read_records(&out, &plan)?;
+    let summary = study::summary::write(&out, &plan, &records)?;
+    println!("{summary}");
+    println!(
+        "Study report: {} (the README's tables come from `auditrl study` with 5 training seeds \
+         on all 49 maps of heldout-v1)",
+        out.join("summary.md").display()
+    );
+    Ok(())
+}
+
+/// The missions' maps: `--maps`, or the demo's share of heldout-v1.
+fn mission_maps(a: &DemoArgs) -> anyhow::Result<Vec<String>> {
+    if let Some(m) = &a.maps {
+        return Ok(auditrl_env::expand_list(m)?);
+    }
+    let mut v = Vec::new();
+    for spec in demo_maps()? {
+        v.extend(auditrl_env::expand_spec(&spec)?);
+    }
+    Ok(v)
+}
+
+/// A one-seed study of the learned policy beside every heuristic, alone
+/// and as the demo's fleet.
+fn mission_plan(a: &DemoArgs, maps: Vec<String>, learned: PathBuf) -> anyhow::Result<StudyPlan> {
     let mut robots = vec![1];
     if a.robots > 1 {
         robots.push(a.robots);
@@ -191,18 +214,5 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     };
     plan.check()?;
     plan.record_checkpoints()?;
-    let out = a.out.join("study");
-    // A demo run is not resumed: its missions are made anew.
-    let _ = std::fs::remove_dir_all(&out);
-    study::open_or_check(&out, &plan)?;
-    study::run_missions(&out, &plan, &plan.missions(), 2)?;
-    let (records, _) = study::read_records(&out, &plan)?;
-    let summary = study::summary::write(&out, &plan, &records)?;
-    println!("{summary}");
-    println!(
-        "Study report: {} (the README's tables come from `auditrl study` with 5 training seeds \
-         on all 49 maps of heldout-v1)",
-        out.join("summary.md").display()
-    );
-    Ok(())
+    Ok(plan)
 }

@@ -10,6 +10,7 @@ use std::sync::OnceLock;
 
 use anyhow::Context as _;
 use auditrl_env::{Cell, Decision, GridMap, Outcome, Trial};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 /// DejaVu Sans 2.37.
@@ -62,18 +63,7 @@ pub fn line_chart(
     series: &[Series],
 ) -> anyhow::Result<()> {
     let text = font_ready();
-    let finite = |v: f64| v.is_finite();
-    let pts: Vec<(f64, f64)> = series
-        .iter()
-        .flat_map(|s| s.points.iter().copied())
-        .chain(series.iter().flat_map(|s| {
-            s.band
-                .iter()
-                .flatten()
-                .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
-        }))
-        .filter(|&(x, y)| finite(x) && finite(y))
-        .collect();
+    let pts = finite_points(series);
     let (x0, x1) = bounds(pts.iter().map(|p| p.0));
     let (y0, y1) = bounds(pts.iter().map(|p| p.1));
     let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
@@ -98,36 +88,70 @@ pub fn line_chart(
         chart.configure_mesh().disable_mesh().draw()?;
     }
     for (i, s) in series.iter().enumerate() {
-        let color = Palette99::pick(i).to_rgba();
-        if let Some(band) = &s.band {
-            let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
-            poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
-            poly.retain(|&(x, y)| finite(x) && finite(y));
-            chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
-        }
-        let line: Vec<(f64, f64)> = s
-            .points
-            .iter()
-            .copied()
-            .filter(|&(x, y)| finite(x) && finite(y))
-            .collect();
-        let drawn = chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
-        if text {
-            drawn.label(s.name.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
-        }
+        draw_line(&mut chart, Palette99::pick(i).to_rgba(), s, text)?;
     }
     if text && series.len() > 1 {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()?;
+        draw_legend(&mut chart)?;
     }
     root.present()
         .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// A chart drawn in metres or in any other pair of real axes.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+fn finite(v: f64) -> bool {
+    v.is_finite()
+}
+
+/// Every finite point of the series and their bands: what the axes span.
+fn finite_points(series: &[Series]) -> Vec<(f64, f64)> {
+    series
+        .iter()
+        .flat_map(|s| s.points.iter().copied())
+        .chain(series.iter().flat_map(|s| {
+            s.band
+                .iter()
+                .flatten()
+                .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
+        }))
+        .filter(|&(x, y)| finite(x) && finite(y))
+        .collect()
+}
+
+/// One series: its band shaded, then its line, named in the legend.
+fn draw_line(chart: &mut Chart, color: RGBAColor, s: &Series, text: bool) -> anyhow::Result<()> {
+    if let Some(band) = &s.band {
+        let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
+        poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
+        poly.retain(|&(x, y)| finite(x) && finite(y));
+        chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
+    }
+    let line: Vec<(f64, f64)> = s
+        .points
+        .iter()
+        .copied()
+        .filter(|&(x, y)| finite(x) && finite(y))
+        .collect();
+    let drawn = chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
+    if text {
+        drawn.label(s.name.clone()).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+        });
+    }
+    Ok(())
+}
+
+/// The legend of the labelled series, boxed.
+fn draw_legend<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>) -> anyhow::Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()?;
     Ok(())
 }
 
@@ -222,7 +246,6 @@ fn draw_trial_map(
             cell_colour(map, c).filled(),
         )
     }))?;
-    let (sx, sy) = map.cell_centre(map.start());
     for (i, (name, trial)) in trials.iter().enumerate() {
         let colour = Palette99::pick(i + 1).to_rgba();
         let (tx, ty) = trial.start_location;
@@ -239,47 +262,50 @@ fn draw_trial_map(
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
             });
         }
-        let r = (0.18 * cs * px) as i32;
-        for wp in &trial.waypoints {
-            let p = (wp.location.0 as f64, wp.location.1 as f64);
-            match (wp.decision, wp.outcome) {
-                (Decision::Sample, Outcome::Success) => {
-                    chart.draw_series(std::iter::once(Circle::new(
-                        p,
-                        r,
-                        RGBColor(30, 160, 60).filled(),
-                    )))?;
-                }
-                (Decision::Sample, _) => {
-                    chart.draw_series(std::iter::once(Cross::new(
-                        p,
-                        r,
-                        RGBColor(210, 30, 30).stroke_width(3),
-                    )))?;
-                }
-                (Decision::NotSample, Outcome::TypeII) => {
-                    let d = 0.15 * cs;
-                    chart.draw_series(std::iter::once(Rectangle::new(
-                        [(p.0 - d, p.1 - d), (p.0 + d, p.1 + d)],
-                        RGBColor(240, 140, 0).stroke_width(2),
-                    )))?;
-                }
-                _ => {}
-            }
-        }
+        draw_waypoint_marks(&mut chart, trial, cs, px)?;
     }
+    let (sx, sy) = map.cell_centre(map.start());
     chart.draw_series(std::iter::once(TriangleMarker::new(
         (sx as f64, sy as f64),
         (0.25 * cs * px) as i32,
         RGBColor(20, 60, 200).filled(),
     )))?;
     if text && trials.len() > 1 {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 14))
-            .draw()?;
+        draw_legend(&mut chart)?;
+    }
+    Ok(())
+}
+
+/// A trial's samples by result (green dot: dirty, red cross: Type-I) and
+/// the dirty waypoints it passed without sampling (orange square: Type-II).
+fn draw_waypoint_marks(chart: &mut Chart, trial: &Trial, cs: f64, px: f64) -> anyhow::Result<()> {
+    let r = (0.18 * cs * px) as i32;
+    for wp in &trial.waypoints {
+        let p = (wp.location.0 as f64, wp.location.1 as f64);
+        match (wp.decision, wp.outcome) {
+            (Decision::Sample, Outcome::Success) => {
+                chart.draw_series(std::iter::once(Circle::new(
+                    p,
+                    r,
+                    RGBColor(30, 160, 60).filled(),
+                )))?;
+            }
+            (Decision::Sample, _) => {
+                chart.draw_series(std::iter::once(Cross::new(
+                    p,
+                    r,
+                    RGBColor(210, 30, 30).stroke_width(3),
+                )))?;
+            }
+            (Decision::NotSample, Outcome::TypeII) => {
+                let d = 0.15 * cs;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [(p.0 - d, p.1 - d), (p.0 + d, p.1 + d)],
+                    RGBColor(240, 140, 0).stroke_width(2),
+                )))?;
+            }
+            _ => {}
+        }
     }
     Ok(())
 }

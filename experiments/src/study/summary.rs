@@ -226,61 +226,68 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     );
     let names = plan.controllers();
     for c in &names {
-        let cell = Cell::of(all, c, 1, true);
-        let m = cell.recall(plan);
-        let flat: Vec<f64> = m.iter().flatten().copied().collect();
-        let (mut samples, mut clean, mut finds, mut seconds) = (0usize, 0usize, 0f64, 0f64);
-        for r in &cell.records {
-            let budget = plan.budget * r.t_cov;
-            let (n, cl) = r.samples_at(budget);
-            samples += n;
-            clean += cl;
-            finds += r.recall_at(budget) * r.dirty_cells as f64;
-            seconds += budget;
-        }
-        let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
-        let _ = writeln!(
-            s,
-            "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} |",
-            est(stats::bootstrap(&m, stats::iqm, REPS, rng), 100.0, 1),
-            100.0 * stats::mean(&flat),
-            if finds > 0.0 {
-                format!("{:.2}", samples as f64 / finds)
-            } else {
-                "-".into()
-            },
-            60.0 * samples as f64 / seconds.max(1.0),
-            clean as f64 / cell.records.len().max(1) as f64,
-            if t90.is_empty() {
-                format!("not reached (0/{})", cell.records.len())
-            } else {
-                format!(
-                    "{:.0} s ({}/{})",
-                    stats::median(&t90),
-                    t90.len(),
-                    cell.records.len()
-                )
-            },
-        );
+        one_robot_row(s, plan, c, &Cell::of(all, c, 1, true), rng);
     }
     s.push('\n');
     learned_vs_heuristics(s, plan, all, rng);
+    let mats: Vec<Vec<Vec<f64>>> = names
+        .iter()
+        .map(|c| Cell::of(all, c, 1, true).recall(plan))
+        .collect();
+    improvement_matrix(s, &names, &mats);
+    hindsight(s, &plan.heuristics, &names, &mats);
+}
+
+/// One controller's row of the one-robot table: recall, and what the
+/// missions spent on it by the budget.
+fn one_robot_row(s: &mut String, plan: &StudyPlan, c: &str, cell: &Cell, rng: &mut ChaCha8Rng) {
+    let m = cell.recall(plan);
+    let flat: Vec<f64> = m.iter().flatten().copied().collect();
+    let (mut samples, mut clean, mut finds, mut seconds) = (0usize, 0usize, 0f64, 0f64);
+    for r in &cell.records {
+        let budget = plan.budget * r.t_cov;
+        let (n, cl) = r.samples_at(budget);
+        samples += n;
+        clean += cl;
+        finds += r.recall_at(budget) * r.dirty_cells as f64;
+        seconds += budget;
+    }
+    let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
+    let missions = cell.records.len();
+    let _ = writeln!(
+        s,
+        "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} |",
+        est(stats::bootstrap(&m, stats::iqm, REPS, rng), 100.0, 1),
+        100.0 * stats::mean(&flat),
+        if finds > 0.0 {
+            format!("{:.2}", samples as f64 / finds)
+        } else {
+            "-".into()
+        },
+        60.0 * samples as f64 / seconds.max(1.0),
+        clean as f64 / missions.max(1) as f64,
+        if t90.is_empty() {
+            format!("not reached (0/{missions})")
+        } else {
+            format!("{:.0} s ({}/{missions})", stats::median(&t90), t90.len())
+        },
+    );
+}
+
+/// P(row > column) for every pair of controllers, one robot.
+fn improvement_matrix(s: &mut String, names: &[String], mats: &[Vec<Vec<f64>>]) {
     s.push_str(
         "### Probability of improvement, P(row > column), one robot, recall at the budget\n\n| |",
     );
-    for c in &names {
+    for c in names {
         let _ = write!(s, " {c} |");
     }
     s.push_str("\n|---|");
     s.push_str(&"---|".repeat(names.len()));
     s.push('\n');
-    let mats: Vec<Vec<Vec<f64>>> = names
-        .iter()
-        .map(|c| Cell::of(all, c, 1, true).recall(plan))
-        .collect();
     for (i, c) in names.iter().enumerate() {
         let _ = write!(s, "| {c} |");
-        for (j, _) in names.iter().enumerate() {
+        for j in 0..names.len() {
             if i == j {
                 s.push_str(" - |");
             } else {
@@ -291,7 +298,6 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         s.push('\n');
     }
     s.push('\n');
-    hindsight(s, &plan.heuristics, &names, &mats);
 }
 
 /// Each learned configuration against each heuristic, one robot: the IQM
