@@ -136,10 +136,8 @@ pub fn ppo_loss(
         let log_ratio = logp[a] - batch.old_log_probs[i];
         let ratio = log_ratio.exp();
         // Policy: the clipped surrogate.
-        let l1 = -adv * ratio;
-        let l2 = -adv * ratio.clamp(1.0 - eps, 1.0 + eps);
-        pg_sum += l1.max(l2) as f64;
-        let d_ratio = if l1 >= l2 { -adv } else { 0.0 };
+        let (pg, d_ratio) = clipped_surrogate(adv, ratio, eps);
+        pg_sum += pg as f64;
         let d_logp_a = d_ratio * ratio * inv_b;
         // Entropy bonus.
         let h = entropy(&logp);
@@ -147,20 +145,10 @@ pub fn ppo_loss(
         policy_entropy_grad(&mut d[1..], &logp, a, d_logp_a, cfg.ent_coef * inv_b, h);
         // Value.
         let ret = batch.returns[i];
-        let unclipped = (v - ret) * (v - ret);
         let (v_loss, d_v) = if cfg.clip_vloss {
-            let old = batch.old_values[i];
-            let delta = v - old;
-            let vc = old + delta.clamp(-eps, eps);
-            let c = (vc - ret) * (vc - ret);
-            if unclipped >= c {
-                (0.5 * unclipped, v - ret)
-            } else {
-                let inside = if delta.abs() <= eps { 1.0 } else { 0.0 };
-                (0.5 * c, (vc - ret) * inside)
-            }
+            clipped_value_loss(v, batch.old_values[i], ret, eps)
         } else {
-            (0.5 * unclipped, v - ret)
+            (0.5 * (v - ret) * (v - ret), v - ret)
         };
         v_sum += v_loss as f64;
         d[0] = cfg.vf_coef * inv_b * d_v;
@@ -183,6 +171,29 @@ pub fn ppo_loss(
         ("approx_kl", kl_sum / n),
         ("clip_fraction", clipped as f64 / n),
     ]
+}
+
+/// The clipped surrogate `max(-A r, -A clip(r, 1 - eps, 1 + eps))` and its
+/// derivative in the ratio `r` (zero where the clipped term is the max).
+pub(crate) fn clipped_surrogate(adv: f32, ratio: f32, eps: f32) -> (f32, f32) {
+    let l1 = -adv * ratio;
+    let l2 = -adv * ratio.clamp(1.0 - eps, 1.0 + eps);
+    (l1.max(l2), if l1 >= l2 { -adv } else { 0.0 })
+}
+
+/// CleanRL's clipped value loss `0.5 max((v - R)^2, (v_clip - R)^2)`, with
+/// `v_clip` the old value moved by at most `eps`, and its derivative in `v`.
+fn clipped_value_loss(v: f32, old: f32, ret: f32, eps: f32) -> (f32, f32) {
+    let unclipped = (v - ret) * (v - ret);
+    let delta = v - old;
+    let vc = old + delta.clamp(-eps, eps);
+    let c = (vc - ret) * (vc - ret);
+    if unclipped >= c {
+        (0.5 * unclipped, v - ret)
+    } else {
+        let inside = if delta.abs() <= eps { 1.0 } else { 0.0 };
+        (0.5 * c, (vc - ret) * inside)
+    }
 }
 
 /// Mean and standard deviation normalisation, as CleanRL (`std + 1e-8`,

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{minibatch_epochs, Minibatch, OnPolicyAlgorithm, UpdateStats};
-use crate::algorithms::ppo::normalise;
+use crate::algorithms::ppo::{clipped_surrogate, normalise};
 use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
 use crate::error::{AgentError, Result};
@@ -104,10 +104,7 @@ pub fn ppo_kl_loss(
         let log_ratio = logp[a] - mb.old_log_probs[i];
         let ratio = log_ratio.exp();
         let (term, d_ratio) = match cfg.clip_coef {
-            Some(eps) => {
-                let (l1, l2) = (-adv * ratio, -adv * ratio.clamp(1.0 - eps, 1.0 + eps));
-                (l1.max(l2), if l1 >= l2 { -adv } else { 0.0 })
-            }
+            Some(eps) => clipped_surrogate(adv, ratio, eps),
             None => (-adv * ratio, -adv),
         };
         pg += term as f64;
