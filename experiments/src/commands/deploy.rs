@@ -170,6 +170,29 @@ fn write_report(
     r: &DeployReport,
 ) -> anyhow::Result<()> {
     let t = &r.trial;
+    std::fs::write(a.out.join("deploy.md"), report_markdown(a, r))?;
+    std::fs::write(a.out.join("trial.csv"), t.to_csv())?;
+    std::fs::write(a.out.join("deploy.json"), serde_json::to_string_pretty(r)?)?;
+    plots::trial_map(
+        &a.out.join("trial.png"),
+        &format!("Robot {} on {}", r.robot, r.map),
+        map,
+        &[("robot", t)],
+    )?;
+    let points = scored_points([t]);
+    plots::hotspots(
+        &a.out.join("hotspots.png"),
+        &format!("Dirt hot spots, robot {} on {}", r.robot, r.map),
+        map,
+        &points,
+        map.cell_size as f64,
+    )?;
+    Ok(())
+}
+
+/// `deploy.md`: what drove the robot, the run's totals and its waypoints.
+fn report_markdown(a: &DeployArgs, r: &DeployReport) -> String {
+    let t = &r.trial;
     let mut md = format!(
         "# Deployment of `{}` on robot {} ({})\n\n{}\n\n",
         match (&a.checkpoint, &a.baseline) {
@@ -219,22 +242,5 @@ fn write_report(
             w.goal_result
         );
     }
-    std::fs::write(a.out.join("deploy.md"), md)?;
-    std::fs::write(a.out.join("trial.csv"), t.to_csv())?;
-    std::fs::write(a.out.join("deploy.json"), serde_json::to_string_pretty(r)?)?;
-    plots::trial_map(
-        &a.out.join("trial.png"),
-        &format!("Robot {} on {}", r.robot, r.map),
-        map,
-        &[("robot", t)],
-    )?;
-    let points = scored_points([t]);
-    plots::hotspots(
-        &a.out.join("hotspots.png"),
-        &format!("Dirt hot spots, robot {} on {}", r.robot, r.map),
-        map,
-        &points,
-        map.cell_size as f64,
-    )?;
-    Ok(())
+    md
 }
