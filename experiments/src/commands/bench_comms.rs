@@ -99,8 +99,32 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
     let (mut links, ports) = open_fleet(n)?;
     let (first, rest) = links.split_at_mut(1);
     let publisher = &mut first[0];
+    let lat = latencies(publisher, rest, a.latency_samples)?;
+    let (join_ms, leave_ms) = join_and_leave(publisher, rest, &ports)?;
+    let samples_per_s = burst_rate(publisher, rest, a.burst)?;
+    let (rejoin, fresh) = rejoin_and_fresh_join(&mut links, &ports)?;
+    Ok(Row {
+        members: n,
+        p50_us: percentile(&lat, 0.5),
+        p99_us: percentile(&lat, 0.99),
+        max_us: *lat.last().unwrap_or(&0.0),
+        samples_per_s,
+        join_ms,
+        leave_ms,
+        rejoin,
+        fresh,
+    })
+}
+
+/// Publish-to-merged latencies in microseconds, sorted: each sample timed
+/// until every other member holds it, after 200 warm-up samples.
+fn latencies(
+    publisher: &mut ZenohLink,
+    rest: &[ZenohLink],
+    count: usize,
+) -> anyhow::Result<Vec<f64>> {
     let mut k = 0usize;
-    let mut publish_and_wait = |publisher: &mut ZenohLink, rest: &[ZenohLink]| {
+    let mut publish_and_wait = |publisher: &mut ZenohLink| {
         let s = publisher.publish_sample(cell(k), 0.5, k as f64)?;
         k += 1;
         for l in rest {
@@ -111,20 +135,28 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
         anyhow::Ok(())
     };
     for _ in 0..200 {
-        publish_and_wait(publisher, rest)?; // warm-up
+        publish_and_wait(publisher)?; // warm-up
     }
-    let mut lat = Vec::with_capacity(a.latency_samples);
-    for _ in 0..a.latency_samples {
+    let mut lat = Vec::with_capacity(count);
+    for _ in 0..count {
         let t0 = Instant::now();
-        publish_and_wait(publisher, rest)?;
+        publish_and_wait(publisher)?;
         lat.push(t0.elapsed().as_secs_f64() * 1e6);
     }
     lat.sort_by(f64::total_cmp);
+    Ok(lat)
+}
 
-    // A newcomer joins, syncs, then leaves.
+/// A newcomer joins, syncs, then leaves: milliseconds until every member
+/// saw it join, and saw it leave.
+fn join_and_leave(
+    publisher: &ZenohLink,
+    rest: &[ZenohLink],
+    ports: &[u16],
+) -> anyhow::Result<(f64, f64)> {
     let t0 = Instant::now();
-    let newcomer = ZenohLink::open(1000, validator(), &peer(free_port()?, &ports))?;
-    for l in std::iter::once(&*publisher).chain(rest.iter()) {
+    let newcomer = ZenohLink::open(1000, validator(), &peer(free_port()?, ports))?;
+    for l in std::iter::once(publisher).chain(rest.iter()) {
         if !l.wait_until(WAIT, |v| v.members.contains(&1000)) {
             bail!("robot {} never saw the newcomer", l.robot());
         }
@@ -137,38 +169,30 @@ fn measure(n: usize, a: &CommsBenchArgs) -> anyhow::Result<Row> {
     }
     let t0 = Instant::now();
     drop(newcomer);
-    for l in std::iter::once(&*publisher).chain(rest.iter()) {
+    for l in std::iter::once(publisher).chain(rest.iter()) {
         if !l.wait_until(WAIT, |v| !v.members.contains(&1000)) {
             bail!("robot {} never saw the newcomer leave", l.robot());
         }
     }
-    let leave_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok((join_ms, t0.elapsed().as_secs_f64() * 1e3))
+}
+
+/// Samples per second of a burst published at once, until every other
+/// member holds all of it.
+fn burst_rate(publisher: &mut ZenohLink, rest: &[ZenohLink], burst: usize) -> anyhow::Result<f64> {
     let base = publisher.sampled_set().sample_count();
     let t0 = Instant::now();
-    for i in 0..a.burst {
+    for i in 0..burst {
         publisher.publish_sample(cell(i), 0.5, i as f64)?;
     }
-    for l in rest.iter() {
+    for l in rest {
         if !l.wait_until(Duration::from_secs(300), |v| {
-            v.set.sample_count() >= base + a.burst
+            v.set.sample_count() >= base + burst
         }) {
             bail!("robot {} did not get the whole burst", l.robot());
         }
     }
-    let samples_per_s = a.burst as f64 / t0.elapsed().as_secs_f64();
-    let (rejoin, fresh) = rejoin_and_fresh_join(&mut links, &ports)?;
-
-    Ok(Row {
-        members: n,
-        p50_us: percentile(&lat, 0.5),
-        p99_us: percentile(&lat, 0.99),
-        max_us: *lat.last().unwrap_or(&0.0),
-        samples_per_s,
-        join_ms,
-        leave_ms,
-        rejoin,
-        fresh,
-    })
+    Ok(burst as f64 / t0.elapsed().as_secs_f64())
 }
 
 /// How long a member takes to hold the whole set, and the set replies the
