@@ -165,7 +165,7 @@ fn audit_missions(a: &DemoArgs) -> anyhow::Result<()> {
     let summary = study::summary::write(&out, &plan, &records)?;
     println!("{summary}");
     println!(
-        "Study report: {} (the README's tables come from `auditrl study` with 5 training seeds \
+        "Study report: {} (the README's tables come from `auditrl study` with 10 training seeds \
          on all 49 maps of heldout-v1)",
         out.join("summary.md").display()
     );
