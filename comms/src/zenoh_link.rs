@@ -399,6 +399,30 @@ fn member_config(
     Ok(config)
 }
 
+/// The member's two publishers: samples, never dropped under back-pressure,
+/// and poses, dropped when the network is behind (the next pose replaces
+/// them).
+fn declare_publishers(
+    session: &Session,
+    keys: &FleetKeys,
+    robot: RobotId,
+) -> Result<(Publisher<'static>, Publisher<'static>), LinkError> {
+    let sample_pub = session
+        .declare_publisher(keys.sample(robot))
+        // Not `express`: Zenoh batches only under back-pressure, so one
+        // sample still goes at once, and a burst goes 4x faster (bench
+        // comms).
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(zerr)?;
+    let pose_pub = session
+        .declare_publisher(keys.pose(robot))
+        .congestion_control(CongestionControl::Drop)
+        .wait()
+        .map_err(zerr)?;
+    Ok((sample_pub, pose_pub))
+}
+
 /// The other robots' samples or poses on `key`: each payload is checked
 /// against the robot its key names; a gap in a robot's samples asks it for
 /// its set.
@@ -595,19 +619,7 @@ impl ZenohLink {
         }
         let queryable = answer_set_queries(&session, keys.set(robot), &shared)?;
         subscribers.push(watch_members(&session, &shared, &jobs, &keys)?);
-        let sample_pub = session
-            .declare_publisher(keys.sample(robot))
-            // A sample is never dropped under back-pressure. Not `express`:
-            // Zenoh batches only under back-pressure, so one sample still
-            // goes at once, and a burst goes 4x faster (bench comms).
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(zerr)?;
-        let pose_pub = session
-            .declare_publisher(keys.pose(robot))
-            .congestion_control(CongestionControl::Drop)
-            .wait()
-            .map_err(zerr)?;
+        let (sample_pub, pose_pub) = declare_publishers(&session, &keys, robot)?;
         let token = session
             .liveliness()
             .declare_token(keys.alive(robot, epoch))
