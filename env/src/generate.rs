@@ -96,59 +96,22 @@ impl GenSpec {
             .strip_prefix("gen:")
             .ok_or_else(|| err("a generator spec starts with `gen:`".into()))?;
         let mut parts = rest.split(':');
-        let size = parts.next().unwrap_or_default();
-        let (w, h) = size
-            .split_once('x')
-            .and_then(|(w, h)| Some((w.parse::<usize>().ok()?, h.parse::<usize>().ok()?)))
-            .ok_or_else(|| err(format!("size {size:?} is not WxH, e.g. 20x20")))?;
-        if !(3..=crate::map::MAX_SIDE).contains(&w) || !(3..=crate::map::MAX_SIDE).contains(&h) {
-            return Err(err(format!(
-                "size {w}x{h}: each side must be 3 to {}",
-                crate::map::MAX_SIDE
-            )));
-        }
+        let (w, h) = parse_size(spec, parts.next().unwrap_or_default())?;
         let (mut dirt, mut layout, mut seed, mut obstacles) = (None, None, 0u64, None);
         let mut density = None;
         for part in parts {
             if let Some(v) = part.strip_prefix("dirt=") {
-                let d: f32 = v
-                    .parse()
-                    .map_err(|_| err(format!("dirt density {v:?} is not a number")))?;
-                if !(d > 0.0 && d <= 1.0) {
-                    return Err(err(format!(
-                        "dirt density {v} must be in (0, 1]: the share of free cells that are dirty"
-                    )));
-                }
-                density = Some(d);
-                continue;
-            }
-            if let Some(v) = part.strip_prefix("seed=") {
+                density = Some(parse_density(spec, v)?);
+            } else if let Some(v) = part.strip_prefix("seed=") {
                 seed = v
                     .parse()
                     .map_err(|_| err(format!("seed {v:?} is not a whole number")))?;
             } else if let Some(v) = part.strip_prefix("obstacles=") {
-                let p: f32 = v
-                    .parse()
-                    .map_err(|_| err(format!("obstacles {v:?} is not a number")))?;
-                if !(0.0..=0.5).contains(&p) {
-                    return Err(err(format!("obstacles {p} must be in [0, 0.5]")));
-                }
-                obstacles = Some(p);
+                obstacles = Some(parse_obstacles(spec, v)?);
             } else if let Some(d) = DirtModel::parse(part) {
                 dirt = Some(d);
             } else {
-                layout = Some(match part {
-                    "open" => Layout::Open,
-                    "rooms" => Layout::Rooms,
-                    "corridors" => Layout::Corridors,
-                    other => {
-                        return Err(err(format!(
-                            "unknown part {other:?}; expected a dirt model (near-obstacles, \
-                             clusters, uniform, floor), a layout (open, rooms, corridors), \
-                             seed=N, obstacles=P or dirt=D"
-                        )))
-                    }
-                });
+                layout = Some(parse_layout(spec, part)?);
             }
         }
         let layout = layout.unwrap_or_default();
@@ -362,5 +325,67 @@ fn maze(wall: &mut [bool], rows: usize, cols: usize, rng: &mut ChaCha8Rng) {
                 wall[i] = false;
             }
         }
+    }
+}
+
+/// `WxH`, each side 3 to `MAX_SIDE`.
+fn parse_size(spec: &str, size: &str) -> Result<(usize, usize), MapError> {
+    let (w, h) = size
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<usize>().ok()?, h.parse::<usize>().ok()?)))
+        .ok_or_else(|| MapError::spec(spec, format!("size {size:?} is not WxH, e.g. 20x20")))?;
+    let side = 3..=crate::map::MAX_SIDE;
+    if !side.contains(&w) || !side.contains(&h) {
+        let message = format!(
+            "size {w}x{h}: each side must be 3 to {}",
+            crate::map::MAX_SIDE
+        );
+        return Err(MapError::spec(spec, message));
+    }
+    Ok((w, h))
+}
+
+/// `dirt=D`: the share of free cells that are dirty, in (0, 1].
+fn parse_density(spec: &str, v: &str) -> Result<f32, MapError> {
+    let d = parse_number(spec, "dirt density", v)?;
+    if !(d > 0.0 && d <= 1.0) {
+        let message =
+            format!("dirt density {v} must be in (0, 1]: the share of free cells that are dirty");
+        return Err(MapError::spec(spec, message));
+    }
+    Ok(d)
+}
+
+/// `obstacles=P`: the share of random obstacles, in [0, 0.5].
+fn parse_obstacles(spec: &str, v: &str) -> Result<f32, MapError> {
+    let p = parse_number(spec, "obstacles", v)?;
+    if !(0.0..=0.5).contains(&p) {
+        return Err(MapError::spec(
+            spec,
+            format!("obstacles {p} must be in [0, 0.5]"),
+        ));
+    }
+    Ok(p)
+}
+
+fn parse_number(spec: &str, what: &str, v: &str) -> Result<f32, MapError> {
+    v.parse()
+        .map_err(|_| MapError::spec(spec, format!("{what} {v:?} is not a number")))
+}
+
+/// `open`, `rooms` or `corridors`, the one part left when nothing else
+/// matched.
+fn parse_layout(spec: &str, part: &str) -> Result<Layout, MapError> {
+    match part {
+        "open" => Ok(Layout::Open),
+        "rooms" => Ok(Layout::Rooms),
+        "corridors" => Ok(Layout::Corridors),
+        other => Err(MapError::spec(
+            spec,
+            format!(
+                "unknown part {other:?}; expected a dirt model (near-obstacles, clusters, \
+                 uniform, floor), a layout (open, rooms, corridors), seed=N, obstacles=P or dirt=D"
+            ),
+        )),
     }
 }
