@@ -50,17 +50,42 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| policy.config.train.maps.join(","));
     let maps = load_maps(&maps_spec).with_context(|| format!("--maps {maps_spec}"))?;
+    let metadata = onnx_metadata(&policy, &map_size(env, &maps))?;
+    let model = onnx::export(&policy.net, &metadata)?;
+    write_atomic(&a.onnx, &model).with_context(|| format!("cannot write {}", a.onnx.display()))?;
+    println!("wrote {} ({} bytes)", a.onnx.display(), model.len());
+    if let Some(path) = &a.reference {
+        if a.observations == 0 {
+            anyhow::bail!("--observations: needs 1 or more");
+        }
+        let maps: Vec<_> = maps.into_iter().map(Arc::new).collect();
+        let r = onnx::reference(&policy, &maps, a.observations, a.seed)?;
+        write_atomic(path, serde_json::to_string(&r)?.as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        println!("wrote {} ({} observations)", path.display(), r.obs.len());
+    }
+    Ok(())
+}
+
+/// The map size the exported network expects: any for an egocentric
+/// window, else the training maps' one size.
+fn map_size(env: &auditrl_env::EnvConfig, maps: &[auditrl_env::GridMap]) -> String {
     let sizes: std::collections::BTreeSet<(usize, usize)> =
         maps.iter().map(|m| (m.rows(), m.cols())).collect();
-    let map_size = match (env.observation, sizes.len()) {
+    match (env.observation, sizes.len()) {
         (auditrl_env::ObservationLayout::Egocentric { .. }, _) => "any".to_string(),
         (_, 1) => {
             let (r, c) = sizes.iter().next().expect("one size");
             format!("{r}x{c}")
         }
         _ => "the training maps' sizes differ".to_string(),
-    };
-    let metadata = vec![
+    }
+}
+
+/// The graph's metadata: how to build its input and read its outputs.
+fn onnx_metadata(policy: &Policy, map_size: &str) -> anyhow::Result<Vec<(String, String)>> {
+    let env = policy.env_config();
+    Ok(vec![
         ("auditrl_version".into(), env!("CARGO_PKG_VERSION").into()),
         ("observation".into(), env.observation.to_string()),
         ("obs_dim".into(), policy.config.obs_dim.to_string()),
@@ -82,7 +107,7 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
         ("target_fresh".into(), env.target_fresh.to_string()),
         ("target_chance".into(), env.target_chance.to_string()),
         ("target_rate".into(), env.target_rate.to_string()),
-        ("map_size".into(), map_size),
+        ("map_size".into(), map_size.into()),
         ("mask_actions".into(), env.mask_actions.to_string()),
         ("summary_regions".into(), env.summary_regions.to_string()),
         ("robots_channel".into(), env.robots_channel.to_string()),
@@ -91,19 +116,5 @@ pub fn run(a: ExportArgs) -> anyhow::Result<()> {
             "outputs".into(),
             "logits [N, num_actions] (softmax: pi(a|s)), value [N, 1]".into(),
         ),
-    ];
-    let model = onnx::export(&policy.net, &metadata)?;
-    write_atomic(&a.onnx, &model).with_context(|| format!("cannot write {}", a.onnx.display()))?;
-    println!("wrote {} ({} bytes)", a.onnx.display(), model.len());
-    if let Some(path) = &a.reference {
-        if a.observations == 0 {
-            anyhow::bail!("--observations: needs 1 or more");
-        }
-        let maps: Vec<_> = maps.into_iter().map(Arc::new).collect();
-        let r = onnx::reference(&policy, &maps, a.observations, a.seed)?;
-        write_atomic(path, serde_json::to_string(&r)?.as_bytes())
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        println!("wrote {} ({} observations)", path.display(), r.obs.len());
-    }
-    Ok(())
+    ])
 }
