@@ -102,8 +102,9 @@ pub fn line_chart(
 type Chart<'a, 'b> =
     ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
-fn finite(v: f64) -> bool {
-    v.is_finite()
+/// A point both of whose coordinates are finite (NaN marks a gap).
+fn finite(&(x, y): &(f64, f64)) -> bool {
+    x.is_finite() && y.is_finite()
 }
 
 /// Every finite point of the series and their bands: what the axes span.
@@ -117,7 +118,7 @@ fn finite_points(series: &[Series]) -> Vec<(f64, f64)> {
                 .flatten()
                 .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
         }))
-        .filter(|&(x, y)| finite(x) && finite(y))
+        .filter(finite)
         .collect()
 }
 
@@ -126,15 +127,10 @@ fn draw_line(chart: &mut Chart, color: RGBAColor, s: &Series, text: bool) -> any
     if let Some(band) = &s.band {
         let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
         poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
-        poly.retain(|&(x, y)| finite(x) && finite(y));
+        poly.retain(finite);
         chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
     }
-    let line: Vec<(f64, f64)> = s
-        .points
-        .iter()
-        .copied()
-        .filter(|&(x, y)| finite(x) && finite(y))
-        .collect();
+    let line: Vec<(f64, f64)> = s.points.iter().copied().filter(finite).collect();
     let drawn = chart.draw_series(LineSeries::new(line, color.stroke_width(2)))?;
     if text {
         drawn.label(s.name.clone()).legend(move |(x, y)| {

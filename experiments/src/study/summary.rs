@@ -225,23 +225,27 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
         plan.budget
     );
     let names = plan.controllers();
-    for c in &names {
-        one_robot_row(s, plan, c, &Cell::of(all, c, 1, true), rng);
+    let cells: Vec<Cell> = names.iter().map(|c| Cell::of(all, c, 1, true)).collect();
+    let mats: Vec<Vec<Vec<f64>>> = cells.iter().map(|cell| cell.recall(plan)).collect();
+    for ((c, cell), m) in names.iter().zip(&cells).zip(&mats) {
+        one_robot_row(s, plan, c, cell, m, rng);
     }
     s.push('\n');
     learned_vs_heuristics(s, plan, all, rng);
-    let mats: Vec<Vec<Vec<f64>>> = names
-        .iter()
-        .map(|c| Cell::of(all, c, 1, true).recall(plan))
-        .collect();
     improvement_matrix(s, &names, &mats);
     hindsight(s, &plan.heuristics, &names, &mats);
 }
 
-/// One controller's row of the one-robot table: recall, and what the
-/// missions spent on it by the budget.
-fn one_robot_row(s: &mut String, plan: &StudyPlan, c: &str, cell: &Cell, rng: &mut ChaCha8Rng) {
-    let m = cell.recall(plan);
+/// One controller's row of the one-robot table: recall (`m`, its seeds x
+/// maps matrix), and what the missions spent on it by the budget.
+fn one_robot_row(
+    s: &mut String,
+    plan: &StudyPlan,
+    c: &str,
+    cell: &Cell,
+    m: &[Vec<f64>],
+    rng: &mut ChaCha8Rng,
+) {
     let flat: Vec<f64> = m.iter().flatten().copied().collect();
     let (mut samples, mut clean, mut finds, mut seconds) = (0usize, 0usize, 0f64, 0f64);
     for r in &cell.records {
@@ -257,7 +261,7 @@ fn one_robot_row(s: &mut String, plan: &StudyPlan, c: &str, cell: &Cell, rng: &m
     let _ = writeln!(
         s,
         "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} |",
-        est(stats::bootstrap(&m, stats::iqm, REPS, rng), 100.0, 1),
+        est(stats::bootstrap(m, stats::iqm, REPS, rng), 100.0, 1),
         100.0 * stats::mean(&flat),
         if finds > 0.0 {
             format!("{:.2}", samples as f64 / finds)
