@@ -79,35 +79,14 @@ pub fn astar(map: &GridMap, from: Cell, to: Cell, diagonal: bool) -> Option<Vec<
             continue;
         }
         if index == goal {
-            let mut path = vec![to];
-            let mut i = goal;
-            while i != start {
-                i = parent[i];
-                path.push(map.cell_at(i));
-            }
-            path.reverse();
-            return Some(path);
+            return Some(trace_back(map, &parent, start, goal));
         }
         closed[index] = true;
         let c = map.cell_at(index);
         let diagonals: &[(i32, i32)] = if diagonal { &DIAGONAL } else { &[] };
         for &(dr, dc) in STRAIGHT.iter().chain(diagonals) {
-            let Some(next) = map.offset(c, dr, dc) else {
+            let Some((next, step)) = step_to(map, c, (dr, dc)) else {
                 continue;
-            };
-            if !free(next) {
-                continue;
-            }
-            let step = if dr != 0 && dc != 0 {
-                // No corner cutting.
-                let side_a = map.offset(c, dr, 0).is_some_and(free);
-                let side_b = map.offset(c, 0, dc).is_some_and(free);
-                if !(side_a && side_b) {
-                    continue;
-                }
-                std::f64::consts::SQRT_2
-            } else {
-                1.0
             };
             let j = map.index(next);
             let cost = g[index] + step;
@@ -124,6 +103,32 @@ pub fn astar(map: &GridMap, from: Cell, to: Cell, diagonal: bool) -> Option<Vec<
         }
     }
     None
+}
+
+/// The free cell one move `(dr, dc)` from `c` and the move's length,
+/// or None: off the map, an obstacle, or a diagonal that cuts a corner.
+#[inline]
+fn step_to(map: &GridMap, c: Cell, (dr, dc): (i32, i32)) -> Option<(Cell, f64)> {
+    let free = |c: Cell| !map.is_obstacle(c);
+    let next = map.offset(c, dr, dc).filter(|&n| free(n))?;
+    if dr == 0 || dc == 0 {
+        return Some((next, 1.0));
+    }
+    let side_a = map.offset(c, dr, 0).is_some_and(free);
+    let side_b = map.offset(c, 0, dc).is_some_and(free);
+    (side_a && side_b).then_some((next, std::f64::consts::SQRT_2))
+}
+
+/// The path from `start` to `goal` (cell indices) by the search's parents.
+fn trace_back(map: &GridMap, parent: &[usize], start: usize, goal: usize) -> Vec<Cell> {
+    let mut path = vec![map.cell_at(goal)];
+    let mut i = goal;
+    while i != start {
+        i = parent[i];
+        path.push(map.cell_at(i));
+    }
+    path.reverse();
+    path
 }
 
 /// A path's length in metres.

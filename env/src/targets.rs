@@ -271,9 +271,11 @@ impl TargetFinder {
         self.catch_up(map, sampled, sensor);
         // With `likely`: the estimate and the best rate in the territory
         // and anywhere.
-        let mut likely = self
-            .likely
-            .map(|rate| (DirtEstimate::new(map, sampled, sensor), rate, rate));
+        let mut likely = self.likely.map(|rate| Likely {
+            estimate: DirtEstimate::new(map, sampled, sensor),
+            in_territory: rate,
+            anywhere: rate,
+        });
         let (kinds, n) = self.nearest_kinds();
         let kinds = &kinds[..n];
         // The targets returned: the territory's while it has cells left.
@@ -300,27 +302,16 @@ impl TargetFinder {
                     first_move: self.first[i] as usize,
                 };
                 let in_territory = within(&self.territory, i);
-                if let Some((e, in_mine, anywhere)) = likely.as_mut() {
-                    let chance = e.chance(c);
-                    if in_territory {
-                        in_mine.offer(c, d, chance);
-                    }
-                    anywhere.offer(c, d, chance);
+                if let Some(likely) = likely.as_mut() {
+                    likely.offer(c, d, in_territory);
                 }
                 self.offer(map, kinds, target, in_territory, [&mut mine, &mut any]);
             }
             self.reach_from(map, pos, (c, d), deltas);
         }
-        let as_target = |best: &BestRate| {
-            best.best().map(|(cell, moves)| Target {
-                cell,
-                moves,
-                first_move: self.first[map.index(cell)] as usize,
-            })
-        };
-        if let Some((_, in_mine, anywhere)) = &likely {
-            mine[BASE_RULES] = as_target(in_mine);
-            any[BASE_RULES] = as_target(anywhere);
+        if let Some(likely) = &likely {
+            mine[BASE_RULES] = self.as_target(map, &likely.in_territory);
+            any[BASE_RULES] = self.as_target(map, &likely.anywhere);
         }
         // `nearest` wants every cell: none of it means the territory is
         // done.
@@ -329,6 +320,15 @@ impl TargetFinder {
         } else {
             any
         }
+    }
+
+    /// The target of `likely`'s best rate, with the search's first move.
+    fn as_target(&self, map: &GridMap, best: &BestRate) -> Option<Target> {
+        best.best().map(|(cell, moves)| Target {
+            cell,
+            moves,
+            first_move: self.first[map.index(cell)] as usize,
+        })
     }
 
     /// Queues the cells one move from `c` (`d` moves from `pos`) that the
@@ -702,6 +702,26 @@ pub fn found_dirty(map: &GridMap, c: Cell, sampled: &[f32], sensor: &SensorConfi
 /// A sampled-channel value `v` is a sample that read dirty (0: none).
 fn reads_dirty(v: f32, sensor: &SensorConfig) -> bool {
     v > 0.0 && sensor.is_dirty(2.0 * v - 1.0)
+}
+
+/// The `likely` rule during one search: the dirt estimate, and the best
+/// rate in the territory and anywhere.
+struct Likely<'a> {
+    estimate: DirtEstimate<'a>,
+    in_territory: BestRate,
+    anywhere: BestRate,
+}
+
+impl Likely<'_> {
+    /// Weighs the unsampled cell `c`, `d` moves away.
+    #[inline]
+    fn offer(&mut self, c: Cell, d: u32, in_territory: bool) {
+        let chance = self.estimate.chance(c);
+        if in_territory {
+            self.in_territory.offer(c, d, chance);
+        }
+        self.anywhere.offer(c, d, chance);
+    }
 }
 
 /// Whether cell `i` lies in `territory` (none: the whole map).

@@ -336,14 +336,7 @@ pub fn run_mission(
     cfg: &MissionConfig,
 ) -> anyhow::Result<MissionReport> {
     let n = cfg.robots;
-    if n == 0 || controllers.len() != n {
-        bail!("{} controllers for {n} robots", controllers.len());
-    }
-    if let Some(t) = cfg.time_budget {
-        if !(t.is_finite() && t > 0.0) {
-            bail!("time budget {t} s: it must be a positive number of mission seconds");
-        }
-    }
+    check_mission(&controllers, cfg)?;
     let label = controllers[0].label();
     let env_cfg = controllers[0].mission_env(&cfg.heuristic_env);
     let budget = step_budget(cfg.budget, cfg.time_budget, &map);
@@ -356,34 +349,7 @@ pub fn run_mission(
         controller = label,
         "mission starts"
     );
-    let mut truth = Truth::default();
-    let mut lost = Vec::new();
-    let mut end_reason = match cfg.time_budget {
-        Some(t) => format!("time budget of {t:.0} s spent"),
-        None => "every robot spent its budget".to_string(),
-    };
-    let mut end_time = 0.0f64;
-
-    // The robot whose clock is earliest acts next.
-    while let Some(r) = (0..n)
-        .filter(|&i| !robots[i].done)
-        .min_by(|&a, &b| robots[a].clock.total_cmp(&robots[b].clock))
-    {
-        if let Some((who, at)) = cfg.lose {
-            if who as usize == r && robots[r].clock >= at {
-                lost.push(lose_robot(&mut robots, r)?);
-                continue;
-            }
-        }
-        let now = act(&mut robots, r, &map, &dirty, &mut truth, cfg, budget)?;
-        end_time = end_time.max(now.min(cfg.time_budget.unwrap_or(f64::INFINITY)));
-        if !dirty.is_empty() && truth.found.len() as f64 / dirty.len() as f64 >= cfg.recall_target {
-            end_reason = format!("recall target {:.0} % reached", cfg.recall_target * 100.0);
-            end_time = now;
-            break;
-        }
-    }
-
+    let flight = fly(&mut robots, &map, &dirty, cfg, budget)?;
     let per_robot: Vec<RobotReport> = robots.iter().map(robot_report).collect();
     // Every session at once, with one settle time (not one per robot).
     ZenohLink::close_all(robots.into_iter().filter_map(|r| r.link));
@@ -395,13 +361,77 @@ pub fn run_mission(
             budget,
             time_budget: cfg.time_budget,
             dirty: &dirty,
-            samples: truth.samples,
-            end_time,
-            end_reason,
-            lost,
+            samples: flight.truth.samples,
+            end_time: flight.end_time,
+            end_reason: flight.end_reason,
+            lost: flight.lost,
         },
         per_robot,
     ))
+}
+
+/// One controller for each robot, and a time budget of positive seconds.
+fn check_mission(controllers: &[Controller], cfg: &MissionConfig) -> anyhow::Result<()> {
+    let n = cfg.robots;
+    if n == 0 || controllers.len() != n {
+        bail!("{} controllers for {n} robots", controllers.len());
+    }
+    if let Some(t) = cfg.time_budget {
+        if !(t.is_finite() && t > 0.0) {
+            bail!("time budget {t} s: it must be a positive number of mission seconds");
+        }
+    }
+    Ok(())
+}
+
+/// What a mission's step loop leaves: the ground truth, the robots lost
+/// (with when and who heard of it) and why and when it ended.
+struct Flight {
+    truth: Truth,
+    lost: Vec<(RobotId, f64, Vec<RobotId>)>,
+    end_reason: String,
+    end_time: f64,
+}
+
+/// The mission's step loop: the robot whose clock is earliest acts next,
+/// until every robot is done or the fleet reaches the recall target.
+fn fly(
+    robots: &mut [MissionRobot],
+    map: &GridMap,
+    dirty: &BTreeSet<Cell>,
+    cfg: &MissionConfig,
+    budget: Option<u32>,
+) -> anyhow::Result<Flight> {
+    let mut flight = Flight {
+        truth: Truth::default(),
+        lost: Vec::new(),
+        end_reason: match cfg.time_budget {
+            Some(t) => format!("time budget of {t:.0} s spent"),
+            None => "every robot spent its budget".to_string(),
+        },
+        end_time: 0.0,
+    };
+    while let Some(r) = (0..robots.len())
+        .filter(|&i| !robots[i].done)
+        .min_by(|&a, &b| robots[a].clock.total_cmp(&robots[b].clock))
+    {
+        if let Some((who, at)) = cfg.lose {
+            if who as usize == r && robots[r].clock >= at {
+                flight.lost.push(lose_robot(robots, r)?);
+                continue;
+            }
+        }
+        let now = act(robots, r, map, dirty, &mut flight.truth, cfg, budget)?;
+        let spent = now.min(cfg.time_budget.unwrap_or(f64::INFINITY));
+        flight.end_time = flight.end_time.max(spent);
+        let found = flight.truth.found.len() as f64;
+        if !dirty.is_empty() && found / dirty.len() as f64 >= cfg.recall_target {
+            flight.end_reason = format!("recall target {:.0} % reached", cfg.recall_target * 100.0);
+            flight.end_time = now;
+            break;
+        }
+    }
+    Ok(flight)
 }
 
 /// Every robot at its start, each with its link when the fleet shares.

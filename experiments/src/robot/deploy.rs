@@ -483,6 +483,36 @@ struct Episode {
 }
 
 impl Episode {
+    /// The episode at the robot's start cell, the env reset with `seed`.
+    fn start(
+        map: Arc<GridMap>,
+        frame: MapFrame,
+        env_cfg: auditrl_env::EnvConfig,
+        start: Cell,
+        start_pose: PoseMsg,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let mut env = EnvCore::new(map.clone(), env_cfg)?;
+        let mut obs = vec![0.0; env_cfg.obs_dim(map.rows(), map.cols())];
+        env.reset_at(Some(seed), start, &mut obs);
+        let mut run = Episode {
+            trial: Trial::starting_at(&map, &env_cfg, start),
+            map,
+            frame,
+            env_cfg,
+            env,
+            obs,
+            waypoints: Vec::new(),
+            failed_goals: 0,
+            cell: start,
+            start_pose,
+            heading: frame.origin.rotation.angle(),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        };
+        run.trial.start_location = run.grid_xy(&start_pose);
+        Ok(run)
+    }
+
     fn grid_xy(&self, p: &PoseMsg) -> (f32, f32) {
         let (x, y) = self.frame.to_grid(p.x, p.y);
         (x as f32, y as f32)
@@ -497,7 +527,6 @@ impl Episode {
         robot: &mut Robot,
         step: u32,
     ) -> anyhow::Result<Option<String>> {
-        let dirty_threshold = self.env_cfg.sensor.dirty_threshold;
         let action = controller.choose(&self.env, &self.obs, &[], &mut self.rng)?;
         let sample = action & 1 == 1;
         let (dr, dc) = self.env_cfg.action_set.deltas()[action >> 1];
@@ -518,11 +547,27 @@ impl Episode {
             Ok(s) => s.map(|s| s.score),
             Err(e) => return Ok(Some(format!("{e:#}"))),
         };
-        let cell = self.cell;
-        let unique = !self.env.is_sampled(cell);
+        let unique = !self.env.is_sampled(self.cell);
         if let Some(s) = score {
-            self.env.mark_sampled(cell, s as f32, &mut self.obs);
+            self.env.mark_sampled(self.cell, s as f32, &mut self.obs);
         }
+        self.record(action, sample, score, unique, moved, robot)?;
+        Ok(None)
+    }
+
+    /// Writes one done waypoint into the trial table (its reward too) and
+    /// the deployment's own record of goals and poses.
+    fn record(
+        &mut self,
+        action: usize,
+        sample: bool,
+        score: Option<f64>,
+        unique: bool,
+        moved: GoalOutcome,
+        robot: &Robot,
+    ) -> anyhow::Result<()> {
+        let dirty_threshold = self.env_cfg.sensor.dirty_threshold;
+        let cell = self.cell;
         let truly_dirty = match score {
             Some(s) => s as f32 > dirty_threshold,
             None => self.map.dirt(cell) > dirty_threshold,
@@ -563,7 +608,7 @@ impl Episode {
             outcome: rec.outcome,
             time: robot.last_time,
         });
-        Ok(None)
+        Ok(())
     }
 }
 
@@ -595,24 +640,7 @@ pub fn run_deploy(
         max_steps,
         "deployment starts"
     );
-    let mut env = EnvCore::new(map.clone(), env_cfg)?;
-    let mut obs = vec![0.0; env_cfg.obs_dim(map.rows(), map.cols())];
-    env.reset_at(Some(cfg.seed), start, &mut obs);
-    let mut run = Episode {
-        trial: Trial::starting_at(&map, &env_cfg, start),
-        map: map.clone(),
-        frame,
-        env_cfg,
-        env,
-        obs,
-        waypoints: Vec::new(),
-        failed_goals: 0,
-        cell: start,
-        start_pose,
-        heading: frame.origin.rotation.angle(),
-        rng: ChaCha8Rng::seed_from_u64(cfg.seed),
-    };
-    run.trial.start_location = run.grid_xy(&start_pose);
+    let mut run = Episode::start(map.clone(), frame, env_cfg, start, start_pose, cfg.seed)?;
     let mut ended = format!("{max_steps} steps done");
     let mut complete = true;
     for step in 0..max_steps {

@@ -306,23 +306,7 @@ impl SimRobot {
         match &mut self.task {
             Task::Idle => {}
             Task::Driving { id, points, yaw } => {
-                let mut budget = self.cfg.max_speed * dt;
-                while budget > 0.0 && !points.is_empty() {
-                    let (tx, ty) = points[0];
-                    let (dx, dy) = (tx - self.pose.0, ty - self.pose.1);
-                    let d = (dx * dx + dy * dy).sqrt();
-                    if d <= budget {
-                        self.pose.0 = tx;
-                        self.pose.1 = ty;
-                        budget -= d;
-                        points.remove(0);
-                    } else {
-                        self.pose.0 += dx / d * budget;
-                        self.pose.1 += dy / d * budget;
-                        self.pose.2 = dy.atan2(dx);
-                        budget = 0.0;
-                    }
-                }
+                drive(&mut self.pose, points, self.cfg.max_speed * dt);
                 if points.is_empty() {
                     self.pose.2 = *yaw;
                     let id = *id;
@@ -341,37 +325,43 @@ impl SimRobot {
                 if now >= *until {
                     let id = *id;
                     self.task = Task::Idle;
-                    let cell = self
-                        .frame
-                        .cell_of(&Isometry2::new(Vector2::new(self.pose.0, self.pose.1), 0.0));
-                    let dirt = cell.map_or(0.0, |c| self.map.dirt(c));
-                    let score = self.sensor.score(dirt, &mut self.rng) as f64;
-                    if self.cfg.inject_garbage {
-                        self.put(
-                            &self.keys.score(),
-                            to_json(&ScoreMsg {
-                                id,
-                                score: 1.5,
-                                time: now,
-                            }),
-                        )?;
-                        let (x, y, yaw) = self.pose;
-                        self.pose = (x - 1000.0, y, yaw);
-                        self.publish_pose(now)?;
-                        self.pose = (x, y, yaw);
-                    }
-                    self.put(
-                        &self.keys.score(),
-                        to_json(&ScoreMsg {
-                            id,
-                            score,
-                            time: now,
-                        }),
-                    )?;
+                    self.answer_sample(id, now)?;
                 }
             }
         }
         Ok(())
+    }
+
+    /// The sample `id` is done: its score goes out (after a rogue
+    /// robot's garbage, with `inject_garbage`).
+    fn answer_sample(&mut self, id: u64, now: f64) -> anyhow::Result<()> {
+        let cell = self
+            .frame
+            .cell_of(&Isometry2::new(Vector2::new(self.pose.0, self.pose.1), 0.0));
+        let dirt = cell.map_or(0.0, |c| self.map.dirt(c));
+        let score = self.sensor.score(dirt, &mut self.rng) as f64;
+        if self.cfg.inject_garbage {
+            self.put(
+                &self.keys.score(),
+                to_json(&ScoreMsg {
+                    id,
+                    score: 1.5,
+                    time: now,
+                }),
+            )?;
+            let (x, y, yaw) = self.pose;
+            self.pose = (x - 1000.0, y, yaw);
+            self.publish_pose(now)?;
+            self.pose = (x, y, yaw);
+        }
+        self.put(
+            &self.keys.score(),
+            to_json(&ScoreMsg {
+                id,
+                score,
+                time: now,
+            }),
+        )
     }
 
     /// Runs until the session closes or the idle exit.
@@ -409,6 +399,26 @@ impl SimRobot {
                     return Ok(());
                 }
             }
+        }
+    }
+}
+
+/// Drives `pose` along `points` (reached ones removed) for `budget`
+/// metres, heading along the leg it is on.
+fn drive(pose: &mut (f64, f64, f64), points: &mut Vec<(f64, f64)>, mut budget: f64) {
+    while budget > 0.0 && !points.is_empty() {
+        let (tx, ty) = points[0];
+        let (dx, dy) = (tx - pose.0, ty - pose.1);
+        let d = (dx * dx + dy * dy).sqrt();
+        if d <= budget {
+            (pose.0, pose.1) = (tx, ty);
+            budget -= d;
+            points.remove(0);
+        } else {
+            pose.0 += dx / d * budget;
+            pose.1 += dy / d * budget;
+            pose.2 = dy.atan2(dx);
+            budget = 0.0;
         }
     }
 }
