@@ -551,16 +551,16 @@ impl Episode {
         if let Some(s) = score {
             self.env.mark_sampled(self.cell, s as f32, &mut self.obs);
         }
-        self.record(action, sample, score, unique, moved, robot)?;
+        self.record(action, score, unique, moved, robot)?;
         Ok(None)
     }
 
     /// Writes one done waypoint into the trial table (its reward too) and
-    /// the deployment's own record of goals and poses.
+    /// the deployment's own record of goals and poses; `score` is the
+    /// sample's, None when the waypoint took none.
     fn record(
         &mut self,
         action: usize,
-        sample: bool,
         score: Option<f64>,
         unique: bool,
         moved: GoalOutcome,
@@ -573,7 +573,7 @@ impl Episode {
             None => self.map.dirt(cell) > dirty_threshold,
         };
         let pose = robot.pose.unwrap_or(self.start_pose);
-        let decision = if sample {
+        let decision = if score.is_some() {
             Decision::Sample
         } else {
             Decision::NotSample
