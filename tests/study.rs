@@ -49,6 +49,7 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     let summary = std::fs::read_to_string(d.join("s/summary.md")).unwrap();
     for needle in [
         "One robot: recall at the budget",
+        "| time to 50 % recall, median (missions reaching it) | time to 90 % recall",
         "| coverage |",
         "Probability of improvement",
         "| 2 | coverage | over Zenoh |",

@@ -2,7 +2,8 @@
 //! maps: IQM with 95 % stratified bootstrap intervals, probability of
 //! improvement of every controller against every other, IQM ratios of each
 //! learned configuration to each heuristic, one robot's recall and those
-//! probabilities by map family, per-map scaling ratios) and
+//! probabilities by map family, times to 50 % and 90 % recall, learned
+//! fleets against heuristic fleets, per-map scaling ratios) and
 //! recall-over-time plots with bands.
 
 use std::fmt::Write as _;
@@ -49,19 +50,54 @@ impl<'a> Cell<'a> {
         self.matrix(plan, |r| r.recall_at(plan.budget * r.t_cov))
     }
 
-    /// Per map, every seed's time to 90 % recall (None: not reached).
-    fn t90_runs_by_map(&self, plan: &StudyPlan) -> Vec<Vec<Option<f64>>> {
+    /// Per map, every seed's time to `share` of the dirt (None: not
+    /// reached).
+    fn runs_by_map(&self, plan: &StudyPlan, share: Recall) -> Vec<Vec<Option<f64>>> {
         (0..plan.maps.len())
             .map(|m| {
                 let on_map = self.records.iter().filter(|r| r.key.map == m);
-                on_map.map(|r| r.time_to_90).collect()
+                on_map.map(|r| share.time(r)).collect()
             })
             .collect()
     }
 }
 
-/// The median over seeds of the time to 90 % recall of the seeds that
-/// reached it; None where fewer than half of them did.
+/// The two shares of the dirt whose times the summary reports: 50 % (how
+/// soon a fleet finds the first half, where choosing where to sample shows)
+/// and 90 % (how soon the audit is nearly done).
+#[derive(Clone, Copy)]
+enum Recall {
+    Half,
+    Ninety,
+}
+
+impl Recall {
+    fn time(self, r: &MissionRecord) -> Option<f64> {
+        match self {
+            Recall::Half => r.time_to_50,
+            Recall::Ninety => r.time_to_90,
+        }
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Recall::Half => "50 %",
+            Recall::Ninety => "90 %",
+        }
+    }
+}
+
+/// "median s (reached/of)", or "not reached (0/of)".
+fn median_time_text(times: &[f64], of: usize) -> String {
+    if times.is_empty() {
+        format!("not reached (0/{of})")
+    } else {
+        format!("{:.0} s ({}/{of})", stats::median(times), times.len())
+    }
+}
+
+/// The median over seeds of the time to a share of the dirt of the seeds
+/// that reached it; None where fewer than half of them did.
 fn median_reached(runs: &[Option<f64>]) -> Option<f64> {
     let reached: Vec<f64> = runs.iter().flatten().copied().collect();
     (!runs.is_empty() && 2 * reached.len() >= runs.len()).then(|| stats::median(&reached))
@@ -221,7 +257,7 @@ fn one_robot(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], rng: &mut 
     let _ = writeln!(
         s,
         "## One robot: recall at the budget ({:.3} x T_cov)\n\n\
-         | controller | recall, IQM [95 % CI] | mean | samples per dirty cell found | samples per minute | Type-I errors per mission | time to 90 % recall, median (missions reaching it) |\n|---|---|---|---|---|---|---|",
+         | controller | recall, IQM [95 % CI] | mean | samples per dirty cell found | samples per minute | Type-I errors per mission | time to 50 % recall, median (missions reaching it) | time to 90 % recall, median (missions reaching it) |\n|---|---|---|---|---|---|---|---|",
         plan.budget
     );
     let names = plan.controllers();
@@ -256,11 +292,14 @@ fn one_robot_row(
         finds += r.recall_at(budget) * r.dirty_cells as f64;
         seconds += budget;
     }
-    let t90: Vec<f64> = cell.records.iter().filter_map(|r| r.time_to_90).collect();
     let missions = cell.records.len();
+    let times = |share: Recall| {
+        let t: Vec<f64> = cell.records.iter().filter_map(|r| share.time(r)).collect();
+        median_time_text(&t, missions)
+    };
     let _ = writeln!(
         s,
-        "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} |",
+        "| {c} | {} | {:.1} % | {} | {:.2} | {:.1} | {} | {} |",
         est(stats::bootstrap(m, stats::iqm, REPS, rng), 100.0, 1),
         100.0 * stats::mean(&flat),
         if finds > 0.0 {
@@ -270,11 +309,8 @@ fn one_robot_row(
         },
         60.0 * samples as f64 / seconds.max(1.0),
         clean as f64 / missions.max(1) as f64,
-        if t90.is_empty() {
-            format!("not reached (0/{missions})")
-        } else {
-            format!("{:.0} s ({}/{missions})", stats::median(&t90), t90.len())
-        },
+        times(Recall::Half),
+        times(Recall::Ninety),
     );
 }
 
@@ -472,11 +508,12 @@ fn fleets(
     // before the ratios had intervals.
     let mut ratio_rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0x5ca1e);
     s.push_str(
-        "## Fleets\n\nTime to 90 % recall is compared map by map (the median over seeds on each map, \
+        "## Fleets\n\nTimes to 50 % and 90 % recall are the median over seeds on each map, then over the \
+         maps that reached them. Time to 90 % recall is compared map by map (the median over seeds on each map, \
          maps where both reached it), not as a ratio of means over different map sets; against the \
          same controller alone, the median over maps with its 95 % stratified bootstrap interval \
          (every map's seeds drawn again, on both sides), then the smallest and largest ratio.\n\n\
-         | robots | controller | sharing | recall at the budget, IQM [95 % CI] | time to 90 %, median over maps (maps reaching it) | against the same controller alone, median [95 % CI] (min-max, maps) | against the coverage fleet of the same size | duplicate samples per mission |\n|---|---|---|---|---|---|---|---|\n",
+         | robots | controller | sharing | recall at the budget, IQM [95 % CI] | time to 50 %, median over maps (maps reaching it) | time to 90 %, median over maps (maps reaching it) | against the same controller alone, median [95 % CI] (min-max, maps) | against the coverage fleet of the same size | duplicate samples per mission |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for &n in &sizes {
         for c in plan.controllers() {
@@ -485,7 +522,14 @@ fn fleets(
                     continue;
                 };
                 let cell = Cell::of(all, &c, n, share);
-                let reached: Vec<f64> = maps.iter().filter_map(|m| m.t90).collect();
+                let reached = |share: Recall| {
+                    let t: Vec<f64> = maps.iter().filter_map(|m| m.time(share)).collect();
+                    if t.is_empty() {
+                        "not reached".to_string()
+                    } else {
+                        median_time_text(&t, plan.maps.len())
+                    }
+                };
                 let vs_coverage = if plan.heuristics.iter().any(|h| h == "coverage") {
                     spread_text(maps, MapScaling::vs_coverage)
                 } else {
@@ -495,23 +539,15 @@ fn fleets(
                     / cell.records.len() as f64;
                 let _ = writeln!(
                     s,
-                    "| {n} | {c} | {} | {} | {} | {} | {vs_coverage} | {dups:.1} |",
+                    "| {n} | {c} | {} | {} | {} | {} | {} | {vs_coverage} | {dups:.1} |",
                     if share { "over Zenoh" } else { "none" },
                     est(
                         stats::bootstrap(&cell.recall(plan), stats::iqm, REPS, rng),
                         100.0,
                         1
                     ),
-                    if reached.is_empty() {
-                        "not reached".to_string()
-                    } else {
-                        format!(
-                            "{:.0} s ({}/{})",
-                            stats::median(&reached),
-                            reached.len(),
-                            plan.maps.len()
-                        )
-                    },
+                    reached(Recall::Half),
+                    reached(Recall::Ninety),
                     vs_alone_text(maps, &mut ratio_rng),
                 );
             }
@@ -521,51 +557,70 @@ fn fleets(
 }
 
 /// Each learned fleet against each heuristic fleet of its size, both
-/// sharing, on the same missions: P(the learned fleet reaches 90 % recall
-/// sooner) over seeds x maps (a fleet that never reaches it is the slower;
-/// two that never do tie), and the ratio of their times map by map. The
-/// fleet table's medians over maps say which is faster on the median map;
-/// this says how often.
+/// sharing, on the same missions, by the time to 90 % recall and then to
+/// 50 %: P(the learned fleet sooner) over seeds x maps (a fleet that never
+/// gets there is the slower; two that never do tie), and the ratio of
+/// their times map by map. The fleet table's medians over maps say which
+/// is faster on the median map; this says how often.
 fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scalings: &Scalings) {
     let sizes: Vec<usize> = plan.robots.iter().copied().filter(|&n| n > 1).collect();
     if sizes.is_empty() || plan.learned.is_empty() || plan.heuristics.is_empty() {
         return;
     }
-    // Its own stream, so the figures above do not move with this table.
-    let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ 0xf1ee7);
-    s.push_str(
-        "### Learned fleets against each heuristic fleet (sharing, time to 90 % recall)\n\n\
-         | robots | learned | heuristic | P(learned sooner) [95 % CI] | wins / ties / losses | learned's time against the heuristic's, median (min-max, maps) |\n|---|---|---|---|---|---|\n",
-    );
-    // Sooner is better; never is the slowest.
-    let speed = |r: &MissionRecord| -r.time_to_90.unwrap_or(f64::INFINITY);
-    for &n in &sizes {
-        for (l, _) in &plan.learned {
-            let x = Cell::of(all, l, n, true).matrix(plan, speed);
-            for h in &plan.heuristics {
-                let y = Cell::of(all, h, n, true).matrix(plan, speed);
-                let o = stats::outcomes(&x, &y);
-                let p = stats::probability_of_improvement_ci(&x, &y, REPS, &mut rng);
-                let ratio = match (scalings.get(l, n, true), scalings.get(h, n, true)) {
-                    (Some(a), Some(b)) => ratios_text(
-                        (a.iter().zip(b))
-                            .filter_map(|(a, b)| Some(a.t90? / b.t90.filter(|&t| t > 0.0)?))
-                            .collect(),
-                    ),
-                    _ => "-".into(),
-                };
-                let _ = writeln!(
-                    s,
-                    "| {n} | {l} | {h} | {} | {:.2} / {:.2} / {:.2} | {ratio} |",
-                    est(p, 1.0, 2),
-                    o.wins,
-                    o.ties,
-                    o.losses
-                );
+    // Each table its own stream, so the figures above do not move with
+    // them, nor the 90 % table with the 50 % one after it.
+    for (share, stream) in [(Recall::Ninety, 0xf1ee7), (Recall::Half, 0xf1ee5)] {
+        let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ stream);
+        let _ = write!(
+            s,
+            "### Learned fleets against each heuristic fleet (sharing, time to {} recall)\n\n\
+             | robots | learned | heuristic | P(learned sooner) [95 % CI] | wins / ties / losses | learned's time against the heuristic's, median (min-max, maps) |\n|---|---|---|---|---|---|\n",
+            share.label()
+        );
+        for &n in &sizes {
+            for (l, _) in &plan.learned {
+                for h in &plan.heuristics {
+                    learned_fleet_row(s, plan, all, scalings, (l, h, n), share, &mut rng);
+                }
             }
         }
+        s.push('\n');
     }
-    s.push('\n');
+}
+
+/// One row of [`learned_fleets`]: learned `l` against heuristic `h` in
+/// fleets of `n`, by the time to `share` of the dirt.
+fn learned_fleet_row(
+    s: &mut String,
+    plan: &StudyPlan,
+    all: &[MissionRecord],
+    scalings: &Scalings,
+    (l, h, n): (&str, &str, usize),
+    share: Recall,
+    rng: &mut ChaCha8Rng,
+) {
+    // Sooner is better; never is the slowest.
+    let speed = |r: &MissionRecord| -share.time(r).unwrap_or(f64::INFINITY);
+    let x = Cell::of(all, l, n, true).matrix(plan, speed);
+    let y = Cell::of(all, h, n, true).matrix(plan, speed);
+    let o = stats::outcomes(&x, &y);
+    let p = stats::probability_of_improvement_ci(&x, &y, REPS, rng);
+    let ratio = match (scalings.get(l, n, true), scalings.get(h, n, true)) {
+        (Some(a), Some(b)) => ratios_text(
+            (a.iter().zip(b))
+                .filter_map(|(a, b)| Some(a.time(share)? / b.time(share).filter(|&t| t > 0.0)?))
+                .collect(),
+        ),
+        _ => "-".into(),
+    };
+    let _ = writeln!(
+        s,
+        "| {n} | {l} | {h} | {} | {:.2} / {:.2} / {:.2} | {ratio} |",
+        est(p, 1.0, 2),
+        o.wins,
+        o.ties,
+        o.losses
+    );
 }
 
 /// Each fleet size's time to 90 % recall by map family, sharing: the
@@ -609,9 +664,11 @@ fn fleets_by_family(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
 }
 
 /// A fleet's time to 90 % recall on one map against the same controller
-/// alone and against the coverage fleet of its size (medians over seeds).
+/// alone and against the coverage fleet of its size, and its time to 50 %
+/// (medians over seeds).
 struct MapScaling {
     t90: Option<f64>,
+    t50: Option<f64>,
     alone: Option<f64>,
     coverage: Option<f64>,
     /// Every seed's time, for the bootstrap: the fleet's, the same
@@ -628,19 +685,31 @@ impl MapScaling {
         n: usize,
         share: bool,
     ) -> Vec<Self> {
-        let t90 = Cell::of(all, controller, n, share).t90_runs_by_map(plan);
-        let alone = Cell::of(all, controller, 1, true).t90_runs_by_map(plan);
-        let coverage = Cell::of(all, "coverage", n, share).t90_runs_by_map(plan);
+        let fleet = Cell::of(all, controller, n, share);
+        let t50 = fleet.runs_by_map(plan, Recall::Half);
+        let t90 = fleet.runs_by_map(plan, Recall::Ninety);
+        let alone = Cell::of(all, controller, 1, true).runs_by_map(plan, Recall::Ninety);
+        let coverage = Cell::of(all, "coverage", n, share).runs_by_map(plan, Recall::Ninety);
         t90.into_iter()
             .zip(alone)
             .zip(&coverage)
-            .map(|((t90, alone), coverage)| Self {
+            .zip(&t50)
+            .map(|(((t90, alone), coverage), t50)| Self {
                 t90: median_reached(&t90),
+                t50: median_reached(t50),
                 alone: median_reached(&alone),
                 coverage: median_reached(coverage),
                 runs: [t90, alone],
             })
             .collect()
+    }
+
+    /// The fleet's time to `share` of the dirt.
+    fn time(&self, share: Recall) -> Option<f64> {
+        match share {
+            Recall::Half => self.t50,
+            Recall::Ninety => self.t90,
+        }
     }
 
     fn vs_alone(&self) -> Option<f64> {
@@ -717,24 +786,26 @@ fn per_map(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
 
 /// `per-map.csv`: one row per (map, controller, fleet size, sharing) of
 /// every fleet: times to 90 % recall (medians over seeds, empty where
-/// fewer than half reached it) and the two ratios.
+/// fewer than half reached it), the two ratios, and the fleet's time to
+/// 50 % (last, so that the columns before keep their places).
 fn per_map_csv(plan: &StudyPlan, scalings: &Scalings) -> String {
     let opt = |v: Option<f64>, d: usize| v.map_or(String::new(), |v| format!("{v:.d$}"));
     let mut s = String::from(
-        "map,controller,robots,sharing,time_to_90_s,alone_time_to_90_s,vs_alone,coverage_fleet_time_to_90_s,vs_coverage_fleet\n",
+        "map,controller,robots,sharing,time_to_90_s,alone_time_to_90_s,vs_alone,coverage_fleet_time_to_90_s,vs_coverage_fleet,time_to_50_s\n",
     );
     for ((c, n, share), maps) in &scalings.0 {
         for (map, m) in plan.maps.iter().zip(maps) {
             let _ = writeln!(
                 s,
-                "{},{},{n},{share},{},{},{},{},{}",
+                "{},{},{n},{share},{},{},{},{},{},{}",
                 csv_field(map),
                 csv_field(c),
                 opt(m.t90, 1),
                 opt(m.alone, 1),
                 opt(m.vs_alone(), 4),
                 opt(m.coverage, 1),
-                opt(m.vs_coverage(), 4)
+                opt(m.vs_coverage(), 4),
+                opt(m.t50, 1)
             );
         }
     }
@@ -840,6 +911,7 @@ mod tests {
     fn scaling(fleet: &[Option<f64>], alone: &[Option<f64>]) -> MapScaling {
         MapScaling {
             t90: median_reached(fleet),
+            t50: None,
             alone: median_reached(alone),
             coverage: None,
             runs: [fleet.to_vec(), alone.to_vec()],
@@ -967,6 +1039,43 @@ mod tests {
                 && s.contains("| 0.33 / 0.50 / 0.17 | 0.75x (0.50-1.00, 2 maps) |"),
             "{s}"
         );
+    }
+
+    #[test]
+    fn learned_fleets_are_set_against_heuristic_fleets_by_the_time_to_half_the_dirt_too() {
+        let plan = plan(&["m0", "m1"], &["h"], 1);
+        // Level by 90 %; by 50 % the learned fleet is sooner on map 0 (100
+        // s against 200 s) and later on map 1 (300 s against 150 s).
+        let mut all = Vec::new();
+        for (c, t50) in [("l", [100.0, 300.0]), ("h", [200.0, 150.0])] {
+            for (m, t) in t50.into_iter().enumerate() {
+                let mut r = mission(c, 4, m, 0, Some(400.0));
+                r.time_to_50 = Some(t);
+                all.push(r);
+            }
+        }
+        let scalings = Scalings::of(&plan, &all);
+        let mut s = String::new();
+        learned_fleets(&mut s, &plan, &all, &scalings);
+        let (ninety, half) = s.split_once("time to 50 % recall)").unwrap();
+        assert!(
+            ninety.contains("| 4 | l | h | 0.50 [") && ninety.contains("1.00x (1.00-1.00, 2 maps)"),
+            "{s}"
+        );
+        assert!(
+            half.contains("| 4 | l | h | 0.50 [")
+                && half.contains("| 0.50 / 0.00 / 0.50 | 1.25x (0.50-2.00, 2 maps) |"),
+            "{s}"
+        );
+        // The fleet table gives both times, medians over maps.
+        let mut s = String::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        fleets(&mut s, &plan, &all, &scalings, &mut rng);
+        let row = s
+            .lines()
+            .find(|l| l.starts_with("| 4 | l | over Zenoh |"))
+            .unwrap();
+        assert!(row.contains("| 200 s (2/2) | 400 s (2/2) |"), "{s}");
     }
 
     #[test]
