@@ -50,13 +50,13 @@ impl<'a> Cell<'a> {
         self.matrix(plan, |r| r.recall_at(plan.budget * r.t_cov))
     }
 
-    /// Per map, every seed's time to `share` of the dirt (None: not
+    /// Per map, every seed's time to `level` of the dirt (None: not
     /// reached).
-    fn runs_by_map(&self, plan: &StudyPlan, share: Recall) -> Vec<Vec<Option<f64>>> {
+    fn runs_by_map(&self, plan: &StudyPlan, level: Recall) -> Vec<Vec<Option<f64>>> {
         (0..plan.maps.len())
             .map(|m| {
                 let on_map = self.records.iter().filter(|r| r.key.map == m);
-                on_map.map(|r| share.time(r)).collect()
+                on_map.map(|r| level.time(r)).collect()
             })
             .collect()
     }
@@ -293,8 +293,8 @@ fn one_robot_row(
         seconds += budget;
     }
     let missions = cell.records.len();
-    let times = |share: Recall| {
-        let t: Vec<f64> = cell.records.iter().filter_map(|r| share.time(r)).collect();
+    let times = |level: Recall| {
+        let t: Vec<f64> = cell.records.iter().filter_map(|r| level.time(r)).collect();
         median_time_text(&t, missions)
     };
     let _ = writeln!(
@@ -522,8 +522,8 @@ fn fleets(
                     continue;
                 };
                 let cell = Cell::of(all, &c, n, share);
-                let reached = |share: Recall| {
-                    let t: Vec<f64> = maps.iter().filter_map(|m| m.time(share)).collect();
+                let reached = |level: Recall| {
+                    let t: Vec<f64> = maps.iter().filter_map(|m| m.time(level)).collect();
                     if t.is_empty() {
                         "not reached".to_string()
                     } else {
@@ -569,18 +569,18 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
     }
     // Each table its own stream, so the figures above do not move with
     // them, nor the 90 % table with the 50 % one after it.
-    for (share, stream) in [(Recall::Ninety, 0xf1ee7), (Recall::Half, 0xf1ee5)] {
+    for (level, stream) in [(Recall::Ninety, 0xf1ee7), (Recall::Half, 0xf1ee5)] {
         let mut rng = ChaCha8Rng::seed_from_u64(plan.seed ^ stream);
         let _ = write!(
             s,
             "### Learned fleets against each heuristic fleet (sharing, time to {} recall)\n\n\
              | robots | learned | heuristic | P(learned sooner) [95 % CI] | wins / ties / losses | learned's time against the heuristic's, median (min-max, maps) |\n|---|---|---|---|---|---|\n",
-            share.label()
+            level.label()
         );
         for &n in &sizes {
             for (l, _) in &plan.learned {
                 for h in &plan.heuristics {
-                    learned_fleet_row(s, plan, all, scalings, (l, h, n), share, &mut rng);
+                    learned_fleet_row(s, plan, all, scalings, (l, h, n), level, &mut rng);
                 }
             }
         }
@@ -589,18 +589,18 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
 }
 
 /// One row of [`learned_fleets`]: learned `l` against heuristic `h` in
-/// fleets of `n`, by the time to `share` of the dirt.
+/// fleets of `n`, by the time to `level` of the dirt.
 fn learned_fleet_row(
     s: &mut String,
     plan: &StudyPlan,
     all: &[MissionRecord],
     scalings: &Scalings,
     (l, h, n): (&str, &str, usize),
-    share: Recall,
+    level: Recall,
     rng: &mut ChaCha8Rng,
 ) {
     // Sooner is better; never is the slowest.
-    let speed = |r: &MissionRecord| -share.time(r).unwrap_or(f64::INFINITY);
+    let speed = |r: &MissionRecord| -level.time(r).unwrap_or(f64::INFINITY);
     let x = Cell::of(all, l, n, true).matrix(plan, speed);
     let y = Cell::of(all, h, n, true).matrix(plan, speed);
     let o = stats::outcomes(&x, &y);
@@ -608,7 +608,7 @@ fn learned_fleet_row(
     let ratio = match (scalings.get(l, n, true), scalings.get(h, n, true)) {
         (Some(a), Some(b)) => ratios_text(
             (a.iter().zip(b))
-                .filter_map(|(a, b)| Some(a.time(share)? / b.time(share).filter(|&t| t > 0.0)?))
+                .filter_map(|(a, b)| Some(a.time(level)? / b.time(level).filter(|&t| t > 0.0)?))
                 .collect(),
         ),
         _ => "-".into(),
@@ -704,9 +704,9 @@ impl MapScaling {
             .collect()
     }
 
-    /// The fleet's time to `share` of the dirt.
-    fn time(&self, share: Recall) -> Option<f64> {
-        match share {
+    /// The fleet's time to `level` of the dirt.
+    fn time(&self, level: Recall) -> Option<f64> {
+        match level {
             Recall::Half => self.t50,
             Recall::Ninety => self.t90,
         }
