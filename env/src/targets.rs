@@ -269,8 +269,6 @@ impl TargetFinder {
         let mut mine: Targets = [None; TARGET_RULES];
         let mut any: Targets = [None; TARGET_RULES];
         self.catch_up(map, sampled, sensor);
-        // With `likely`: the estimate and the best rate in the territory
-        // and anywhere.
         let mut likely = self.likely.map(|rate| Likely {
             estimate: DirtEstimate::new(map, sampled, sensor),
             in_territory: rate,
