@@ -577,10 +577,14 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
              | robots | learned | heuristic | P(learned sooner) [95 % CI] | wins / ties / losses | learned's time against the heuristic's, median (min-max, maps) |\n|---|---|---|---|---|---|\n",
             level.label()
         );
+        // Sooner is better; never is the slowest.
+        let speed = |r: &MissionRecord| -level.time(r).unwrap_or(f64::INFINITY);
         for &n in &sizes {
             for (l, _) in &plan.learned {
+                let x = Cell::of(all, l, n, true).matrix(plan, speed);
                 for h in &plan.heuristics {
-                    learned_fleet_row(s, plan, all, scalings, (l, h, n), level, &mut rng);
+                    let y = Cell::of(all, h, n, true).matrix(plan, speed);
+                    learned_fleet_row(s, scalings, (l, h, n), level, [&x, &y], &mut rng);
                 }
             }
         }
@@ -589,22 +593,18 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
 }
 
 /// One row of [`learned_fleets`]: learned `l` against heuristic `h` in
-/// fleets of `n`, by the time to `level` of the dirt.
+/// fleets of `n`, by the time to `level` of the dirt; `x` and `y` are
+/// their speeds (seeds x maps).
 fn learned_fleet_row(
     s: &mut String,
-    plan: &StudyPlan,
-    all: &[MissionRecord],
     scalings: &Scalings,
     (l, h, n): (&str, &str, usize),
     level: Recall,
+    [x, y]: [&[Vec<f64>]; 2],
     rng: &mut ChaCha8Rng,
 ) {
-    // Sooner is better; never is the slowest.
-    let speed = |r: &MissionRecord| -level.time(r).unwrap_or(f64::INFINITY);
-    let x = Cell::of(all, l, n, true).matrix(plan, speed);
-    let y = Cell::of(all, h, n, true).matrix(plan, speed);
-    let o = stats::outcomes(&x, &y);
-    let p = stats::probability_of_improvement_ci(&x, &y, REPS, rng);
+    let o = stats::outcomes(x, y);
+    let p = stats::probability_of_improvement_ci(x, y, REPS, rng);
     let ratio = match (scalings.get(l, n, true), scalings.get(h, n, true)) {
         (Some(a), Some(b)) => ratios_text(
             (a.iter().zip(b))
