@@ -340,28 +340,22 @@ impl SimRobot {
             .cell_of(&Isometry2::new(Vector2::new(self.pose.0, self.pose.1), 0.0));
         let dirt = cell.map_or(0.0, |c| self.map.dirt(c));
         let score = self.sensor.score(dirt, &mut self.rng) as f64;
+        let send = |robot: &Self, score: f64| {
+            let msg = ScoreMsg {
+                id,
+                score,
+                time: now,
+            };
+            robot.put(&robot.keys.score(), to_json(&msg))
+        };
         if self.cfg.inject_garbage {
-            self.put(
-                &self.keys.score(),
-                to_json(&ScoreMsg {
-                    id,
-                    score: 1.5,
-                    time: now,
-                }),
-            )?;
+            send(self, 1.5)?;
             let (x, y, yaw) = self.pose;
             self.pose = (x - 1000.0, y, yaw);
             self.publish_pose(now)?;
             self.pose = (x, y, yaw);
         }
-        self.put(
-            &self.keys.score(),
-            to_json(&ScoreMsg {
-                id,
-                score,
-                time: now,
-            }),
-        )
+        send(self, score)
     }
 
     /// Runs until the session closes or the idle exit.
