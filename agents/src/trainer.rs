@@ -260,6 +260,7 @@ impl TrainConfig {
             repeat: -1.0,
             collision: -1.0,
             clean_sample: 0.0,
+            recall: None,
         };
         env.episode = auditrl_env::EpisodeConfig {
             max_steps: 2000,

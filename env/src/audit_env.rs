@@ -19,7 +19,7 @@ use crate::error::{EnvError, MapError};
 use crate::estimate::BestRate;
 use crate::map::{Cell, GridMap};
 use crate::observation::{sampled_value, ObservationEncoder};
-use crate::reward::{RewardTerms, SampleOutcome};
+use crate::reward::{RewardConfig, RewardTerms, SampleOutcome};
 use crate::targets::{write_features, TargetFinder, Targets, TARGET_RULES};
 
 /// What happened in one step, beyond the reward: the waypoint reached, the
@@ -73,6 +73,8 @@ pub struct EnvCore {
     targets: Targets,
     /// Ground truth per cell: dirt level above the dirty threshold.
     truly_dirty: Vec<bool>,
+    /// `config.reward` on this map (`RewardConfig::on_map`).
+    reward: RewardConfig,
     // Episode state.
     pos: Cell,
     /// The sampled channel, row-major: 0 = not sampled, else `sampled_value`.
@@ -92,6 +94,10 @@ impl EnvCore {
         config.validate()?;
         check_reachable(&map, config.action_set)?;
         let threshold = config.sensor.dirty_threshold;
+        let truly_dirty: Vec<bool> = map
+            .cells()
+            .map(|c| !map.is_obstacle(c) && map.dirt(c) > threshold)
+            .collect();
         Ok(Self {
             encoder: ObservationEncoder::with_robots_channel(
                 config.observation,
@@ -113,10 +119,10 @@ impl EnvCore {
                 finder
             }),
             targets: [None; TARGET_RULES],
-            truly_dirty: map
-                .cells()
-                .map(|c| !map.is_obstacle(c) && map.dirt(c) > threshold)
-                .collect(),
+            reward: config
+                .reward
+                .on_map(truly_dirty.iter().filter(|&&d| d).count()),
+            truly_dirty,
             pos: map.start(),
             sampled: vec![0.0; map.len()],
             steps: 0,
@@ -386,7 +392,7 @@ impl EnvCore {
         let i = self.map.index(to);
         let (score, outcome) = act.sample.then(|| self.sample_here()).unzip();
         let unique = outcome.is_some_and(|o| o.unique);
-        let terms = self.config.reward.terms(collided, outcome);
+        let terms = self.reward.terms(collided, outcome);
         let reward = terms.total();
         let moved = if to == from { 0.0 } else { 1.0 };
         let seconds = self
@@ -453,6 +459,7 @@ impl EnvCore {
         self.encoder = proto.encoder.clone();
         self.finder.clone_from(&proto.finder);
         self.truly_dirty.clone_from(&proto.truly_dirty);
+        self.reward = proto.reward;
         self.sampled.resize(proto.sampled.len(), 0.0);
         self.done = true;
     }

@@ -22,6 +22,13 @@ pub struct RewardConfig {
     /// paper's reward, which pays R_unique for any unique sample, clean or
     /// not). A negative value makes Type-I errors cost.
     pub clean_sample: f32,
+    /// Not in the paper: with `Some(k)`, a dirty sample pays `k` over the
+    /// number of truly dirty cells of the map instead of `dirt` (k times
+    /// the recall it adds), so a map with 10 dirty cells weighs in the
+    /// return as much as one with 80, as every map does in the study's
+    /// recall at the budget. Default none (`dirt` per dirty sample).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recall: Option<f32>,
 }
 
 impl Default for RewardConfig {
@@ -32,6 +39,7 @@ impl Default for RewardConfig {
             repeat: -1.0,
             collision: -10.0,
             clean_sample: 0.0,
+            recall: None,
         }
     }
 }
@@ -74,7 +82,29 @@ impl RewardConfig {
                 return Err(EnvError::config(field, format!("must be finite, got {v}")));
             }
         }
+        if let Some(k) = self.recall {
+            if !(k.is_finite() && k > 0.0) {
+                return Err(EnvError::config(
+                    "reward.recall",
+                    format!(
+                        "must be a positive number (the pay for finding all the dirt), got {k}"
+                    ),
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The weights on a map with `dirty_cells` truly dirty cells: with
+    /// `recall`, `dirt` becomes its share of them.
+    pub fn on_map(&self, dirty_cells: usize) -> Self {
+        match self.recall {
+            Some(k) => Self {
+                dirt: k / dirty_cells.max(1) as f32,
+                ..*self
+            },
+            None => *self,
+        }
     }
 
     /// The reward terms of one step.
@@ -191,5 +221,28 @@ mod tests {
         };
         assert_eq!(r.terms(false, s(false, true)).total(), -1.0);
         assert_eq!(r.terms(false, s(true, true)).total(), 2.0);
+    }
+
+    #[test]
+    fn recall_pays_each_find_its_share_of_the_map() {
+        let r = RewardConfig {
+            unique: 0.0,
+            recall: Some(20.0),
+            ..RewardConfig::default()
+        };
+        assert_eq!(r.on_map(40).terms(false, s(true, true)).total(), 0.5);
+        assert_eq!(r.on_map(10).terms(false, s(true, true)).total(), 2.0);
+        // A map without dirt pays nothing for it, and does not divide by 0.
+        assert_eq!(r.on_map(0).dirt, 20.0);
+        // Without it the map changes nothing.
+        assert_eq!(RewardConfig::default().on_map(40), RewardConfig::default());
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            let r = RewardConfig {
+                recall: Some(bad),
+                ..RewardConfig::default()
+            };
+            let e = r.validate().unwrap_err().to_string();
+            assert!(e.contains("reward.recall"), "{e}");
+        }
     }
 }

@@ -94,6 +94,30 @@ fn clean_sample_option_costs_type_one_errors() {
 }
 
 #[test]
+fn the_recall_reward_pays_each_find_its_share_of_the_maps_dirt() {
+    // One dirty cell east of the start on both maps; `few` has 2 dirty
+    // cells in all, `many` 5. The envs cycle through both maps (one step
+    // an episode), so a switch of maps must switch the pay too.
+    let few = Arc::new(GridMap::parse("few", "S5.\n..5\n").unwrap());
+    let many = Arc::new(GridMap::parse("many", "S55\n555\n").unwrap());
+    let mut c = EnvConfig::default();
+    c.reward.unique = 0.0;
+    c.reward.recall = Some(10.0);
+    c.episode.max_steps = 1;
+    let mut v = VecEnv::new(&[few, many], 1, c).unwrap();
+    v.reset(0);
+    let mut seen = [false; 2];
+    for _ in 0..6 {
+        let map = v.map_indices()[0];
+        v.step(&[FORWARD_SAMPLE]).unwrap();
+        let want = if map == 0 { 10.0 / 2.0 } else { 10.0 / 5.0 };
+        assert_eq!(v.rewards()[0], want, "map {map}");
+        seen[map] = true;
+    }
+    assert_eq!(seen, [true, true]);
+}
+
+#[test]
 fn terminates_at_the_reward_cap_and_truncates_at_the_step_limit() {
     let mut c = EnvConfig::default();
     c.episode.max_reward = 4.0;
