@@ -300,11 +300,10 @@ impl TrainConfig {
         if self.total_steps == 0 {
             return Err(AgentError::config("total_steps", "must be at least 1"));
         }
-        if self.num_envs == 0 || self.num_steps == 0 {
-            return Err(AgentError::config(
-                "num_envs",
-                "num_envs and num_steps must be at least 1",
-            ));
+        for (field, n) in [("num_envs", self.num_envs), ("num_steps", self.num_steps)] {
+            if n == 0 {
+                return Err(AgentError::config(field, "must be at least 1"));
+            }
         }
         if self.robots == 0 {
             return Err(AgentError::config("robots", "must be at least 1"));
@@ -330,11 +329,13 @@ impl TrainConfig {
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
             return Err(AgentError::config("learning_rate", "must be positive"));
         }
-        if !(0.0..=1.0).contains(&self.gamma) || !(0.0..=1.0).contains(&self.gae_lambda) {
-            return Err(AgentError::config(
-                "gamma",
-                "gamma and gae_lambda must be in [0, 1]",
-            ));
+        for (field, v) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(AgentError::config(
+                    field,
+                    format!("must be in [0, 1], got {v}"),
+                ));
+            }
         }
         if let Some(t) = self.discount_seconds {
             if !(t.is_finite() && t > 0.0) {
@@ -350,7 +351,14 @@ impl TrainConfig {
             }
         }
         self.network.validate()?;
-        self.env.validate()?;
+        // The env names its fields from its own table; here they sit under
+        // `env`, as in the run's config file.
+        self.env.validate().map_err(|e| match e {
+            auditrl_env::EnvError::Config { field, message } => {
+                AgentError::config(&format!("env.{field}"), message)
+            }
+            other => other.into(),
+        })?;
         self.algorithm.validate()
     }
 

@@ -421,3 +421,21 @@ fn fleets_kept_to_territories_train_and_resume_exactly() {
     let e = Trainer::new(pass).err().unwrap().to_string();
     assert!(e.contains("pass_through"), "{e}");
 }
+
+#[test]
+fn each_bad_setting_is_refused_by_its_name_in_the_config_file() {
+    let cases: [(&str, fn(&mut TrainConfig)); 6] = [
+        ("num_envs", |c| c.num_envs = 0),
+        ("num_steps", |c| c.num_steps = 0),
+        ("gamma", |c| c.gamma = 1.5),
+        ("gamma", |c| c.gamma = f32::NAN),
+        ("gae_lambda", |c| c.gae_lambda = -0.1),
+        ("env.reward.recall", |c| c.env.reward.recall = Some(0.0)),
+    ];
+    for (field, spoil) in cases {
+        let mut c = tiny_config(3, 100);
+        spoil(&mut c);
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains(&format!("`{field}`")), "{field}: {e}");
+    }
+}
