@@ -424,7 +424,8 @@ fn fleets_kept_to_territories_train_and_resume_exactly() {
 
 #[test]
 fn each_bad_setting_is_refused_by_its_name_in_the_config_file() {
-    let cases: [(&str, fn(&mut TrainConfig)); 6] = [
+    type Spoil = fn(&mut TrainConfig);
+    let cases: [(&str, Spoil); 6] = [
         ("num_envs", |c| c.num_envs = 0),
         ("num_steps", |c| c.num_steps = 0),
         ("gamma", |c| c.gamma = 1.5),
