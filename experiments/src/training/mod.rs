@@ -47,6 +47,8 @@ pub struct TrainSource {
     /// Env steps to train for.
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Seeds the network's initialisation, the envs and every update's
+    /// sampling and shuffling (the config's `seed`; default 0).
     #[arg(long)]
     pub seed: Option<u64>,
     /// Robots per env: above 1, each env is a fleet sharing its sampled
