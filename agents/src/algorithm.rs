@@ -120,6 +120,30 @@ pub fn validate_coefficients(coefficients: &[(&str, f32)]) -> Result<()> {
     Ok(())
 }
 
+/// Refuses zero epochs or a minibatch of zero samples (PPO and PPO-KL).
+pub fn validate_minibatches(update_epochs: usize, minibatch_size: usize) -> Result<()> {
+    for (field, n) in [
+        ("algorithm.update_epochs", update_epochs),
+        ("algorithm.minibatch_size", minibatch_size),
+    ] {
+        if n == 0 {
+            return Err(crate::AgentError::config(field, "must be at least 1"));
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a clipping epsilon that is not a positive number.
+pub fn validate_clip(clip_coef: f32) -> Result<()> {
+    if clip_coef > 0.0 && clip_coef.is_finite() {
+        return Ok(());
+    }
+    Err(crate::AgentError::config(
+        "algorithm.clip_coef",
+        format!("must be positive, got {clip_coef}"),
+    ))
+}
+
 /// A minibatch gathered from a rollout, reused across gradient steps.
 #[derive(Debug, Default)]
 pub struct Minibatch {

@@ -130,3 +130,30 @@ fn a_profile_keeps_the_algorithm_it_is_given() {
         .to_string();
     assert!(e.contains("paper profile is PPO's"), "{e}");
 }
+
+/// PPO-KL once named `update_epochs` for a minibatch of 0 and took any
+/// clipping epsilon and coefficient; both PPOs now name each field.
+#[test]
+fn each_bad_ppo_setting_is_refused_by_its_name() {
+    use auditrl_agents::algorithm::AlgorithmConfig;
+    let cases = [
+        ("ppo", "update_epochs", "0"),
+        ("ppo", "minibatch_size", "0"),
+        ("ppo", "clip_coef", "-0.2"),
+        ("ppo", "ent_coef", "-0.5"),
+        ("ppo-kl", "update_epochs", "0"),
+        ("ppo-kl", "minibatch_size", "0"),
+        ("ppo-kl", "clip_coef", "0"),
+        ("ppo-kl", "vf_coef", "-1"),
+        ("ppo-kl", "kl_target", "0"),
+    ];
+    for (algo, field, value) in cases {
+        let text = format!(r#"{{"name": "{algo}", "{field}": {value}}}"#);
+        let c: AlgorithmConfig = serde_json::from_str(&text).unwrap();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains(&format!("`algorithm.{field}`")),
+            "{algo} {field}: {e}"
+        );
+    }
+}

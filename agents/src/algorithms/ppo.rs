@@ -17,11 +17,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::algorithm::{
-    minibatch_epochs, validate_coefficients, Minibatch, OnPolicyAlgorithm, UpdateStats,
+    minibatch_epochs, validate_clip, validate_coefficients, validate_minibatches, Minibatch,
+    OnPolicyAlgorithm, UpdateStats,
 };
 use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
-use crate::error::{AgentError, Result};
+use crate::error::Result;
 use crate::learner::{Learner, LossReport};
 use crate::loss::policy_entropy_grad;
 
@@ -74,24 +75,8 @@ impl PpoConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.update_epochs == 0 {
-            return Err(AgentError::config(
-                "algorithm.update_epochs",
-                "must be at least 1",
-            ));
-        }
-        if self.minibatch_size == 0 {
-            return Err(AgentError::config(
-                "algorithm.minibatch_size",
-                "must be at least 1",
-            ));
-        }
-        if !(self.clip_coef > 0.0 && self.clip_coef.is_finite()) {
-            return Err(AgentError::config(
-                "algorithm.clip_coef",
-                "must be positive",
-            ));
-        }
+        validate_minibatches(self.update_epochs, self.minibatch_size)?;
+        validate_clip(self.clip_coef)?;
         validate_coefficients(&[
             ("algorithm.ent_coef", self.ent_coef),
             ("algorithm.vf_coef", self.vf_coef),

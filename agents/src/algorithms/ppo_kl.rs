@@ -17,7 +17,10 @@
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::algorithm::{minibatch_epochs, Minibatch, OnPolicyAlgorithm, UpdateStats};
+use crate::algorithm::{
+    minibatch_epochs, validate_clip, validate_coefficients, validate_minibatches, Minibatch,
+    OnPolicyAlgorithm, UpdateStats,
+};
 use crate::algorithms::ppo::{clipped_surrogate, normalise};
 use crate::buffer::RolloutBuffer;
 use crate::distribution::{entropy, log_softmax};
@@ -70,13 +73,14 @@ impl PpoKlConfig {
                 "must be positive",
             ));
         }
-        if self.update_epochs == 0 || self.minibatch_size == 0 {
-            return Err(AgentError::config(
-                "algorithm.update_epochs",
-                "update_epochs and minibatch_size must be at least 1",
-            ));
+        validate_minibatches(self.update_epochs, self.minibatch_size)?;
+        if let Some(c) = self.clip_coef {
+            validate_clip(c)?;
         }
-        Ok(())
+        validate_coefficients(&[
+            ("algorithm.ent_coef", self.ent_coef),
+            ("algorithm.vf_coef", self.vf_coef),
+        ])
     }
 }
 
