@@ -61,12 +61,6 @@ impl Default for PpoKlConfig {
 
 impl PpoKlConfig {
     pub fn validate(&self) -> Result<()> {
-        if !(self.kl_coeff >= 0.0 && self.kl_coeff.is_finite()) {
-            return Err(AgentError::config(
-                "algorithm.kl_coeff",
-                "must be a finite number >= 0",
-            ));
-        }
         if !(self.kl_target > 0.0 && self.kl_target.is_finite()) {
             return Err(AgentError::config(
                 "algorithm.kl_target",
@@ -78,6 +72,7 @@ impl PpoKlConfig {
             validate_clip(c)?;
         }
         validate_coefficients(&[
+            ("algorithm.kl_coeff", self.kl_coeff),
             ("algorithm.ent_coef", self.ent_coef),
             ("algorithm.vf_coef", self.vf_coef),
         ])

@@ -580,11 +580,16 @@ fn learned_fleets(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scali
         // Sooner is better; never is the slowest.
         let speed = |r: &MissionRecord| -level.time(r).unwrap_or(f64::INFINITY);
         for &n in &sizes {
+            // Each heuristic fleet's speeds once per size, for every learned one.
+            let ys: Vec<_> = plan
+                .heuristics
+                .iter()
+                .map(|h| Cell::of(all, h, n, true).matrix(plan, speed))
+                .collect();
             for (l, _) in &plan.learned {
                 let x = Cell::of(all, l, n, true).matrix(plan, speed);
-                for h in &plan.heuristics {
-                    let y = Cell::of(all, h, n, true).matrix(plan, speed);
-                    learned_fleet_row(s, scalings, (l, h, n), level, [&x, &y], &mut rng);
+                for (h, y) in plan.heuristics.iter().zip(&ys) {
+                    learned_fleet_row(s, scalings, (l, h, n), level, [&x, y], &mut rng);
                 }
             }
         }
