@@ -3,6 +3,7 @@
 //! the same id, it recovers the fleet's whole set. Two agents of a fleet
 //! closed by TLS (`auditrl fleet-certs`) share theirs.
 
+use std::collections::VecDeque;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -24,11 +25,23 @@ fn endpoint(port: u16, tls: Option<&Path>) -> String {
     }
 }
 
-/// A running agent and the last status line it printed.
+/// A running agent, the last status line it printed and the last lines of
+/// its log (for a failure's message: a flaky join shows why it failed).
 struct Agent {
+    id: u32,
     child: Child,
     last: Arc<Mutex<Option<Value>>>,
+    log: Arc<Mutex<VecDeque<String>>>,
 }
+
+/// Lines of an agent's log kept for a failure's message.
+const LOG_LINES: usize = 40;
+
+/// The log of an agent in a fleet closed by TLS: each link it accepts or
+/// opens, with the certificate's common name (a handful of lines), for
+/// the one-sided join seen once in about 70 runs (robot 0 never saw robot
+/// 1, which had seen it).
+const TLS_LOG: &str = "warn,zenoh_transport=debug,zenoh_link_tls=debug";
 
 impl Agent {
     /// Robot `id` listening on `port`, connecting to `connect`, replaying
@@ -45,8 +58,9 @@ impl Agent {
             "agent", "--fleet", "procs", "--map", "paper-1", "--linger", "120",
         ])
         .args(["--id", &id.to_string(), "--listen", &endpoint(port, tls)])
-        .env("AUDITRL_LOG", "warn")
-        .stdout(Stdio::piped());
+        .env("AUDITRL_LOG", if tls.is_some() { TLS_LOG } else { "warn" })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
         for &p in connect {
             cmd.args(["--connect", &endpoint(p, tls)]);
         }
@@ -69,11 +83,40 @@ impl Agent {
                 }
             }
         });
-        Agent { child, last }
+        let stderr = child.stderr.take().unwrap();
+        let log = Arc::new(Mutex::new(VecDeque::new()));
+        let tail = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                let mut t = tail.lock().unwrap();
+                if t.len() == LOG_LINES {
+                    t.pop_front();
+                }
+                t.push_back(line);
+            }
+        });
+        Agent {
+            id,
+            child,
+            last,
+            log,
+        }
     }
 
-    /// Waits until the last status satisfies `pred`; returns it.
-    fn wait(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+    /// Its last status and log lines.
+    fn report(&self) -> String {
+        let log: Vec<String> = self.log.lock().unwrap().iter().cloned().collect();
+        format!(
+            "robot {}: last status {:?}\nits log:\n{}",
+            self.id,
+            self.last.lock().unwrap(),
+            log.join("\n")
+        )
+    }
+
+    /// Waits until the last status satisfies `pred`; returns it. Past the
+    /// deadline, fails with the reports of this agent and of `others`.
+    fn wait_beside(&self, others: &[&Agent], what: &str, pred: impl Fn(&Value) -> bool) -> Value {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             if let Some(v) = self.last.lock().unwrap().as_ref() {
@@ -81,13 +124,19 @@ impl Agent {
                     return v.clone();
                 }
             }
-            assert!(
-                Instant::now() < deadline,
-                "{what}: last status {:?}",
-                self.last.lock().unwrap()
-            );
+            if Instant::now() >= deadline {
+                let reports: Vec<String> = std::iter::once(self)
+                    .chain(others.iter().copied())
+                    .map(Agent::report)
+                    .collect();
+                panic!("{what}:\n{}", reports.join("\n"));
+            }
             std::thread::sleep(Duration::from_millis(10));
         }
+    }
+
+    fn wait(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        self.wait_beside(&[], what, pred)
     }
 }
 
@@ -179,9 +228,9 @@ fn two_agents_of_a_fleet_closed_by_tls_share_their_samples() {
     let a0 = Agent::spawn(0, ports[0], &[], None, Some(&certs));
     let a1 = Agent::spawn(1, ports[1], &ports[..1], Some(&script), Some(&certs));
     let both = |v: &Value| v["samples"] == 2 && members(v) == [0, 1];
-    let digest = a1.wait("robot 1 holds its samples", both)["digest"].clone();
+    let digest = a1.wait_beside(&[&a0], "robot 1 holds its samples", both)["digest"].clone();
     assert_eq!(
-        a0.wait("robot 0 hears them over TLS", both)["digest"],
+        a0.wait_beside(&[&a1], "robot 0 hears them over TLS", both)["digest"],
         digest
     );
     let _ = std::fs::remove_dir_all(dir);
