@@ -29,18 +29,19 @@ fn endpoint(port: u16, tls: Option<&Path>) -> String {
 /// its log (for a failure's message: a flaky join shows why it failed).
 struct Agent {
     id: u32,
-    child: Child,
+    child: Mutex<Child>,
     last: Arc<Mutex<Option<Value>>>,
     log: Arc<Mutex<VecDeque<String>>>,
 }
 
 /// Lines of an agent's log kept for a failure's message.
-const LOG_LINES: usize = 40;
+const LOG_LINES: usize = 400;
 
 /// The log of an agent in a fleet closed by TLS: each link it accepts or
-/// opens, with the certificate's common name (a handful of lines), for
-/// the one-sided join seen once in about 70 runs (robot 0 never saw robot
-/// 1, which had seen it).
+/// opens, with the certificate's common name (a handful of lines). This
+/// test failed 3 times in 5,300 runs before `agent` set
+/// `fleet_tls::SERIAL_LINK_IO`: robot 1 aborted in Zenoh's TLS link race
+/// 0.3 s after its link opened, so robot 0 never saw it join.
 const TLS_LOG: &str = "warn,zenoh_transport=debug,zenoh_link_tls=debug";
 
 impl Agent {
@@ -87,17 +88,30 @@ impl Agent {
         let log = Arc::new(Mutex::new(VecDeque::new()));
         let tail = log.clone();
         std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            // Bytes, not `lines()`: a line that is not UTF-8 must not stop
+            // the reading (and leave the agent writing into a full pipe).
+            let mut reader = BufReader::new(stderr);
+            let mut line = Vec::new();
+            loop {
+                line.clear();
+                let end = match reader.read_until(b'\n', &mut line) {
+                    Ok(0) => Some("[end of the log]".to_string()),
+                    Ok(_) => None,
+                    Err(e) => Some(format!("[the log could not be read: {e}]")),
+                };
                 let mut t = tail.lock().unwrap();
                 if t.len() == LOG_LINES {
                     t.pop_front();
                 }
-                t.push_back(line);
+                match end {
+                    Some(why) => break t.push_back(why),
+                    None => t.push_back(String::from_utf8_lossy(&line).trim_end().to_string()),
+                }
             }
         });
         Agent {
             id,
-            child,
+            child: Mutex::new(child),
             last,
             log,
         }
@@ -106,8 +120,13 @@ impl Agent {
     /// Its last status and log lines.
     fn report(&self) -> String {
         let log: Vec<String> = self.log.lock().unwrap().iter().cloned().collect();
+        let exit = match self.child.lock().unwrap().try_wait() {
+            Ok(Some(status)) => format!("exited: {status}"),
+            Ok(None) => "running".to_string(),
+            Err(e) => format!("unknown: {e}"),
+        };
         format!(
-            "robot {}: last status {:?}\nits log:\n{}",
+            "robot {} ({exit}): last status {:?}\nits log:\n{}",
             self.id,
             self.last.lock().unwrap(),
             log.join("\n")
@@ -142,8 +161,9 @@ impl Agent {
 
 impl Drop for Agent {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        let child = self.child.get_mut().unwrap();
+        let _ = child.kill();
+        let _ = child.wait();
     }
 }
 
@@ -191,8 +211,9 @@ fn three_agent_processes_share_survive_a_kill_and_recover() {
 
     // SIGKILL: no goodbye; the liveliness token vanishes with the process.
     let t0 = Instant::now();
-    a2.child.kill().unwrap();
-    a2.child.wait().unwrap();
+    let child = a2.child.get_mut().unwrap();
+    child.kill().unwrap();
+    child.wait().unwrap();
     for a in [&a0, &a1] {
         a.wait("the others see robot 2 leave", |v| members(v) == [0, 1]);
     }

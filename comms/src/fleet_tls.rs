@@ -39,6 +39,35 @@ use crate::message::RobotId;
 /// holds one subject per name.
 pub const MAX_ROSTER: usize = 4096;
 
+/// The environment variable Zenoh reads its runtimes' settings from, once,
+/// when its first runtime starts.
+pub const ZENOH_RUNTIME: &str = "ZENOH_RUNTIME";
+
+/// Zenoh's runtimes with every link's reads and writes on one thread: the
+/// TX runtime handed over to a one-thread RX runtime (RX has two threads
+/// by default). zenoh-link-tls 1.10 reads and writes one rustls connection
+/// from two tasks at once (eclipse-zenoh/zenoh#2557, open), a data race:
+/// of two TLS agents each replaying 722 samples as fast as they can, one
+/// aborted in 12 of 100 runs ("memory allocation of 140007813738632 bytes
+/// failed" in rustls' `check_error`), and in 0 of 140 with this setting
+/// (`comms/scripts/tls_race.sh`). On one thread no two polls of a link
+/// overlap.
+pub const SERIAL_LINK_IO: &str = "(tx: (handover: rx), rx: (worker_threads: 1))";
+
+/// Sets Zenoh's runtimes to [`SERIAL_LINK_IO`] unless `ZENOH_RUNTIME` is
+/// set already. Call it first thing in `main`, before any Zenoh session
+/// or other thread starts: it sets an environment variable.
+pub fn serialize_link_io() {
+    if std::env::var_os(ZENOH_RUNTIME).is_none() {
+        std::env::set_var(ZENOH_RUNTIME, SERIAL_LINK_IO);
+    }
+}
+
+/// Whether this process's Zenoh runtimes are [`SERIAL_LINK_IO`].
+pub fn link_io_is_serial() -> bool {
+    std::env::var(ZENOH_RUNTIME).is_ok_and(|v| v == SERIAL_LINK_IO)
+}
+
 /// The files of one member of a fleet closed by TLS.
 #[derive(Debug, Clone)]
 pub struct FleetTls {

@@ -263,6 +263,13 @@ impl ZenohOptions {
                 )));
             }
             set(&mut config, "transport/link/tls", &json(tls.zenoh_config()))?;
+            if !fleet_tls::link_io_is_serial() {
+                tracing::warn!(
+                    "{}={:?}: Zenoh's TLS links race reads against writes on more than one thread and can abort this process (fleet_tls::SERIAL_LINK_IO)",
+                    fleet_tls::ZENOH_RUNTIME,
+                    std::env::var(fleet_tls::ZENOH_RUNTIME).unwrap_or_default()
+                );
+            }
         }
         if self.closed.is_some() || self.tls.is_some() {
             set(

@@ -2,10 +2,15 @@
 //! every link presents a certificate of the fleet's authority, so both of
 //! its ends know who is on it, and every member lets each robot write only
 //! its own keys, in a peer mesh as through a router.
+//!
+//! The file has its own `main` instead of `#[test]` functions: the links'
+//! reads and writes go on one thread (`fleet_tls::SERIAL_LINK_IO`, as in
+//! `auditrl agent`) only when that is set before the first Zenoh session,
+//! which tests started on threads at once cannot ensure.
 
 use std::path::{Path, PathBuf};
 
-use auditrl_comms::fleet_tls::{issue, FleetTls};
+use auditrl_comms::fleet_tls::{issue, link_io_is_serial, serialize_link_io, FleetTls};
 use auditrl_comms::zenoh_link::{free_port, loopback_tls_endpoint};
 use auditrl_comms::{FleetKeys, FleetLink, RobotId, ZenohLink, ZenohMode, ZenohOptions};
 use zenoh::Wait;
@@ -83,7 +88,6 @@ fn forgeries_reach_no_one(
     }
 }
 
-#[test]
 fn in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys() {
     let dir = certificates("mesh", "mesh", &["0", "1", "7"]);
     let ports = [free_port().unwrap(), free_port().unwrap()];
@@ -124,7 +128,6 @@ fn in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys() {
     }
 }
 
-#[test]
 fn through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there() {
     let dir = certificates("router", "rtr", &["0", "1", "7", "router"]);
     let port = free_port().unwrap();
@@ -150,4 +153,27 @@ fn through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there() {
     assert!(wait_for_count(&router, 1));
     forgeries_reach_no_one("rtr", client("7"), 7, &[links.remove(1), router]);
     let _ = std::fs::remove_dir_all(dir);
+}
+
+fn main() {
+    serialize_link_io();
+    assert!(
+        link_io_is_serial(),
+        "ZENOH_RUNTIME is set to something else"
+    );
+    let tests: [(&str, fn()); 2] = [
+        (
+            "in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys",
+            in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys,
+        ),
+        (
+            "through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there",
+            through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there,
+        ),
+    ];
+    for (name, test) in tests {
+        eprint!("test {name} ... ");
+        test();
+        eprintln!("ok");
+    }
 }

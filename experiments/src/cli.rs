@@ -98,6 +98,15 @@ pub fn main() -> ExitCode {
     // candle's own products (only the reference forward pass uses them)
     // stay on one thread; the network's run on auditrl's pool.
     std::env::set_var("RAYON_NUM_THREADS", "1");
+    if matches!(
+        cli.command,
+        Command::Agent(_) | Command::Deploy(_) | Command::SimRobot(_)
+    ) {
+        // One Zenoh member, whose links may be TLS (`--fleet-tls`, or a
+        // `--zenoh-config` file): its links' reads and writes on one
+        // thread, before any session starts (fleet_tls::SERIAL_LINK_IO).
+        auditrl_comms::fleet_tls::serialize_link_io();
+    }
     let threads = cli.threads.unwrap_or_else(|| default_threads(&cli.command));
     if let Err(e) = auditrl_agents::parallel::set_threads(threads) {
         eprintln!("error: --threads: {e}");
