@@ -174,6 +174,30 @@ fn bad_input_is_a_clear_error_not_a_panic() {
     }
 }
 
+/// Zenoh reads `ZENOH_RUNTIME` when its first runtime starts and panics on
+/// one it cannot read; auditrl refuses it first, naming it and the field.
+#[test]
+fn a_malformed_zenoh_runtime_is_refused_by_name() {
+    for (value, names) in [
+        ("garbage(", "garbage"),
+        ("(rx: (worker_threadz: 1))", "worker_threadz"),
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_auditrl"))
+            .args(["agent", "--fleet", "f", "--id", "0", "--map", "paper-1"])
+            .env("AUDITRL_LOG", "warn")
+            .env("ZENOH_RUNTIME", value)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{value}: {err}");
+        assert!(
+            err.contains("ZENOH_RUNTIME=") && err.contains(names),
+            "{value}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{value}: {err}");
+    }
+}
+
 #[test]
 fn demo_trains_evaluates_and_prints_the_summary() {
     let dir = std::env::temp_dir().join(format!("auditrl-demo-{}", std::process::id()));

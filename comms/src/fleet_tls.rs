@@ -63,6 +63,31 @@ pub fn serialize_link_io() {
     }
 }
 
+/// Refuses a `ZENOH_RUNTIME` that Zenoh cannot read, naming it: Zenoh
+/// reads it when its first runtime starts and panics on a malformed one.
+/// Call it before any other thread starts (it swaps the panic hook).
+pub fn check_zenoh_runtime() -> Result<(), LinkError> {
+    let Ok(value) = std::env::var(ZENOH_RUNTIME) else {
+        return Ok(());
+    };
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let read = std::panic::catch_unwind(|| {
+        let _ = &*zenoh_runtime::ZRUNTIME_PARAM;
+    });
+    std::panic::set_hook(hook);
+    read.map_err(|panic| {
+        let why = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("unreadable");
+        LinkError::Config(format!(
+            "{ZENOH_RUNTIME}={value:?}: not Zenoh's runtime settings, e.g. {SERIAL_LINK_IO:?} ({why})"
+        ))
+    })
+}
+
 /// Whether this process's Zenoh runtimes are [`SERIAL_LINK_IO`].
 pub fn link_io_is_serial() -> bool {
     std::env::var(ZENOH_RUNTIME).is_ok_and(|v| v == SERIAL_LINK_IO)

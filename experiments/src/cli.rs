@@ -107,6 +107,10 @@ pub fn main() -> ExitCode {
         // thread, before any session starts (fleet_tls::SERIAL_LINK_IO).
         auditrl_comms::fleet_tls::serialize_link_io();
     }
+    if let Err(e) = auditrl_comms::fleet_tls::check_zenoh_runtime() {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     let threads = cli.threads.unwrap_or_else(|| default_threads(&cli.command));
     if let Err(e) = auditrl_agents::parallel::set_threads(threads) {
         eprintln!("error: --threads: {e}");
