@@ -1,7 +1,7 @@
 //! End-to-end: the `auditrl` binary as a user runs it.
 
 mod common;
-use common::{auditrl, scratch};
+use common::{auditrl, auditrl_with_env, scratch};
 
 #[test]
 fn env_show_prints_the_map() {
@@ -182,14 +182,11 @@ fn a_malformed_zenoh_runtime_is_refused_by_name() {
         ("garbage(", "garbage"),
         ("(rx: (worker_threadz: 1))", "worker_threadz"),
     ] {
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_auditrl"))
-            .args(["agent", "--fleet", "f", "--id", "0", "--map", "paper-1"])
-            .env("AUDITRL_LOG", "warn")
-            .env("ZENOH_RUNTIME", value)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{value}: {err}");
+        let (ok, _, err) = auditrl_with_env(
+            &["agent", "--fleet", "f", "--id", "0", "--map", "paper-1"],
+            &[("ZENOH_RUNTIME", value)],
+        );
+        assert!(!ok, "{value}: {err}");
         assert!(
             err.contains("ZENOH_RUNTIME=") && err.contains(names),
             "{value}: {err}"

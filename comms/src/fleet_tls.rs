@@ -41,7 +41,7 @@ pub const MAX_ROSTER: usize = 4096;
 
 /// The environment variable Zenoh reads its runtimes' settings from, once,
 /// when its first runtime starts.
-pub const ZENOH_RUNTIME: &str = "ZENOH_RUNTIME";
+pub use zenoh_runtime::ZENOH_RUNTIME_ENV as ZENOH_RUNTIME;
 
 /// Zenoh's runtimes with every link's reads and writes on one thread: the
 /// TX runtime handed over to a one-thread RX runtime (RX has two threads

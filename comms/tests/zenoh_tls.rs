@@ -155,25 +155,23 @@ fn through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// Runs each test in turn, as libtest prints them.
+macro_rules! run {
+    ($($test:ident),* $(,)?) => {$(
+        eprint!("test {} ... ", stringify!($test));
+        $test();
+        eprintln!("ok");
+    )*};
+}
+
 fn main() {
     serialize_link_io();
     assert!(
         link_io_is_serial(),
         "ZENOH_RUNTIME is set to something else"
     );
-    let tests: [(&str, fn()); 2] = [
-        (
-            "in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys",
-            in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys,
-        ),
-        (
-            "through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there",
-            through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there,
-        ),
-    ];
-    for (name, test) in tests {
-        eprint!("test {name} ... ");
-        test();
-        eprintln!("ok");
-    }
+    run!(
+        in_a_tls_peer_mesh_each_robot_writes_only_its_own_keys,
+        through_a_tls_router_clients_hear_every_robot_and_forgeries_stop_there,
+    );
 }

@@ -4,9 +4,15 @@ use std::process::Command;
 
 /// Runs the `auditrl` binary; returns (success, stdout, stderr).
 pub fn auditrl(args: &[&str]) -> (bool, String, String) {
+    auditrl_with_env(args, &[])
+}
+
+/// [`auditrl`] with environment variables `envs` set for it.
+pub fn auditrl_with_env(args: &[&str], envs: &[(&str, &str)]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_auditrl"))
         .args(args)
         .env("AUDITRL_LOG", "warn")
+        .envs(envs.iter().copied())
         .output()
         .expect("run auditrl");
     (
