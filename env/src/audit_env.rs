@@ -82,6 +82,11 @@ pub struct EnvCore {
     steps: u32,
     /// Samples this robot took in the episode (not the cells others marked).
     own_samples: u32,
+    /// Free cells of the map, and of them those not sampled yet (by this
+    /// robot or, marked, by others): `episode.end_when_all_sampled` ends
+    /// the episode at 0.
+    free_cells: u32,
+    unsampled: u32,
     /// Mission seconds since the episode began.
     elapsed: f32,
     episode_reward: f32,
@@ -127,6 +132,8 @@ impl EnvCore {
             sampled: vec![0.0; map.len()],
             steps: 0,
             own_samples: 0,
+            free_cells: map.free_cells().count() as u32,
+            unsampled: map.free_cells().count() as u32,
             elapsed: 0.0,
             episode_reward: 0.0,
             done: false,
@@ -172,6 +179,11 @@ impl EnvCore {
     /// The sampled channel (see `observation`): 0 = not sampled.
     pub fn sampled_channel(&self) -> &[f32] {
         &self.sampled
+    }
+    /// Whether every free cell of the map is sampled: nothing is left to
+    /// find.
+    pub fn all_sampled(&self) -> bool {
+        self.unsampled == 0
     }
     pub fn is_sampled(&self, cell: Cell) -> bool {
         self.sampled[self.map.index(cell)] > 0.0
@@ -220,6 +232,7 @@ impl EnvCore {
         }
         self.pos = start;
         self.sampled.fill(0.0);
+        self.unsampled = self.free_cells;
         self.steps = 0;
         self.own_samples = 0;
         self.elapsed = 0.0;
@@ -311,6 +324,7 @@ impl EnvCore {
         let unique = self.sampled[i] == 0.0;
         if unique {
             self.sampled[i] = sampled_value(score);
+            self.unsampled -= 1;
         }
         let dirty = sensor.is_dirty(score);
         (score, SampleOutcome { dirty, unique })
@@ -338,6 +352,7 @@ impl EnvCore {
             return false;
         }
         self.sampled[i] = sampled_value(score);
+        self.unsampled -= 1;
         self.encoder
             .write_sampled_cell(&self.sampled, self.pos, cell, obs);
         self.refresh_targets(obs);
@@ -403,7 +418,8 @@ impl EnvCore {
         self.elapsed += seconds;
         self.episode_reward += reward;
         let episode = &self.config.episode;
-        let terminated = self.episode_reward >= episode.max_reward;
+        let terminated = self.episode_reward >= episode.max_reward
+            || (episode.end_when_all_sampled && self.all_sampled());
         let truncated = !terminated && episode.out_of_time(self.steps, self.elapsed);
         self.done = terminated || truncated;
         self.encoder
@@ -460,6 +476,7 @@ impl EnvCore {
         self.finder.clone_from(&proto.finder);
         self.truly_dirty.clone_from(&proto.truly_dirty);
         self.reward = proto.reward;
+        self.free_cells = proto.free_cells;
         self.sampled.resize(proto.sampled.len(), 0.0);
         self.done = true;
     }
@@ -497,7 +514,10 @@ impl EnvCore {
         self.sampled.fill(0.0);
         for &(i, v) in &s.sampled {
             let i = i as usize;
-            if i >= self.sampled.len() || !(0.5..=1.0).contains(&v) {
+            if i >= self.sampled.len()
+                || !(0.5..=1.0).contains(&v)
+                || self.map.is_obstacle(self.map.cell_at(i))
+            {
                 return Err(bad(format!(
                     "sampled cell {i} = {v} does not fit {}",
                     self.map.name
@@ -505,6 +525,8 @@ impl EnvCore {
             }
             self.sampled[i] = v;
         }
+        let sampled = self.sampled.iter().filter(|&&v| v > 0.0).count() as u32;
+        self.unsampled = self.free_cells - sampled;
         self.pos = s.position;
         self.steps = s.steps;
         self.own_samples = s.own_samples;

@@ -235,6 +235,37 @@ mod tests {
     }
 
     #[test]
+    fn with_end_when_all_sampled_the_fleet_ends_once_its_robots_sampled_every_cell() {
+        let map = Arc::new(GridMap::parse("corridor", "S...\n").unwrap());
+        let mut cfg = compass();
+        cfg.episode = crate::EpisodeConfig {
+            end_when_all_sampled: true,
+            ..crate::EpisodeConfig::unlimited()
+        };
+        let mut fleet = FleetEnv::new(map, 2, cfg).unwrap();
+        fleet.reset(1);
+        let set = cfg.action_set;
+        let (stay, here, east) = (
+            act(set, 0, 0, false),
+            act(set, 0, 0, true),
+            act(set, 0, 1, true),
+        );
+        // Robots on cells 0 and 1 sample them, robot 1 goes on east: the
+        // fleet's fourth cell ends the episode for both robots at once.
+        for (k, actions) in [[here, here], [stay, east], [stay, east]]
+            .iter()
+            .enumerate()
+        {
+            let step = fleet.step(actions).unwrap();
+            for info in step.infos {
+                let info = info.unwrap();
+                assert_eq!(info.terminated, k == 2, "step {k}");
+                assert!(!info.truncated);
+            }
+        }
+    }
+
+    #[test]
     fn a_fleet_batch_is_deterministic_and_one_robot_fleets_are_plain_envs() {
         let maps = [Arc::new(load_map("paper-3").unwrap())];
         let cfg = compass();

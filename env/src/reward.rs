@@ -57,6 +57,11 @@ pub struct EpisodeConfig {
     /// a training episode is a time-budget mission. Default none.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub max_seconds: Option<f32>,
+    /// Not in the paper: terminated once every free cell of the map is
+    /// sampled (in a fleet, by any of its robots), as nothing is left to
+    /// find and the rest would be steps without reward. Default false.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub end_when_all_sampled: bool,
 }
 
 impl Default for EpisodeConfig {
@@ -65,6 +70,7 @@ impl Default for EpisodeConfig {
             max_reward: 10.0,
             max_steps: 35,
             max_seconds: None,
+            end_when_all_sampled: false,
         }
     }
 }
@@ -130,6 +136,7 @@ impl EpisodeConfig {
             max_reward: f32::MAX,
             max_steps: u32::MAX,
             max_seconds: None,
+            end_when_all_sampled: false,
         }
     }
 

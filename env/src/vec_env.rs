@@ -295,12 +295,14 @@ impl VecEnv {
     }
 
     /// Whether the episode of the fleet from env `lo` is over: terminated
-    /// (its rewards sum to `max_reward` per robot), truncated (out of
-    /// steps or time).
+    /// (its rewards sum to `max_reward` per robot, or with
+    /// `end_when_all_sampled` every robot knows every cell sampled),
+    /// truncated (out of steps or time).
     fn fleet_episode_over(&self, lo: usize) -> (bool, bool) {
         let fleet = &self.envs[lo..lo + self.robots];
         let total: f32 = fleet.iter().map(EnvCore::episode_reward).sum();
-        let terminated = total >= self.fleet_episode.max_reward * self.robots as f32;
+        let terminated = total >= self.fleet_episode.max_reward * self.robots as f32
+            || (self.fleet_episode.end_when_all_sampled && fleet.iter().all(EnvCore::all_sampled));
         // The fleet's clock is its slowest robot's.
         let seconds = fleet.iter().map(EnvCore::elapsed).fold(0.0, f32::max);
         let truncated = !terminated && self.fleet_episode.out_of_time(fleet[0].steps(), seconds);

@@ -154,6 +154,57 @@ fn termination_wins_over_truncation_on_the_same_step() {
 }
 
 #[test]
+fn with_end_when_all_sampled_the_episode_ends_at_the_last_free_cell() {
+    // Compass: 2 x move + sample; moves 1 north, 2 east, 3 south, 4 west.
+    // A tour of the tiny map's 8 free cells, sampling each.
+    let tour = [1, 5, 5, 7, 7, 9, 9, 3];
+    let mut c = EnvConfig {
+        action_set: ActionSet::Compass,
+        ..EnvConfig::default()
+    };
+    c.episode = auditrl_env::EpisodeConfig::unlimited();
+    for end in [false, true] {
+        c.episode.end_when_all_sampled = end;
+        let mut e = env(c);
+        e.reset(Some(0));
+        for (k, &a) in tour.iter().enumerate() {
+            let t = e.step(a).unwrap();
+            assert!(t.info.unique, "step {k}");
+            assert_eq!(t.terminated, end && k == tour.len() - 1, "step {k}");
+            assert_eq!(e.core().all_sampled(), k == tour.len() - 1);
+        }
+    }
+    // Cells other robots sampled count; a snapshot keeps the count, and
+    // one that says an obstacle was sampled is refused.
+    let mut e = env(c);
+    e.reset(Some(0));
+    let map = tiny();
+    let mut obs = e.observation().to_vec();
+    let mut core = e.core().clone();
+    for cell in map.free_cells().filter(|&x| x != Cell::new(0, 1)) {
+        core.mark_sampled(cell, 0.0, &mut obs);
+    }
+    assert!(!core.all_sampled());
+    let snap = core.snapshot();
+    let t = core.step_into(5, &mut obs).unwrap();
+    assert!(t.terminated && core.all_sampled());
+    let mut restored = env(c).core().clone();
+    restored.restore(&snap, &mut obs).unwrap();
+    assert!(!restored.all_sampled());
+    assert!(restored.step_into(5, &mut obs).unwrap().terminated);
+    let mut bad = snap.clone();
+    bad.sampled.push((map.index(Cell::new(1, 1)) as u32, 0.5));
+    let err = restored.restore(&bad, &mut obs).unwrap_err().to_string();
+    assert!(err.contains("does not fit"), "{err}");
+    // Off by default, and absent from a config that does not set it.
+    assert!(!EnvConfig::default().episode.end_when_all_sampled);
+    let text = toml::to_string(&EnvConfig::default()).unwrap();
+    assert!(!text.contains("end_when_all_sampled"), "{text}");
+    let e = toml::from_str::<EnvConfig>("[episode]\nend_when_all_sampled = true\n").unwrap();
+    assert!(e.episode.end_when_all_sampled);
+}
+
+#[test]
 fn compass_moves_and_west() {
     let c = EnvConfig {
         action_set: ActionSet::Compass,
