@@ -345,10 +345,12 @@ impl EnvCore {
     }
 
     /// Records that `cell` was sampled with `score` by another robot of the
-    /// fleet, and updates `obs`. Returns false if this robot knew it already.
+    /// fleet, and updates `obs`. Returns false if this robot knew it already,
+    /// or if `cell` is an obstacle (no robot samples one: a peer that says
+    /// so is wrong).
     pub fn mark_sampled(&mut self, cell: Cell, score: f32, obs: &mut [f32]) -> bool {
         let i = self.map.index(cell);
-        if self.sampled[i] > 0.0 {
+        if self.sampled[i] > 0.0 || self.map.is_obstacle(cell) {
             return false;
         }
         self.sampled[i] = sampled_value(score);

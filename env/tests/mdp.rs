@@ -184,6 +184,10 @@ fn with_end_when_all_sampled_the_episode_ends_at_the_last_free_cell() {
     for cell in map.free_cells().filter(|&x| x != Cell::new(0, 1)) {
         core.mark_sampled(cell, 0.0, &mut obs);
     }
+    assert!(
+        !core.mark_sampled(Cell::new(1, 1), 0.5, &mut obs),
+        "an obstacle"
+    );
     assert!(!core.all_sampled());
     let snap = core.snapshot();
     let t = core.step_into(5, &mut obs).unwrap();
