@@ -255,6 +255,55 @@ fn a_robot_that_stops_answering_ends_deploy_with_a_partial_report() {
 }
 
 #[test]
+fn a_policy_trained_to_end_when_all_is_sampled_ends_its_deployment_there() {
+    // Target waypoints with masking sample a cell at every arrival, so the
+    // six free cells are sampled in six waypoints, well inside 100 steps.
+    let dir = scratch("deploy-all-sampled");
+    let map = dir.join("tiny.map");
+    std::fs::write(&map, "S.1\n..2\n").unwrap();
+    let map = map.to_str().unwrap();
+    let run = dir.join("run");
+    let (ok, _, err) = auditrl(&[
+        "train",
+        "--maps",
+        map,
+        "--steps",
+        "2048",
+        "--seed",
+        "1",
+        "--set",
+        "env.action_set=\"compass\"",
+        "--set",
+        "env.target_waypoints=true",
+        "--set",
+        "env.mask_actions=true",
+        "--set",
+        "env.episode.end_when_all_sampled=true",
+        "--set",
+        "env.episode.max_steps=100",
+        "--set",
+        "env.episode.max_reward=1000",
+        "--out",
+        run.to_str().unwrap(),
+        "--quiet",
+    ]);
+    assert!(ok, "{err}");
+    let (sim, port) = sim_robot(map, "t1", &[]);
+    let out = dir.join("out");
+    let (ok, _, err) = deploy(&run, map, "t1", port, &out, &[]);
+    stop(sim);
+    assert!(ok, "{err}");
+    let r = report(&out);
+    assert_eq!(r["ended"], "every free cell sampled", "{r}");
+    assert_eq!(r["complete"], true);
+    // It stopped at the sixth sample, not at the step limit.
+    let wps = r["waypoints"].as_array().unwrap();
+    assert!(wps.len() < 100, "{wps:?}");
+    let last = wps.last().unwrap();
+    assert_eq!(last["decision"], "Sample", "{last}");
+}
+
+#[test]
 fn failed_goals_are_recorded_and_the_policy_goes_on() {
     // The robot's own map has obstacles that deploy's map does not: goals
     // into them fail, and the robot stays where it was.

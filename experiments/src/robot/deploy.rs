@@ -7,7 +7,8 @@
 //! cell's centre, heading as at the start), wait until the goal is reached
 //! (within the tolerance) or has failed, then, if the action samples, send
 //! the sampling command and wait for the audit score; record the waypoint;
-//! repeat until the episode ends (the policy's reward cap or step limit).
+//! repeat until the episode ends (the policy's reward cap or step limit,
+//! or with `episode.end_when_all_sampled` once every free cell is sampled).
 //!
 //! A move the map says is blocked is not sent: the robot stays, as in the
 //! env (a collision). A failed goal is recorded and the robot carries on
@@ -650,6 +651,10 @@ pub fn run_deploy(
         }
         if run.trial.total_reward >= episode.max_reward as f64 {
             ended = format!("reward cap {} reached", episode.max_reward);
+            break;
+        }
+        if episode.end_when_all_sampled && run.env.all_sampled() {
+            ended = "every free cell sampled".to_string();
             break;
         }
     }
