@@ -103,6 +103,7 @@ impl EnvCore {
             .cells()
             .map(|c| !map.is_obstacle(c) && map.dirt(c) > threshold)
             .collect();
+        let free_cells = map.free_cells().count() as u32;
         Ok(Self {
             encoder: ObservationEncoder::with_robots_channel(
                 config.observation,
@@ -132,8 +133,8 @@ impl EnvCore {
             sampled: vec![0.0; map.len()],
             steps: 0,
             own_samples: 0,
-            free_cells: map.free_cells().count() as u32,
-            unsampled: map.free_cells().count() as u32,
+            free_cells,
+            unsampled: free_cells,
             elapsed: 0.0,
             episode_reward: 0.0,
             done: false,
