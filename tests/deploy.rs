@@ -34,23 +34,21 @@ fn policy(map: &str) -> PathBuf {
     let run = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
         .join(format!("deploy-policy-{}", runs.len()));
     let _ = std::fs::remove_dir_all(&run);
-    let (ok, _, err) = auditrl(&[
-        "train",
-        "--maps",
-        map,
-        "--steps",
-        "2048",
-        "--seed",
-        "1",
-        "--set",
-        "env.action_set=\"compass\"",
-        "--out",
-        run.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(ok, "{err}");
+    train(map, &run, &[]);
     runs.push((map.to_string(), run.clone()));
     run
+}
+
+/// Trains a tiny policy for `map` into `run`: 2,048 steps, compass moves,
+/// and `--set` for each of `settings`.
+fn train(map: &str, run: &Path, settings: &[&str]) {
+    let mut args = vec!["train", "--maps", map, "--steps", "2048", "--seed", "1"];
+    for s in std::iter::once("env.action_set=\"compass\"").chain(settings.iter().copied()) {
+        args.extend(["--set", s]);
+    }
+    args.extend(["--out", run.to_str().unwrap(), "--quiet"]);
+    let (ok, _, err) = auditrl(&args);
+    assert!(ok, "{err}");
 }
 
 /// Starts `sim-robot` listening on a free port; returns it and the port
@@ -263,31 +261,17 @@ fn a_policy_trained_to_end_when_all_is_sampled_ends_its_deployment_there() {
     std::fs::write(&map, "S.1\n..2\n").unwrap();
     let map = map.to_str().unwrap();
     let run = dir.join("run");
-    let (ok, _, err) = auditrl(&[
-        "train",
-        "--maps",
+    train(
         map,
-        "--steps",
-        "2048",
-        "--seed",
-        "1",
-        "--set",
-        "env.action_set=\"compass\"",
-        "--set",
-        "env.target_waypoints=true",
-        "--set",
-        "env.mask_actions=true",
-        "--set",
-        "env.episode.end_when_all_sampled=true",
-        "--set",
-        "env.episode.max_steps=100",
-        "--set",
-        "env.episode.max_reward=1000",
-        "--out",
-        run.to_str().unwrap(),
-        "--quiet",
-    ]);
-    assert!(ok, "{err}");
+        &run,
+        &[
+            "env.target_waypoints=true",
+            "env.mask_actions=true",
+            "env.episode.end_when_all_sampled=true",
+            "env.episode.max_steps=100",
+            "env.episode.max_reward=1000",
+        ],
+    );
     let (sim, port) = sim_robot(map, "t1", &[]);
     let out = dir.join("out");
     let (ok, _, err) = deploy(&run, map, "t1", port, &out, &[]);
