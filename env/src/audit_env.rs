@@ -316,18 +316,24 @@ impl EnvCore {
         }
     }
 
+    /// The first sample of the free cell at index `i`: its value in the
+    /// sampled channel, one cell fewer left unsampled.
+    fn record_sample(&mut self, i: usize, score: f32) {
+        self.sampled[i] = sampled_value(score);
+        self.unsampled -= 1;
+    }
+
     /// Samples the robot's cell: the sensor's score and what it was (a
     /// first sample of the cell is recorded in the sampled channel).
     fn sample_here(&mut self) -> (f32, SampleOutcome) {
         let i = self.map.index(self.pos);
         let sensor = &self.config.sensor;
         let score = sensor.score(self.map.dirt_levels()[i], &mut self.rng);
+        let dirty = sensor.is_dirty(score);
         let unique = self.sampled[i] == 0.0;
         if unique {
-            self.sampled[i] = sampled_value(score);
-            self.unsampled -= 1;
+            self.record_sample(i, score);
         }
-        let dirty = sensor.is_dirty(score);
         (score, SampleOutcome { dirty, unique })
     }
 
@@ -354,8 +360,7 @@ impl EnvCore {
         if self.sampled[i] > 0.0 || self.map.is_obstacle(cell) {
             return false;
         }
-        self.sampled[i] = sampled_value(score);
-        self.unsampled -= 1;
+        self.record_sample(i, score);
         self.encoder
             .write_sampled_cell(&self.sampled, self.pos, cell, obs);
         self.refresh_targets(obs);
