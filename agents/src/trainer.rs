@@ -119,6 +119,14 @@ pub struct TrainConfig {
     pub algorithm: AlgorithmConfig,
     /// Write a checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
+    /// Not in the paper: prioritized level replay (Jiang et al., 2021;
+    /// `auditrl_env::level_replay`). Each env's next map is drawn from the
+    /// pool by its last episode's mean absolute GAE advantage, the maps the
+    /// policy still mispredicts most often, instead of in turn. Needs more
+    /// maps than envs. Default none (in turn). `--set level_replay={}`
+    /// takes the paper's temperature 0.1 and staleness 0.1.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub level_replay: Option<auditrl_env::level_replay::LevelReplayConfig>,
 }
 
 impl Default for TrainConfig {
@@ -147,6 +155,7 @@ impl Default for TrainConfig {
             env: EnvConfig::default(),
             algorithm: AlgorithmConfig::default(),
             checkpoint_every: 25,
+            level_replay: None,
         }
     }
 }
@@ -350,6 +359,9 @@ impl TrainConfig {
                 return Err(AgentError::config("max_grad_norm", "must be positive"));
             }
         }
+        if let Some(l) = &self.level_replay {
+            l.validate()?;
+        }
         self.network.validate()?;
         // The env names its fields from its own table; here they sit under
         // `env`, as in the run's config file.
@@ -450,6 +462,9 @@ pub struct Trainer {
     truncated: Vec<usize>,
     /// A group's observations, gathered (separate policies only).
     group_obs: Vec<f32>,
+    /// The map each slot acted on at each step of the rollout (`t * slots
+    /// + e`), for level replay's scores.
+    step_maps: Vec<usize>,
 }
 
 /// The learners' update statistics averaged, name by name (one learner:
@@ -493,6 +508,9 @@ pub(crate) fn training_envs(config: &TrainConfig) -> Result<VecEnv> {
     if config.territories {
         let splits: Vec<_> = maps.iter().map(|m| territories(m, config.robots)).collect();
         venv.set_territories(&splits)?;
+    }
+    if let Some(levels) = config.level_replay {
+        venv.set_level_replay(levels, config.seed)?;
     }
     Ok(venv)
 }
@@ -574,6 +592,7 @@ impl Trainer {
             dones: vec![false; n],
             final_rows: Vec::new(),
             truncated: Vec::with_capacity(n),
+            step_maps: Vec::new(),
             started: Instant::now(),
             config,
             state,
@@ -685,10 +704,12 @@ impl Trainer {
         // env masks actions.
         let masking = self.config.env.mask_actions;
         let mut masks = vec![true; if masking { self.config.slots() * na } else { 0 }];
+        self.step_maps.clear();
         for t in 0..self.config.num_steps {
             if masking {
                 self.venv.action_masks(&mut masks);
             }
+            self.step_maps.extend_from_slice(self.venv.map_indices());
             self.act(t, &masks, &mut step, rng)?;
             self.venv.step(&self.actions)?;
             self.rewards.copy_from_slice(self.venv.rewards());
@@ -809,7 +830,27 @@ impl Trainer {
             let (learner, buffer) = (&mut self.learners[g], &self.buffers[g]);
             stats.push(self.algos[g].update(learner, buffer, lr, rng)?);
         }
+        for g in 0..self.groups.len() {
+            self.score_levels(g);
+        }
         Ok(mean_stats(stats))
+    }
+
+    /// Level replay's scores from learner `g`'s rollout: each step's
+    /// absolute advantage, on the map its slot acted on (before the
+    /// update, as the advantages the update learns from).
+    fn score_levels(&mut self, g: usize) {
+        let Some(levels) = self.venv.level_replay_mut() else {
+            return;
+        };
+        let (buffer, slots, n) = (&self.buffers[g], &self.groups[g], self.config.slots());
+        for t in 0..buffer.steps_stored() {
+            for (i, &e) in slots.iter().enumerate() {
+                let k = t * slots.len() + i;
+                let map = self.step_maps[t * n + e];
+                levels.observe(e, map, buffer.advantages[k].abs(), buffer.dones[k]);
+            }
+        }
     }
 
     /// The update's row of `metrics.csv`, and the run's counts advanced.

@@ -9,6 +9,7 @@ use auditrl_agents::checkpoint;
 use auditrl_agents::policy::{ActMode, Policy};
 use auditrl_agents::trainer::{TrainConfig, Trainer};
 use auditrl_agents::NetworkConfig;
+use auditrl_env::level_replay::LevelReplayConfig;
 
 fn tiny_map_file(seed: u64) -> std::path::PathBuf {
     common::map_file(&format!("tiny-{seed}.map"), common::TINY)
@@ -423,15 +424,79 @@ fn fleets_kept_to_territories_train_and_resume_exactly() {
 }
 
 #[test]
+fn level_replay_draws_maps_by_score_and_resumes_exactly() {
+    // Six maps for two envs (and for two fleets of two robots): each next
+    // map is drawn by its score. A resumed run (the sampler's scores and
+    // draws restored from the checkpoint) ends with the weights of an
+    // unbroken one, and differs from taking the maps in turn.
+    let mut cfg = tiny_config(13, 2048);
+    cfg.maps = vec!["gen:8x8:floor:open:seed=0..6".into()];
+    cfg.num_envs = 2;
+    cfg.env.action_set = auditrl_env::ActionSet::Compass;
+    cfg.level_replay = Some(LevelReplayConfig::default());
+    let mut fleet = cfg.clone();
+    (fleet.robots, fleet.num_envs) = (2, 4);
+    for (name, cfg) in [("levels", cfg), ("levels-fleet", fleet)] {
+        let mut unbroken = Trainer::new(cfg.clone()).unwrap();
+        run_to_end(&mut unbroken);
+        let levels = unbroken.venv().level_replay().unwrap();
+        let scored = (0..6).filter(|&m| levels.score(m).is_some()).count();
+        assert_eq!(scored, 6, "{name}: every map has had an episode");
+        let p = levels.replay_probabilities();
+        assert!((p.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{name}: {p:?}");
+        let weights = unbroken.learner().net.flat_parameters().unwrap();
+        let run = temp_run(name);
+        let resumed = resumed_after(&cfg, 3, &run);
+        assert_eq!(
+            resumed.learner().net.flat_parameters().unwrap(),
+            weights,
+            "{name}"
+        );
+        assert_eq!(
+            resumed.venv().level_replay(),
+            unbroken.venv().level_replay()
+        );
+        std::fs::remove_dir_all(&run).unwrap();
+
+        let mut in_turn = cfg.clone();
+        in_turn.level_replay = None;
+        let mut t = Trainer::new(in_turn).unwrap();
+        run_to_end(&mut t);
+        assert_ne!(
+            t.learner().net.flat_parameters().unwrap(),
+            weights,
+            "{name}"
+        );
+    }
+    // With no more maps than envs, each env keeps its map: nothing to draw.
+    let mut one_map = tiny_config(13, 512);
+    one_map.level_replay = Some(LevelReplayConfig::default());
+    let e = Trainer::new(one_map).err().unwrap().to_string();
+    assert!(e.contains("level_replay") && e.contains("more maps"), "{e}");
+}
+
+#[test]
 fn each_bad_setting_is_refused_by_its_name_in_the_config_file() {
     type Spoil = fn(&mut TrainConfig);
-    let cases: [(&str, Spoil); 6] = [
+    let cases: [(&str, Spoil); 8] = [
         ("num_envs", |c| c.num_envs = 0),
         ("num_steps", |c| c.num_steps = 0),
         ("gamma", |c| c.gamma = 1.5),
         ("gamma", |c| c.gamma = f32::NAN),
         ("gae_lambda", |c| c.gae_lambda = -0.1),
         ("env.reward.recall", |c| c.env.reward.recall = Some(0.0)),
+        ("level_replay.temperature", |c| {
+            c.level_replay = Some(LevelReplayConfig {
+                temperature: 0.0,
+                ..LevelReplayConfig::default()
+            })
+        }),
+        ("level_replay.staleness", |c| {
+            c.level_replay = Some(LevelReplayConfig {
+                staleness: -0.5,
+                ..LevelReplayConfig::default()
+            })
+        }),
     ];
     for (field, spoil) in cases {
         let mut c = tiny_config(3, 100);

@@ -23,6 +23,7 @@ pub mod error;
 pub mod estimate;
 pub mod fleet;
 pub mod generate;
+pub mod level_replay;
 pub mod map;
 pub mod observation;
 pub mod path;

@@ -15,7 +15,9 @@
 //! With more maps than envs, an env moves on to another map at each reset
 //! (env `i`'s `k`-th episode runs on map `(i + k * n) mod maps`), so that
 //! every map of a large training pool is used; with at most as many maps as
-//! envs, env `i` stays on map `i mod maps`.
+//! envs, env `i` stays on map `i mod maps`. With level replay
+//! (`set_level_replay`) the next map is drawn by its score instead
+//! ([`crate::level_replay`]).
 
 use std::sync::Arc;
 
@@ -23,6 +25,7 @@ use crate::audit_env::{EnvCore, EnvSnapshot, StepInfo};
 use crate::config::EnvConfig;
 use crate::error::EnvError;
 use crate::fleet::fleet_starts;
+use crate::level_replay::{LevelReplay, LevelReplayConfig};
 use crate::map::{Cell, GridMap};
 use crate::reward::EpisodeConfig;
 
@@ -55,6 +58,8 @@ pub struct VecEnv {
     pass_through: bool,
     /// Scratch: the other robots' cells.
     occupied: Vec<Cell>,
+    /// Draws each next map from the pool by score (`set_level_replay`).
+    levels: Option<LevelReplay>,
 }
 
 impl VecEnv {
@@ -157,6 +162,7 @@ impl VecEnv {
             territories: Vec::new(),
             pass_through: false,
             occupied: Vec::with_capacity(robots),
+            levels: None,
         };
         Ok(v)
     }
@@ -225,10 +231,15 @@ impl VecEnv {
                 self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
                 if !self.pool.is_empty() {
                     self.episodes[i] += 1;
-                    let n = self.rewards.len();
-                    let m = (i as u64 + self.episodes[i] * n as u64) % self.pool.len() as u64;
-                    self.map_index[i] = m as usize;
-                    env.switch_map(&self.pool[m as usize]);
+                    let n = self.rewards.len() as u64;
+                    let m = match &mut self.levels {
+                        Some(levels) => levels.draw(),
+                        None => {
+                            ((i as u64 + self.episodes[i] * n) % self.pool.len() as u64) as usize
+                        }
+                    };
+                    self.map_index[i] = m;
+                    env.switch_map(&self.pool[m]);
                 }
                 env.reset_into(None, row);
             }
@@ -321,7 +332,10 @@ impl VecEnv {
         if !self.pool.is_empty() {
             let groups = (self.envs.len() / n) as u64;
             let k = self.episodes[lo] + 1;
-            m = ((lo / n) as u64 + k * groups) as usize % self.pool.len();
+            m = match &mut self.levels {
+                Some(levels) => levels.draw(),
+                None => ((lo / n) as u64 + k * groups) as usize % self.pool.len(),
+            };
             for r in lo..lo + n {
                 self.episodes[r] = k;
                 self.map_index[r] = m;
@@ -381,6 +395,44 @@ impl VecEnv {
             keep_to_territory(env, &self.territories, m, i % self.robots, row);
         }
         Ok(())
+    }
+
+    /// Draws every env's (or fleet's) next map from the pool by
+    /// prioritized level replay, its scores reported through
+    /// `level_replay_mut`, instead of in turn; draws are seeded from
+    /// `seed`. Refused without a pool to draw from (no more maps than
+    /// fleets: every env keeps its map).
+    pub fn set_level_replay(
+        &mut self,
+        config: LevelReplayConfig,
+        seed: u64,
+    ) -> Result<(), EnvError> {
+        if self.pool.is_empty() {
+            return Err(EnvError::config(
+                "level_replay",
+                format!(
+                    "needs more maps than the {} fleets of envs (each keeps its map)",
+                    self.envs.len() / self.robots
+                ),
+            ));
+        }
+        self.levels = Some(LevelReplay::new(
+            config,
+            self.pool.len(),
+            self.envs.len(),
+            seed,
+        )?);
+        Ok(())
+    }
+
+    /// The level replay sampler, to report the learner's scores to (none
+    /// without `set_level_replay`).
+    pub fn level_replay_mut(&mut self) -> Option<&mut LevelReplay> {
+        self.levels.as_mut()
+    }
+
+    pub fn level_replay(&self) -> Option<&LevelReplay> {
+        self.levels.as_ref()
     }
 
     /// Cells of map `m` (of the maps given to `new_fleet`).
@@ -492,6 +544,7 @@ impl VecEnv {
             envs: self.envs.iter().map(EnvCore::snapshot).collect(),
             map_index: self.map_index.clone(),
             episodes: self.episodes.clone(),
+            levels: self.levels.clone(),
         }
     }
 
@@ -506,6 +559,7 @@ impl VecEnv {
                 format!("{} envs saved, {n} running", snapshot.envs.len()),
             ));
         }
+        self.check_levels(snapshot.levels.as_ref())?;
         let d = self.obs_dim;
         let rows = self.obs.chunks_exact_mut(d);
         for (i, ((env, row), s)) in self
@@ -531,8 +585,26 @@ impl VecEnv {
         }
         self.map_index.clone_from(&snapshot.map_index);
         self.episodes.clone_from(&snapshot.episodes);
+        self.levels.clone_from(&snapshot.levels);
         self.refresh_robots();
         Ok(())
+    }
+
+    /// A snapshot's level replay state fits this batch: present exactly
+    /// when this batch replays levels, for its pool and envs.
+    fn check_levels(&self, saved: Option<&LevelReplay>) -> Result<(), EnvError> {
+        match (saved, &self.levels) {
+            (None, None) => Ok(()),
+            (Some(s), Some(_)) => s.check_fits(self.pool.len(), self.envs.len()),
+            (None, Some(_)) => Err(EnvError::config(
+                "env snapshot",
+                "has no level replay state, but this run replays levels",
+            )),
+            (Some(_), None) => Err(EnvError::config(
+                "env snapshot",
+                "has a level replay state, but this run does not replay levels",
+            )),
+        }
     }
 
     /// Which map (index into the maps given to `new`) each env is on.
@@ -551,6 +623,9 @@ pub struct VecEnvSnapshot {
     pub envs: Vec<EnvSnapshot>,
     pub map_index: Vec<usize>,
     pub episodes: Vec<u64>,
+    /// The level replay sampler's state, if the batch replays levels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub levels: Option<LevelReplay>,
 }
 
 /// A well-mixed seed for env `i` of a batch seeded with `seed` (SplitMix64).

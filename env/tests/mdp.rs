@@ -591,6 +591,79 @@ fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
 }
 
 #[test]
+fn with_level_replay_next_maps_are_drawn_by_score_and_snapshots_hold() {
+    use auditrl_env::level_replay::LevelReplayConfig;
+    use rand::{Rng, SeedableRng};
+    let maps: Vec<_> = auditrl_env::load_maps("gen:8x8:clusters:seed=0..7")
+        .unwrap()
+        .into_iter()
+        .map(Arc::new)
+        .collect();
+    let mut c = EnvConfig {
+        action_set: ActionSet::Compass,
+        observation: ObservationLayout::Egocentric { k: 5 },
+        ..EnvConfig::default()
+    };
+    c.episode.max_steps = 10;
+    let mut v = VecEnv::new(&maps, 3, c).unwrap();
+    v.set_level_replay(LevelReplayConfig::default(), 5).unwrap();
+    v.reset(1);
+    let mut rng = rand::rngs::SmallRng::seed_from_u64(2);
+    let step = |v: &mut VecEnv, rng: &mut rand::rngs::SmallRng| {
+        let before = v.map_indices().to_vec();
+        let acts: Vec<usize> = (0..3).map(|_| rng.random_range(0..10)).collect();
+        v.step(&acts).unwrap();
+        // A learner's score: here map 6 is the one it mispredicts most.
+        for (e, &m) in before.iter().enumerate() {
+            let done = v.terminated()[e] || v.truncated()[e];
+            let score = if m == 6 { 5.0 } else { 0.1 * m as f32 };
+            v.level_replay_mut().unwrap().observe(e, m, score, done);
+        }
+        for (i, e) in v.envs().iter().enumerate() {
+            assert_eq!(e.map().name, maps[v.map_indices()[i]].name);
+        }
+    };
+    for _ in 0..200 {
+        step(&mut v, &mut rng);
+    }
+    let levels = v.level_replay().unwrap();
+    assert!((0..7).all(|m| levels.score(m).is_some()), "every map seen");
+    // Once every map is seen, the top-scored one is drawn most.
+    let mut on_six = 0;
+    let mut a = v.clone();
+    for _ in 0..300 {
+        step(&mut v, &mut rng);
+        on_six += v.map_indices().iter().filter(|&&m| m == 6).count();
+    }
+    assert!(on_six > 600, "map 6 in {on_six} of 900 env steps");
+    // A restored copy draws what the original draws.
+    let mut b = VecEnv::new(&maps, 3, c).unwrap();
+    b.set_level_replay(LevelReplayConfig::default(), 5).unwrap();
+    b.restore(&a.snapshot()).unwrap();
+    let mut rng_b = rng.clone();
+    for _ in 0..100 {
+        step(&mut a, &mut rng);
+        step(&mut b, &mut rng_b);
+        assert_eq!(a.observations(), b.observations());
+        assert_eq!(a.map_indices(), b.map_indices());
+    }
+    assert_eq!(a.level_replay(), b.level_replay());
+    // A snapshot and a batch that disagree on level replay are refused.
+    let mut plain = VecEnv::new(&maps, 3, c).unwrap();
+    let e = plain.restore(&a.snapshot()).unwrap_err().to_string();
+    assert!(e.contains("level replay"), "{e}");
+    let e = b.restore(&plain.snapshot()).unwrap_err().to_string();
+    assert!(e.contains("level replay"), "{e}");
+    // Without more maps than envs there is nothing to draw.
+    let mut few = VecEnv::new(&maps, 7, c).unwrap();
+    let e = few
+        .set_level_replay(LevelReplayConfig::default(), 5)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("level_replay"), "{e}");
+}
+
+#[test]
 fn relocate_and_mark_sampled_keep_the_observation_exact() {
     // Deployment moves the robot to where its localisation says it is
     // (jumps of any length) and marks the scores it reports: the kept
