@@ -709,7 +709,9 @@ impl Trainer {
             if masking {
                 self.venv.action_masks(&mut masks);
             }
-            self.step_maps.extend_from_slice(self.venv.map_indices());
+            if self.venv.level_replay().is_some() {
+                self.step_maps.extend_from_slice(self.venv.map_indices());
+            }
             self.act(t, &masks, &mut step, rng)?;
             self.venv.step(&self.actions)?;
             self.rewards.copy_from_slice(self.venv.rewards());

@@ -128,8 +128,9 @@ impl LevelReplay {
 
     /// One step of slot `slot` on map `map`: its score (the step's absolute
     /// advantage) joins the episode's mean; at the episode's last step
-    /// (`done`) the mean becomes the map's score. A slot or map out of
-    /// range, or a score that is not finite, is ignored.
+    /// (`done`) the mean becomes the map's score (in a fleet each robot's
+    /// episode sets it in turn: the last robot reported counts). A slot
+    /// or map out of range, or a score that is not finite, is ignored.
     pub fn observe(&mut self, slot: usize, map: usize, score: f32, done: bool) {
         let (Some(p), true) = (self.pending.get_mut(slot), map < self.scores.len()) else {
             return;
