@@ -210,10 +210,13 @@ impl LevelReplay {
         );
         let rho = self.config.staleness as f64;
         (0..n)
-            .map(|m| match c > 0.0 {
-                true => (1.0 - rho) * by_score[m] / s + rho * by_staleness[m] / c,
-                // Nothing is stale yet: the scores alone.
-                false => by_score[m] / s,
+            .map(|m| {
+                if c > 0.0 {
+                    (1.0 - rho) * by_score[m] / s + rho * by_staleness[m] / c
+                } else {
+                    // Nothing is stale yet: the scores alone.
+                    by_score[m] / s
+                }
             })
             .collect()
     }
