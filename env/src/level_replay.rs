@@ -117,10 +117,6 @@ impl LevelReplay {
         self.scores.len()
     }
 
-    pub fn slots(&self) -> usize {
-        self.pending.len()
-    }
-
     /// Map `m`'s score (none: unseen or out of range).
     pub fn score(&self, m: usize) -> Option<f64> {
         self.scores.get(m).copied().flatten()

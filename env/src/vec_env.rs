@@ -231,13 +231,8 @@ impl VecEnv {
                 self.final_obs[i * d..(i + 1) * d].copy_from_slice(row);
                 if !self.pool.is_empty() {
                     self.episodes[i] += 1;
-                    let n = self.rewards.len() as u64;
-                    let m = match &mut self.levels {
-                        Some(levels) => levels.draw(),
-                        None => {
-                            ((i as u64 + self.episodes[i] * n) % self.pool.len() as u64) as usize
-                        }
-                    };
+                    let (k, groups) = (self.episodes[i], self.rewards.len());
+                    let m = next_map(&mut self.levels, i, k, groups, self.pool.len());
                     self.map_index[i] = m;
                     env.switch_map(&self.pool[m]);
                 }
@@ -330,12 +325,9 @@ impl VecEnv {
         self.final_obs[lo * d..(lo + n) * d].copy_from_slice(&self.obs[lo * d..(lo + n) * d]);
         let mut m = self.map_index[lo];
         if !self.pool.is_empty() {
-            let groups = (self.envs.len() / n) as u64;
             let k = self.episodes[lo] + 1;
-            m = match &mut self.levels {
-                Some(levels) => levels.draw(),
-                None => ((lo / n) as u64 + k * groups) as usize % self.pool.len(),
-            };
+            let groups = self.envs.len() / n;
+            m = next_map(&mut self.levels, lo / n, k, groups, self.pool.len());
             for r in lo..lo + n {
                 self.episodes[r] = k;
                 self.map_index[r] = m;
@@ -626,6 +618,22 @@ pub struct VecEnvSnapshot {
     /// The level replay sampler's state, if the batch replays levels.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub levels: Option<LevelReplay>,
+}
+
+/// The map of fleet (or lone env) `g`'s `k`-th episode, of `groups`
+/// fleets on a pool of `maps`: drawn by level replay, else the pool in
+/// turn, `(g + k * groups) mod maps`.
+fn next_map(
+    levels: &mut Option<LevelReplay>,
+    g: usize,
+    k: u64,
+    groups: usize,
+    maps: usize,
+) -> usize {
+    match levels {
+        Some(levels) => levels.draw(),
+        None => ((g as u64 + k * groups as u64) % maps as u64) as usize,
+    }
 }
 
 /// A well-mixed seed for env `i` of a batch seeded with `seed` (SplitMix64).
