@@ -547,10 +547,9 @@ fn vec_env_snapshot_restores_exactly() {
     assert!(e.contains("env 1") && e.contains("not a free cell"), "{e}");
 }
 
-#[test]
-fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
-    use rand::{Rng, SeedableRng};
-    let maps: Vec<_> = auditrl_env::load_maps("gen:8x8:clusters:seed=0..7")
+/// Seven generated 8x8 maps and a config whose observation fits them all.
+fn seven_map_pool() -> (Vec<Arc<GridMap>>, EnvConfig) {
+    let maps = auditrl_env::load_maps("gen:8x8:clusters:seed=0..7")
         .unwrap()
         .into_iter()
         .map(Arc::new)
@@ -560,6 +559,13 @@ fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
         observation: ObservationLayout::Egocentric { k: 5 },
         ..EnvConfig::default()
     };
+    (maps, c)
+}
+
+#[test]
+fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
+    use rand::{Rng, SeedableRng};
+    let (maps, c) = seven_map_pool();
     let mut v = VecEnv::new(&maps, 3, c).unwrap();
     v.reset(1);
     let mut seen = std::collections::BTreeSet::new();
@@ -594,16 +600,7 @@ fn with_more_maps_than_envs_every_map_is_used_and_snapshots_hold() {
 fn with_level_replay_next_maps_are_drawn_by_score_and_snapshots_hold() {
     use auditrl_env::level_replay::LevelReplayConfig;
     use rand::{Rng, SeedableRng};
-    let maps: Vec<_> = auditrl_env::load_maps("gen:8x8:clusters:seed=0..7")
-        .unwrap()
-        .into_iter()
-        .map(Arc::new)
-        .collect();
-    let mut c = EnvConfig {
-        action_set: ActionSet::Compass,
-        observation: ObservationLayout::Egocentric { k: 5 },
-        ..EnvConfig::default()
-    };
+    let (maps, mut c) = seven_map_pool();
     c.episode.max_steps = 10;
     let mut v = VecEnv::new(&maps, 3, c).unwrap();
     v.set_level_replay(LevelReplayConfig::default(), 5).unwrap();
