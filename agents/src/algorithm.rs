@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::buffer::RolloutBuffer;
 use crate::error::Result;
-use crate::learner::Learner;
+use crate::learner::{Learner, Rows};
 
 /// What an update reports: named figures (losses, entropy, KL, ...), each a
 /// mean over the update's gradient steps unless the name says otherwise.
@@ -158,9 +158,21 @@ pub struct Minibatch {
     pub old_values: Vec<f32>,
     pub advantages: Vec<f32>,
     pub returns: Vec<f32>,
+    /// The target truth, `target_actions` per sample (empty without it).
+    pub target_truth: Vec<f32>,
 }
 
 impl Minibatch {
+    /// The minibatch as the rows of a gradient step.
+    pub fn rows(&self) -> Rows<'_> {
+        Rows {
+            obs: &self.obs,
+            masks: &self.masks,
+            target_truth: &self.target_truth,
+            len: self.len,
+        }
+    }
+
     /// Gathers the transitions `indices` of `rollout`.
     pub fn gather(&mut self, rollout: &RolloutBuffer, indices: &[usize]) {
         let (d, na) = (rollout.obs_dim, rollout.num_actions);
@@ -172,6 +184,7 @@ impl Minibatch {
             &mut self.old_values,
             &mut self.advantages,
             &mut self.returns,
+            &mut self.target_truth,
         ] {
             v.clear();
         }
@@ -183,6 +196,9 @@ impl Minibatch {
             self.obs.extend_from_slice(&rollout.obs[i * d..(i + 1) * d]);
             self.old_policy
                 .extend_from_slice(&rollout.policy_log_probs[i * na..(i + 1) * na]);
+            let k = rollout.target_actions;
+            self.target_truth
+                .extend_from_slice(&rollout.target_truth[i * k..(i + 1) * k]);
             self.actions.push(rollout.actions[i]);
             self.old_log_probs.push(rollout.log_probs[i]);
             self.old_values.push(rollout.values[i]);

@@ -9,6 +9,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::learner::Rows;
+
 /// GAE settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GaeConfig {
@@ -56,6 +58,11 @@ pub struct RolloutBuffer {
     pub dones: Vec<bool>,
     pub advantages: Vec<f32>,
     pub returns: Vec<f32>,
+    /// Target truth per target action (`EnvCore::target_truth`),
+    /// `target_actions` per transition: kept only for the target-dirt loss
+    /// (`with_target_truth`), else empty.
+    pub target_truth: Vec<f32>,
+    pub target_actions: usize,
     len: usize,
 }
 
@@ -78,7 +85,26 @@ impl RolloutBuffer {
             dones: vec![false; n],
             advantages: vec![0.0; n],
             returns: vec![0.0; n],
+            target_truth: Vec::new(),
+            target_actions: 0,
             len: 0,
+        }
+    }
+
+    /// The buffer keeping each step's truth of `target_actions` targets too.
+    pub fn with_target_truth(mut self, target_actions: usize) -> Self {
+        self.target_actions = target_actions;
+        self.target_truth = vec![-1.0; self.capacity() * target_actions];
+        self
+    }
+
+    /// The first `n` transitions as the rows of a gradient step.
+    pub fn rows(&self, n: usize) -> Rows<'_> {
+        Rows {
+            obs: &self.obs[..n * self.obs_dim],
+            masks: &self.masks[..n * self.num_actions],
+            target_truth: &self.target_truth[..n * self.target_actions],
+            len: n,
         }
     }
 
@@ -113,6 +139,13 @@ impl RolloutBuffer {
     pub fn mask_row_mut(&mut self, t: usize) -> &mut [bool] {
         let d = self.num_envs * self.num_actions;
         &mut self.masks[t * d..(t + 1) * d]
+    }
+
+    /// Row `t` of the target truth (`num_envs x target_actions`; empty
+    /// without it), for the rollout to fill before acting.
+    pub fn target_truth_row_mut(&mut self, t: usize) -> &mut [f32] {
+        let d = self.num_envs * self.target_actions;
+        &mut self.target_truth[t * d..(t + 1) * d]
     }
 
     /// Row `t` of the step durations (`num_envs`), for the rollout to fill

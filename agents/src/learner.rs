@@ -7,7 +7,8 @@ use candle_core::{Tensor, Var};
 use crate::distribution::mask_logits;
 use crate::error::{AgentError, Result};
 use crate::kernels::with_slice;
-use crate::network::ActorCritic;
+use crate::loss::target_dirt_loss;
+use crate::network::{Activations, ActorCritic};
 use crate::optim::{clip_scale, global_norm, Adam, AdamConfig};
 
 /// The network and its optimiser.
@@ -17,6 +18,33 @@ pub struct Learner {
     params: Vec<Var>,
     /// Global gradient-norm clip; `None` for no clipping.
     pub max_grad_norm: Option<f64>,
+    /// The weight of the target-dirt loss (`TrainConfig::target_dirt_loss`;
+    /// 0: none).
+    pub target_dirt_loss: f32,
+}
+
+/// The rows of one gradient step: `len` observations, their action masks
+/// (`len x |A|`; empty: nothing masked) and their target truth (`len x
+/// target_dirt_head`, `EnvCore::target_truth`; empty: no target-dirt
+/// loss).
+#[derive(Debug, Clone, Copy)]
+pub struct Rows<'a> {
+    pub obs: &'a [f32],
+    pub masks: &'a [bool],
+    pub target_truth: &'a [f32],
+    pub len: usize,
+}
+
+impl<'a> Rows<'a> {
+    /// Rows without target truth.
+    pub fn new(obs: &'a [f32], masks: &'a [bool], len: usize) -> Self {
+        Self {
+            obs,
+            masks,
+            target_truth: &[],
+            len,
+        }
+    }
 }
 
 /// What a loss reports of itself; the algorithm decides what the fields mean
@@ -31,6 +59,7 @@ impl Learner {
             params,
             net,
             max_grad_norm,
+            target_dirt_loss: 0.0,
         }
     }
 
@@ -38,7 +67,7 @@ impl Learner {
         &self.params
     }
 
-    /// One gradient step on `rows` observations. `loss` gets the network's
+    /// One gradient step on `rows`. `loss` gets the network's
     /// outputs (`rows x (1 + |A|)`, row-major: value, then logits, the
     /// logits of actions `mask` forbids set to `MASKED_LOGIT`) and
     /// writes the gradient of the loss with respect to them into its second
@@ -46,49 +75,32 @@ impl Learner {
     /// and the gradient norm before clipping. A non-finite loss or gradient
     /// is an error, and the weights are left as they were.
     ///
-    /// `mask` is `rows x |A|` (empty: nothing masked). A masked action has
-    /// probability 0 in every algorithm's loss and its logit's gradient is
-    /// 0, whatever the loss writes there: masking lives here, once, not in
-    /// each algorithm.
+    /// A masked action (`rows.masks`) has probability 0 in every
+    /// algorithm's loss and its logit's gradient is 0, whatever the loss
+    /// writes there; the target-dirt loss, where the network has that head
+    /// and `rows` their truth, is added to the algorithm's (reported as
+    /// `target_dirt_loss`, its mean cross-entropy). Both live here, once,
+    /// not in each algorithm.
     pub fn gradient_step<F>(
         &mut self,
-        obs: &[f32],
-        mask: &[bool],
-        rows: usize,
+        rows: Rows<'_>,
         lr: f64,
         loss: F,
     ) -> Result<(LossReport, f64)>
     where
         F: FnOnce(&[f32], &mut [f32]) -> LossReport,
     {
-        let x = self.net.batch(obs, rows)?;
+        let x = self.net.batch(rows.obs, rows.len)?;
         let (out, acts) = self.net.forward_train(&x)?;
         let width = self.net.num_actions() + 1;
-        let mut d_out = vec![0.0f32; rows * width];
-        let na = width - 1;
-        // A mask that allows everything (every rollout of an env without
-        // `mask_actions`) is no mask: the outputs go to the loss uncopied.
-        let report = if !mask.contains(&false) {
-            with_slice(&out, |o| loss(o, &mut d_out))?
-        } else {
-            let mut o = with_slice(&out, |o| o.to_vec())?;
-            for r in 0..rows {
-                mask_logits(
-                    &mut o[r * width + 1..(r + 1) * width],
-                    &mask[r * na..(r + 1) * na],
-                );
-            }
-            let report = loss(&o, &mut d_out);
-            for (i, _) in mask.iter().enumerate().filter(|(_, &ok)| !ok) {
-                d_out[(i / na) * width + 1 + i % na] = 0.0;
-            }
-            report
-        };
+        let mut d_out = vec![0.0f32; rows.len * width];
+        let mut report = masked_loss(&out, rows.masks, width, &mut d_out, loss)?;
+        let d_aux = self.target_dirt_gradient(&acts, rows, &mut report)?;
         if let Some((name, v)) = report.iter().find(|(_, v)| !v.is_finite()) {
             return Err(AgentError::NonFinite(format!("{name} is {v}")));
         }
-        let d_out = Tensor::from_vec(d_out, (rows, width), self.net.device())?;
-        let grads = self.net.backward(&acts, d_out)?;
+        let d_out = Tensor::from_vec(d_out, (rows.len, width), self.net.device())?;
+        let grads = self.net.backward(&acts, d_out, d_aux)?;
         let norm = global_norm(&grads)?;
         if !norm.is_finite() {
             return Err(AgentError::NonFinite(format!("gradient norm is {norm}")));
@@ -98,10 +110,65 @@ impl Learner {
         Ok((report, norm))
     }
 
+    /// The target-dirt loss's gradient at the auxiliary head, its mean
+    /// cross-entropy pushed onto `report`; none without that head, its
+    /// weight or `rows`' truth.
+    fn target_dirt_gradient(
+        &self,
+        acts: &Activations,
+        rows: Rows<'_>,
+        report: &mut LossReport,
+    ) -> Result<Option<Tensor>> {
+        let Some(z) = acts.target_dirt_logits() else {
+            return Ok(None);
+        };
+        if self.target_dirt_loss == 0.0 || rows.target_truth.is_empty() {
+            return Ok(None);
+        }
+        let k = self.net.config().target_dirt_head;
+        let mut d = vec![0.0f32; rows.len * k];
+        let truth = &rows.target_truth[..rows.len * k];
+        let bce = with_slice(z, |z| {
+            target_dirt_loss(z, truth, self.target_dirt_loss, &mut d)
+        })?;
+        report.push(("target_dirt_loss", bce));
+        Ok(Some(Tensor::from_vec(d, (rows.len, k), self.net.device())?))
+    }
+
     /// The network's outputs for `rows` observations (no gradient).
     pub fn outputs(&self, obs: &[f32], rows: usize) -> Result<Vec<f32>> {
         let x = self.net.batch(obs, rows)?;
         let (out, _) = self.net.forward_train(&x)?;
         Ok(with_slice(&out, |o| o.to_vec())?)
     }
+}
+
+/// The algorithm's `loss` on the network's outputs `out` (`width` =
+/// 1 + |A| a row), with the logits of the actions `masks` forbids set to
+/// `MASKED_LOGIT` and their gradient zeroed.
+fn masked_loss<F>(
+    out: &Tensor,
+    masks: &[bool],
+    width: usize,
+    d_out: &mut [f32],
+    loss: F,
+) -> Result<LossReport>
+where
+    F: FnOnce(&[f32], &mut [f32]) -> LossReport,
+{
+    // A mask that allows everything (every rollout of an env without
+    // `mask_actions`) is no mask: the outputs go to the loss uncopied.
+    if !masks.contains(&false) {
+        return Ok(with_slice(out, |o| loss(o, d_out))?);
+    }
+    let na = width - 1;
+    let mut o = with_slice(out, |o| o.to_vec())?;
+    for (r, row) in o.chunks_exact_mut(width).enumerate() {
+        mask_logits(&mut row[1..], &masks[r * na..(r + 1) * na]);
+    }
+    let report = loss(&o, d_out);
+    for (i, _) in masks.iter().enumerate().filter(|(_, &ok)| !ok) {
+        d_out[(i / na) * width + 1 + i % na] = 0.0;
+    }
+    Ok(report)
 }

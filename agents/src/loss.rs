@@ -88,9 +88,64 @@ pub fn policy_gradient_loss(
     ]
 }
 
+/// The target-dirt loss (`TrainConfig::target_dirt_loss`): the binary
+/// cross-entropy of the auxiliary head's logits `z` against `truth` (1
+/// dirty, 0 clean, below 0 no target: left out), over the entries that
+/// have a target, times `coef`:
+///
+/// ```text
+/// L = coef mean_{y >= 0} (softplus(z) - y z),   dL/dz = coef (sigmoid(z) - y) / n
+/// ```
+///
+/// Writes dL/dz into `d` (0 where there is no target); returns the mean
+/// cross-entropy (without `coef`; 0 when nothing has a target).
+pub fn target_dirt_loss(z: &[f32], truth: &[f32], coef: f32, d: &mut [f32]) -> f64 {
+    let n = truth.iter().filter(|&&y| y >= 0.0).count();
+    if n == 0 {
+        d.fill(0.0);
+        return 0.0;
+    }
+    let scale = coef / n as f32;
+    let mut sum = 0.0f64;
+    for ((&z, &y), d) in z.iter().zip(truth).zip(d.iter_mut()) {
+        if y < 0.0 {
+            *d = 0.0;
+            continue;
+        }
+        // softplus(z) without overflow: max(z, 0) + ln(1 + e^-|z|).
+        let softplus = z.max(0.0) + (-z.abs()).exp().ln_1p();
+        sum += (softplus - y * z) as f64;
+        *d = scale * (1.0 / (1.0 + (-z).exp()) - y);
+    }
+    sum / n as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn target_dirt_loss_gradient_matches_finite_differences_and_skips_no_target() {
+        let z = vec![0.3, -2.0, 1.5, 0.0, 4.0, -0.7];
+        let truth = [1.0, 0.0, -1.0, 1.0, 0.0, -1.0];
+        let mut d = vec![9.0; z.len()];
+        let bce = target_dirt_loss(&z, &truth, 0.5, &mut d);
+        assert_eq!((d[2], d[5]), (0.0, 0.0), "no target, no gradient");
+        // By hand, entry 3: z = 0, y = 1: ln 2, and (0.5 - 1) * 0.5 / 4.
+        assert!((d[3] + 0.0625).abs() < 1e-6, "{}", d[3]);
+        let mean = |z: &[f32]| {
+            let mut s = vec![0.0; z.len()];
+            target_dirt_loss(z, &truth, 0.5, &mut s)
+        };
+        check_gradient(&z, &d, 1e-3, |z| 0.5 * mean(z));
+        assert!((bce - mean(&z)).abs() < 1e-12 && bce > 0.0);
+        let mut d = vec![1.0; 2];
+        assert_eq!(
+            target_dirt_loss(&[1.0, 2.0], &[-1.0, -1.0], 1.0, &mut d),
+            0.0
+        );
+        assert_eq!(d, vec![0.0, 0.0]);
+    }
 
     /// The closed-form gradient against central finite differences.
     #[test]

@@ -29,6 +29,17 @@ pub struct NetworkConfig {
     /// and SB3's PPO), instead of a row of the policy's head (Fig. 3: one
     /// trunk for both). Default false.
     pub separate_critic: bool,
+    /// Outputs of an auxiliary head beside the policy's (`aux.weight`,
+    /// `aux.bias`, on the policy's last hidden layer): one logit per target
+    /// action, of the chance that its target is dirty. Trained by
+    /// `TrainConfig::target_dirt_loss`, which sets it; never acted on.
+    /// Default 0: no such head (and the field is not written).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub target_dirt_head: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for NetworkConfig {
@@ -36,6 +47,7 @@ impl Default for NetworkConfig {
         Self {
             hidden: vec![512, 512, 512],
             separate_critic: false,
+            target_dirt_head: 0,
         }
     }
 }
@@ -48,6 +60,15 @@ impl NetworkConfig {
                 format!(
                     "needs one or more widths of 1 to 65536, got {:?}",
                     self.hidden
+                ),
+            ));
+        }
+        if self.target_dirt_head > MAX_TARGET_DIRT_HEAD {
+            return Err(AgentError::config(
+                "network.target_dirt_head",
+                format!(
+                    "needs 0 to {MAX_TARGET_DIRT_HEAD} outputs, got {}",
+                    self.target_dirt_head
                 ),
             ));
         }
@@ -72,13 +93,20 @@ impl NetworkConfig {
             }
             Some(n)
         };
-        if self.separate_critic {
+        let last = *self.hidden.last()?;
+        let aux = (last + 1).checked_mul(self.target_dirt_head)?;
+        let nets = if self.separate_critic {
             mlp(num_actions)?.checked_add(mlp(1)?)
         } else {
             mlp(num_actions.checked_add(1)?)
-        }
+        };
+        nets?.checked_add(aux)
     }
 }
+
+/// The most outputs `NetworkConfig::target_dirt_head` takes (one per
+/// target rule, and there are far fewer).
+pub const MAX_TARGET_DIRT_HEAD: usize = 64;
 
 /// One dense layer: `y = x W^T + b`.
 #[derive(Debug, Clone)]
@@ -88,10 +116,20 @@ struct Dense {
 }
 
 /// Activations kept by `forward_train` for `backward`: the input and the
-/// output of every hidden layer (of the critic's too, when it has its own).
+/// output of every hidden layer (of the critic's too, when it has its own),
+/// and the auxiliary head's logits (`NetworkConfig::target_dirt_head`).
 pub struct Activations {
     hs: Vec<Tensor>,
     critic: Vec<Tensor>,
+    aux: Option<Tensor>,
+}
+
+impl Activations {
+    /// The target-dirt head's logits, `B x target_dirt_head` (none
+    /// without that head).
+    pub fn target_dirt_logits(&self) -> Option<&Tensor> {
+        self.aux.as_ref()
+    }
 }
 
 /// The actor-critic network.
@@ -105,6 +143,8 @@ pub struct ActorCritic {
     layers: Vec<Dense>,
     /// The critic's own layers (`separate_critic`), else none.
     critic: Vec<Dense>,
+    /// The target-dirt head (`NetworkConfig::target_dirt_head`), else none.
+    aux: Option<Dense>,
     device: Device,
 }
 
@@ -168,6 +208,15 @@ impl ActorCritic {
             let w = weights(1, prev, 1.0);
             critic.push(Self::dense(&mut data, "critic.head", w, 1, prev, &device)?);
         }
+        // Drawn last, so a network without it has the same weights.
+        let aux = match config.target_dirt_head {
+            0 => None,
+            k => {
+                let last = *config.hidden.last().expect("validated");
+                let w = weights(k, last, 0.01);
+                Some(Self::dense(&mut data, "aux", w, k, last, &device)?)
+            }
+        };
         drop(data);
         Ok(Self {
             config: config.clone(),
@@ -176,6 +225,7 @@ impl ActorCritic {
             varmap,
             layers,
             critic,
+            aux,
             device,
         })
     }
@@ -243,11 +293,13 @@ impl ActorCritic {
     }
 
     /// The parameters in a fixed order: each layer's weight, then its bias,
-    /// the policy's layers first, then the critic's own.
+    /// the policy's layers first, then the critic's own, then the
+    /// target-dirt head's.
     pub fn parameters(&self) -> Vec<Var> {
         self.layers
             .iter()
             .chain(&self.critic)
+            .chain(&self.aux)
             .flat_map(|l| [l.w.clone(), l.b.clone()])
             .collect()
     }
@@ -268,13 +320,22 @@ impl ActorCritic {
         };
         let mut out = names("", self.layers.len());
         out.extend(names("critic.", self.critic.len()));
+        if self.aux.is_some() {
+            out.extend(["aux.weight".to_string(), "aux.bias".to_string()]);
+        }
         out
     }
 
-    /// How many of `parameters` are the policy's layers' (the rest, if
-    /// any, the critic's own).
+    /// How many of `parameters` are the policy's layers' (then the
+    /// critic's own, if any).
     pub fn policy_parameter_count(&self) -> usize {
         2 * self.layers.len()
+    }
+
+    /// How many of `parameters` are the critic's own layers' (0 with one
+    /// trunk); the target-dirt head's, if any, follow them.
+    pub fn critic_parameter_count(&self) -> usize {
+        2 * self.critic.len()
     }
 
     /// A tensor of `rows` observations of `obs_dim` floats.
@@ -288,29 +349,84 @@ impl ActorCritic {
     /// bias and tanh applied block by block as it is made.
     pub fn forward_train(&self, x: &Tensor) -> Result<(Tensor, Activations)> {
         let (out, hs) = mlp_forward(&self.layers, x, &self.device)?;
+        let aux = match &self.aux {
+            Some(a) => Some(dense_forward(
+                a,
+                hs.last().expect("a head"),
+                false,
+                &self.device,
+            )?),
+            None => None,
+        };
         if self.critic.is_empty() {
-            return Ok((out, Activations { hs, critic: vec![] }));
+            let critic = vec![];
+            return Ok((out, Activations { hs, critic, aux }));
         }
         let (value, critic) = mlp_forward(&self.critic, x, &self.device)?;
-        Ok((Tensor::cat(&[&value, &out], 1)?, Activations { hs, critic }))
+        let out = Tensor::cat(&[&value, &out], 1)?;
+        Ok((out, Activations { hs, critic, aux }))
     }
 
     /// Gradients of the loss with respect to every parameter (in the order
     /// of `parameters`), given its gradient `d_out` (`B x (1 + |A|)`) with
-    /// respect to the network's output.
-    pub fn backward(&self, acts: &Activations, d_out: Tensor) -> Result<Vec<Tensor>> {
+    /// respect to the network's output and `d_aux` (`B x
+    /// target_dirt_head`) with respect to the target-dirt head's (none:
+    /// zero; ignored without that head).
+    pub fn backward(
+        &self,
+        acts: &Activations,
+        d_out: Tensor,
+        d_aux: Option<Tensor>,
+    ) -> Result<Vec<Tensor>> {
         if self.critic.is_empty() {
-            return mlp_backward(&self.layers, &acts.hs, d_out, &self.device);
+            return self.policy_backward(acts, d_out, d_aux);
         }
         let d_value = d_out.narrow(1, 0, 1)?.contiguous()?;
         let d_logits = d_out.narrow(1, 1, self.num_actions)?.contiguous()?;
-        let mut grads = mlp_backward(&self.layers, &acts.hs, d_logits, &self.device)?;
+        let mut grads = self.policy_backward(acts, d_logits, d_aux)?;
+        let aux = grads.split_off(self.policy_parameter_count());
         grads.extend(mlp_backward(
             &self.critic,
             &acts.critic,
             d_value,
             &self.device,
         )?);
+        grads.extend(aux);
+        Ok(grads)
+    }
+
+    /// The policy trunk's gradients, then the target-dirt head's (if any),
+    /// given `d_head` at the policy's head. The two heads read the same
+    /// last hidden layer, so they go back as one head of both heads' rows.
+    fn policy_backward(
+        &self,
+        acts: &Activations,
+        d_head: Tensor,
+        d_aux: Option<Tensor>,
+    ) -> Result<Vec<Tensor>> {
+        let Some(aux) = &self.aux else {
+            return mlp_backward(&self.layers, &acts.hs, d_head, &self.device);
+        };
+        let (rows, k) = (d_head.dim(0)?, aux.b.dim(0)?);
+        let d_aux = match d_aux {
+            Some(d) => d,
+            None => Tensor::zeros((rows, k), DType::F32, &self.device)?,
+        };
+        let (head, trunk) = self.layers.split_last().expect("a head");
+        let mut layers = trunk.to_vec();
+        layers.push(Dense {
+            w: Var::from_tensor(&Tensor::cat(&[head.w.as_tensor(), aux.w.as_tensor()], 0)?)?,
+            b: Var::from_tensor(&Tensor::cat(&[head.b.as_tensor(), aux.b.as_tensor()], 0)?)?,
+        });
+        let d = Tensor::cat(&[&d_head, &d_aux], 1)?;
+        let mut grads = mlp_backward(&layers, &acts.hs, d, &self.device)?;
+        let db = grads.pop().expect("a bias");
+        let dw = grads.pop().expect("a weight");
+        let own = head.b.dim(0)?;
+        grads.push(dw.narrow(0, 0, own)?.contiguous()?);
+        grads.push(db.narrow(0, 0, own)?.contiguous()?);
+        grads.push(dw.narrow(0, own, k)?.contiguous()?);
+        grads.push(db.narrow(0, own, k)?.contiguous()?);
         Ok(grads)
     }
 
@@ -371,31 +487,37 @@ impl ActorCritic {
 /// `layers` (tanh after all but the last) on `x` with the fused kernels;
 /// returns the output and every layer's input.
 fn mlp_forward(layers: &[Dense], x: &Tensor, device: &Device) -> Result<(Tensor, Vec<Tensor>)> {
-    let rows = x.dim(0)?;
     let mut hs = Vec::with_capacity(layers.len());
     let mut h = x.detach();
     let last = layers.len() - 1;
     for (i, l) in layers.iter().enumerate() {
-        let (out, inp) = l.w.dims2()?;
-        let z = with_slice(&h, |hv| {
-            with_slice(l.w.as_tensor(), |w| {
-                with_slice(l.b.as_tensor(), |b| {
-                    let lhs = Operand::rows(hv, inp);
-                    matmul(
-                        rows,
-                        inp,
-                        out,
-                        lhs,
-                        Operand::transposed(w, inp),
-                        |z, r, c| bias_act_block(z, out, r.len(), &b[c], i < last),
-                    )
-                })
-            })
-        })???;
+        let z = dense_forward(l, &h, i < last, device)?;
         hs.push(h);
-        h = Tensor::from_vec(z, (rows, out), device)?;
+        h = z;
     }
     Ok((h, hs))
+}
+
+/// One layer on `h` with the fused kernels: `h W^T + b`, then tanh if `act`.
+fn dense_forward(l: &Dense, h: &Tensor, act: bool, device: &Device) -> Result<Tensor> {
+    let rows = h.dim(0)?;
+    let (out, inp) = l.w.dims2()?;
+    let z = with_slice(h, |hv| {
+        with_slice(l.w.as_tensor(), |w| {
+            with_slice(l.b.as_tensor(), |b| {
+                let lhs = Operand::rows(hv, inp);
+                matmul(
+                    rows,
+                    inp,
+                    out,
+                    lhs,
+                    Operand::transposed(w, inp),
+                    |z, r, c| bias_act_block(z, out, r.len(), &b[c], act),
+                )
+            })
+        })
+    })???;
+    Ok(Tensor::from_vec(z, (rows, out), device)?)
 }
 
 /// The gradients of `layers`' weights and biases (weight, bias, layer by
@@ -456,6 +578,27 @@ fn candle_forward(layers: &[Dense], x: &Tensor) -> candle_core::Result<Tensor> {
         }
     }
     Ok(h)
+}
+
+impl ActorCritic {
+    /// The target-dirt head's logits by the plain candle ops, `B x
+    /// target_dirt_head` (none without that head): the reference the
+    /// tests differentiate, and a way to read what the head learned.
+    pub fn forward_target_dirt(&self, x: &Tensor) -> candle_core::Result<Option<Tensor>> {
+        let Some(aux) = &self.aux else {
+            return Ok(None);
+        };
+        let (_, trunk) = self.layers.split_last().expect("a head");
+        let mut h = x.clone();
+        for l in trunk {
+            h = h
+                .matmul(&l.w.as_tensor().t()?)?
+                .broadcast_add(l.b.as_tensor())?
+                .tanh()?;
+        }
+        let z = h.matmul(&aux.w.as_tensor().t()?)?;
+        Ok(Some(z.broadcast_add(aux.b.as_tensor())?))
+    }
 }
 
 impl Module for ActorCritic {

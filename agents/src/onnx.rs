@@ -80,7 +80,9 @@ fn value_info(name: &str, width: usize) -> Msg {
 /// The ONNX model of `net`, with `metadata` as its metadata properties.
 pub fn export(net: &ActorCritic, metadata: &[(String, String)]) -> Result<Vec<u8>> {
     let params = net.parameters();
-    let (policy, critic) = params.split_at(net.policy_parameter_count());
+    // The target-dirt head, if any, is a training signal: not exported.
+    let (policy, rest) = params.split_at(net.policy_parameter_count());
+    let critic = &rest[..net.critic_parameter_count()];
     let mut graph = Msg::default();
     if critic.is_empty() {
         // One trunk: its head's output 0 is the value, the rest the logits.

@@ -127,6 +127,19 @@ pub struct TrainConfig {
     /// takes the paper's temperature 0.1 and staleness 0.1.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub level_replay: Option<auditrl_env::level_replay::LevelReplayConfig>,
+    /// Not in the paper: an auxiliary loss of this weight (an auxiliary
+    /// task, as UNREAL's, Jaderberg et al. 2017). A second head on the
+    /// policy's last hidden layer predicts, for every target action,
+    /// whether its target cell is truly dirty (`EnvCore::target_truth`),
+    /// by binary cross-entropy added to every algorithm's loss. The
+    /// rollout learns the outcome of the target it chose; this tells the
+    /// network the outcome of every target it could have chosen, so its
+    /// features learn where dirt lies on the map at hand. The head is
+    /// never acted on; the truth is read in training only. Needs
+    /// `env.target_waypoints`; sets `network.target_dirt_head`. Default
+    /// none.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub target_dirt_loss: Option<f32>,
 }
 
 impl Default for TrainConfig {
@@ -156,6 +169,7 @@ impl Default for TrainConfig {
             algorithm: AlgorithmConfig::default(),
             checkpoint_every: 25,
             level_replay: None,
+            target_dirt_loss: None,
         }
     }
 }
@@ -362,6 +376,7 @@ impl TrainConfig {
         if let Some(l) = &self.level_replay {
             l.validate()?;
         }
+        self.validate_target_dirt()?;
         self.network.validate()?;
         // The env names its fields from its own table; here they sit under
         // `env`, as in the run's config file.
@@ -372,6 +387,29 @@ impl TrainConfig {
             other => other.into(),
         })?;
         self.algorithm.validate()
+    }
+
+    fn validate_target_dirt(&self) -> Result<()> {
+        if let Some(c) = self.target_dirt_loss {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(AgentError::config(
+                    "target_dirt_loss",
+                    format!("must be a positive weight, got {c}"),
+                ));
+            }
+            if !self.env.target_waypoints {
+                return Err(AgentError::config(
+                    "target_dirt_loss",
+                    "needs env.target_waypoints (it predicts the targets' dirt)",
+                ));
+            }
+        } else if self.network.target_dirt_head != 0 {
+            return Err(AgentError::config(
+                "network.target_dirt_head",
+                "is set by target_dirt_loss, which is not set",
+            ));
+        }
+        Ok(())
     }
 
     /// Policies trained: one, or one per robot.
@@ -517,9 +555,22 @@ pub(crate) fn training_envs(config: &TrainConfig) -> Result<VecEnv> {
 
 impl Trainer {
     /// A fresh run.
-    pub fn new(config: TrainConfig) -> Result<Self> {
+    pub fn new(mut config: TrainConfig) -> Result<Self> {
         config.validate()?;
         let mut venv = training_envs(&config)?;
+        if config.target_dirt_loss.is_some() {
+            let want = venv.target_actions();
+            match config.network.target_dirt_head {
+                0 => config.network.target_dirt_head = want,
+                k if k == want => {}
+                k => {
+                    return Err(AgentError::config(
+                        "network.target_dirt_head",
+                        format!("is {k}, the env has {want} target actions"),
+                    ))
+                }
+            }
+        }
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
         let bias = &config.initial_logit_bias;
@@ -559,9 +610,13 @@ impl Trainer {
     pub(crate) fn assemble(
         config: TrainConfig,
         venv: VecEnv,
-        learners: Vec<Learner>,
+        mut learners: Vec<Learner>,
         state: TrainState,
     ) -> Self {
+        let truth = config.network.target_dirt_head;
+        for l in &mut learners {
+            l.target_dirt_loss = config.target_dirt_loss.unwrap_or(0.0);
+        }
         let n = config.slots();
         let k = learners.len();
         // Slot e is robot e % robots of fleet e / robots.
@@ -582,6 +637,7 @@ impl Trainer {
                         venv.obs_dim(),
                         venv.num_actions(),
                     )
+                    .with_target_truth(truth)
                 })
                 .collect(),
             algos: (0..k).map(|_| config.algorithm.build()).collect(),
@@ -704,10 +760,15 @@ impl Trainer {
         // env masks actions.
         let masking = self.config.env.mask_actions;
         let mut masks = vec![true; if masking { self.config.slots() * na } else { 0 }];
+        let k = self.config.network.target_dirt_head;
+        let mut truth = vec![0.0; self.config.slots() * k];
         self.step_maps.clear();
         for t in 0..self.config.num_steps {
             if masking {
                 self.venv.action_masks(&mut masks);
+            }
+            if k > 0 {
+                self.store_target_truth(t, &mut truth);
             }
             if self.venv.level_replay().is_some() {
                 self.step_maps.extend_from_slice(self.venv.map_indices());
@@ -719,6 +780,19 @@ impl Trainer {
             self.store(t, &mut step, &mut finished);
         }
         Ok(finished)
+    }
+
+    /// The targets' truth now (before acting on them) into each learner's
+    /// buffer row `t`, for the target-dirt loss.
+    fn store_target_truth(&mut self, t: usize, truth: &mut [f32]) {
+        let k = self.config.network.target_dirt_head;
+        self.venv.target_truths(truth);
+        for (g, slots) in self.groups.iter().enumerate() {
+            let row = self.buffers[g].target_truth_row_mut(t);
+            for (i, &e) in slots.iter().enumerate() {
+                row[i * k..(i + 1) * k].copy_from_slice(&truth[e * k..(e + 1) * k]);
+            }
+        }
     }
 
     /// Every learner acts for its slots: pi(a|s) (masked where the env

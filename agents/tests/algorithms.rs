@@ -157,3 +157,97 @@ fn each_bad_ppo_setting_is_refused_by_its_name() {
         );
     }
 }
+
+/// A tiny config of `algo` with target waypoints on generated floors and
+/// the target-dirt loss.
+fn target_dirt_config(algo: &str, seed: u64) -> TrainConfig {
+    let mut cfg = tiny_config(algo, seed, 4096);
+    cfg.maps = vec!["gen:8x8:floor:open:dirt=0.3:seed=0..4".into()];
+    cfg.env.action_set = auditrl_env::ActionSet::Compass;
+    (cfg.env.target_waypoints, cfg.env.mask_actions) = (true, true);
+    cfg.target_dirt_loss = Some(1.0);
+    cfg
+}
+
+#[test]
+fn the_target_dirt_loss_is_learned_by_every_algorithm_and_resumes_exactly() {
+    for &algo in ALGORITHMS {
+        let mut t = Trainer::new(target_dirt_config(algo, 5)).unwrap();
+        assert_eq!(t.config.network.target_dirt_head, 5, "one per rule");
+        let mut bce = Vec::new();
+        while !t.is_done() {
+            let r = t.run_update().unwrap();
+            bce.extend(
+                r.stats
+                    .iter()
+                    .filter(|s| s.0 == "target_dirt_loss")
+                    .map(|s| s.1),
+            );
+        }
+        // From ln 2 (logits near 0) towards what the targets' dirt allows.
+        assert!((bce[0] - 2f64.ln()).abs() < 0.02, "{algo}: {bce:?}");
+        let last = bce[bce.len() - 3..].iter().sum::<f64>() / 3.0;
+        assert!(last < bce[0] - 0.05, "{algo}: {bce:?}");
+    }
+    // The loss reaches the trunk, and a resumed run ends where an unbroken
+    // one does (the head's weights and moments in the checkpoint).
+    let cfg = target_dirt_config("a2c", 6);
+    let mut unbroken = Trainer::new(cfg.clone()).unwrap();
+    let mut without = cfg.clone();
+    without.target_dirt_loss = None;
+    let mut plain = Trainer::new(without).unwrap();
+    for _ in 0..4 {
+        unbroken.run_update().unwrap();
+        plain.run_update().unwrap();
+    }
+    let run = std::env::temp_dir().join(format!("auditrl-tdl-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&run);
+    checkpoint::save(&unbroken, &run).unwrap();
+    let mut resumed = checkpoint::resume(&run).unwrap();
+    for t in [&mut unbroken, &mut resumed, &mut plain] {
+        while !t.is_done() {
+            t.run_update().unwrap();
+        }
+    }
+    let weights = |t: &Trainer| t.learner().net.flat_parameters().unwrap();
+    assert_eq!(weights(&resumed), weights(&unbroken));
+    let n = weights(&plain).len();
+    assert_ne!(weights(&plain), weights(&unbroken)[..n]);
+    // A policy of it loads and acts as any other (the head unread).
+    checkpoint::save(&unbroken, &run).unwrap();
+    let p = auditrl_agents::policy::Policy::load(&run).unwrap();
+    assert_eq!(p.net.config().target_dirt_head, 5);
+    let obs = unbroken.venv().observations();
+    let (logp, value) = p.evaluate(&obs[..p.net.obs_dim()]).unwrap();
+    assert_eq!(logp.len(), p.net.num_actions());
+    let total: f32 = logp.iter().map(|l| l.exp()).sum();
+    assert!(
+        value.is_finite() && (total - 1.0).abs() < 1e-4,
+        "{value} {total}"
+    );
+    std::fs::remove_dir_all(&run).unwrap();
+}
+
+#[test]
+fn the_target_dirt_loss_refuses_bad_settings_by_name() {
+    let mut no_targets = target_dirt_config("a2c", 1);
+    no_targets.env.target_waypoints = false;
+    let mut negative = target_dirt_config("a2c", 1);
+    negative.target_dirt_loss = Some(-1.0);
+    let mut head_alone = target_dirt_config("a2c", 1);
+    (
+        head_alone.target_dirt_loss,
+        head_alone.network.target_dirt_head,
+    ) = (None, 5);
+    let mut wrong_head = target_dirt_config("a2c", 1);
+    wrong_head.network.target_dirt_head = 3;
+    for (cfg, field, says) in [
+        (no_targets, "`target_dirt_loss`", "target_waypoints"),
+        (negative, "`target_dirt_loss`", "positive"),
+        (head_alone, "`network.target_dirt_head`", "target_dirt_loss"),
+        (wrong_head, "`network.target_dirt_head`", "5 target actions"),
+    ] {
+        let e = Trainer::new(cfg).err().unwrap().to_string();
+        assert!(e.contains(field) && e.contains(says), "{e}");
+    }
+}

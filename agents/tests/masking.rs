@@ -9,7 +9,7 @@ use auditrl_agents::algorithm::ALGORITHMS;
 use auditrl_agents::checkpoint;
 use auditrl_agents::distribution::MASKED_LOGIT;
 use auditrl_agents::evaluation::{run_trial, EvalMode};
-use auditrl_agents::learner::Learner;
+use auditrl_agents::learner::{Learner, Rows};
 use auditrl_agents::network::ActorCritic;
 use auditrl_agents::policy::Policy;
 use auditrl_agents::trainer::{TrainConfig, Trainer};
@@ -80,7 +80,7 @@ fn masked_logits_get_zero_gradient_whatever_the_loss_writes() {
     let mask = [true, false, true, false, false, true, true, true];
     // Learner a: masked; the loss writes a gradient everywhere, which the
     // learner must drop for masked logits.
-    a.gradient_step(&obs, &mask, 2, 1e-2, |out, d| {
+    a.gradient_step(Rows::new(&obs, &mask, 2), 1e-2, |out, d| {
         for r in 0..2 {
             for j in 0..4 {
                 let masked = !mask[r * 4 + j];
@@ -93,7 +93,7 @@ fn masked_logits_get_zero_gradient_whatever_the_loss_writes() {
     .unwrap();
     // Learner b: unmasked; its loss writes the same gradient only where the
     // mask allows.
-    b.gradient_step(&obs, &[], 2, 1e-2, |_, d| {
+    b.gradient_step(Rows::new(&obs, &[], 2), 1e-2, |_, d| {
         for (i, v) in d.iter_mut().enumerate() {
             let (r, c) = (i / 5, i % 5);
             *v = if c == 0 || mask[r * 4 + c - 1] {

@@ -18,10 +18,23 @@ fn net_with(
     actions: usize,
     seed: u64,
 ) -> ActorCritic {
+    net_with_head(hidden, separate_critic, 0, obs, actions, seed)
+}
+
+/// A network with a target-dirt head of `target_dirt_head` outputs.
+fn net_with_head(
+    hidden: Vec<usize>,
+    separate_critic: bool,
+    target_dirt_head: usize,
+    obs: usize,
+    actions: usize,
+    seed: u64,
+) -> ActorCritic {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let config = NetworkConfig {
         hidden,
         separate_critic,
+        target_dirt_head,
     };
     ActorCritic::new(&config, obs, actions, &mut rng).unwrap()
 }
@@ -69,13 +82,16 @@ fn fused_forward_equals_candle_forward_with(separate_critic: bool) {
 #[test]
 fn fused_backward_equals_candle_autograd() {
     for separate_critic in [false, true] {
-        fused_backward_equals_candle_autograd_with(separate_critic);
+        for head in [0, 2] {
+            fused_backward_equals_candle_autograd_with(separate_critic, head);
+        }
     }
 }
 
-/// Every parameter's gradient (the critic's own layers' too), named.
-fn fused_backward_equals_candle_autograd_with(separate_critic: bool) {
-    let n = net_with(vec![24, 24, 12], separate_critic, 9, 3, 2);
+/// Every parameter's gradient (the critic's own layers' and the
+/// target-dirt head's too), named.
+fn fused_backward_equals_candle_autograd_with(separate_critic: bool, head: usize) {
+    let n = net_with_head(vec![24, 24, 12], separate_critic, head, 9, 3, 2);
     // Orthogonal init makes biases zero; give them values so their
     // gradients are tested on a general point.
     for p in n.parameters() {
@@ -98,14 +114,25 @@ fn fused_backward_equals_candle_autograd_with(separate_critic: bool) {
         .collect();
     let ct = Tensor::from_vec(c.clone(), (b, 4), n.device()).unwrap();
     let out = n.forward(&xt).unwrap();
-    let loss = ((&out * &ct).unwrap().sum_all().unwrap()
+    let mut loss = ((&out * &ct).unwrap().sum_all().unwrap()
         + out.sqr().unwrap().sum_all().unwrap() * 0.5)
         .unwrap();
+    // The head's part: another linear function plus a square.
+    let ca: Vec<f32> = (0..b * head).map(|i| (i % 3) as f32 - 1.0).collect();
+    let cat = Tensor::from_vec(ca, (b, head), n.device()).unwrap();
+    if let Some(z) = n.forward_target_dirt(&xt).unwrap() {
+        let part =
+            (&z * &cat).unwrap().sum_all().unwrap() + z.sqr().unwrap().sum_all().unwrap() * 0.5;
+        loss = (loss + part.unwrap()).unwrap();
+    }
     let grads = loss.backward().unwrap();
-    // d loss / d out = c + out.
+    // d loss / d out = c + out, and likewise at the head.
     let (fo, acts) = n.forward_train(&xt).unwrap();
     let d_out = (&fo + &ct).unwrap();
-    let fused = n.backward(&acts, d_out).unwrap();
+    let d_aux = acts.target_dirt_logits().map(|z| (z + &cat).unwrap());
+    assert_eq!(d_aux.is_some(), head > 0);
+    let fused = n.backward(&acts, d_out, d_aux).unwrap();
+    assert_eq!(fused.len(), n.parameters().len());
     for ((p, name), g) in n.parameters().iter().zip(n.parameter_names()).zip(&fused) {
         let want = grads
             .get(p.as_tensor())
@@ -216,6 +243,7 @@ fn paper_network_has_582k_parameters() {
     let separate = NetworkConfig {
         hidden: vec![16, 8],
         separate_critic: true,
+        target_dirt_head: 0,
     };
     let trunk = 10 * 16 + 16 + 16 * 8 + 8;
     assert_eq!(
@@ -229,4 +257,34 @@ fn paper_network_has_582k_parameters() {
     );
     assert_eq!(n.policy_parameter_count(), 6);
     assert_eq!(n.parameter_names()[6], "critic.hidden.0.weight");
+}
+
+#[test]
+fn a_target_dirt_head_adds_its_own_weights_and_changes_no_other() {
+    for separate_critic in [false, true] {
+        let plain = net_with(vec![16, 8], separate_critic, 10, 4, 3);
+        let with = net_with_head(vec![16, 8], separate_critic, 5, 10, 4, 3);
+        let names = with.parameter_names();
+        assert_eq!(names[names.len() - 2..], ["aux.weight", "aux.bias"]);
+        assert_eq!(with.parameters().last().unwrap().dims(), &[5]);
+        let (a, b) = (
+            plain.flat_parameters().unwrap(),
+            with.flat_parameters().unwrap(),
+        );
+        assert_eq!(b.len(), a.len() + 8 * 5 + 5);
+        assert_eq!(b.len(), with.config().parameter_count(10, 4));
+        assert_eq!(a, b[..a.len()], "drawn after every other weight");
+        let x = plain.batch(&[0.3; 20], 2).unwrap();
+        let out = |n: &ActorCritic| {
+            n.forward(&x)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        assert_eq!(out(&plain), out(&with), "the head is never acted on");
+        let onnx = |n: &ActorCritic| auditrl_agents::onnx::export(n, &[]).unwrap();
+        assert_eq!(onnx(&plain), onnx(&with), "nor exported");
+    }
 }

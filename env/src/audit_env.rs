@@ -258,6 +258,24 @@ impl EnvCore {
         &self.targets
     }
 
+    /// Actions that are target waypoints (the rules in use; 0 without
+    /// target waypoints): the last ones of the action set.
+    pub fn target_actions(&self) -> usize {
+        self.num_actions - 2 * self.deltas.len()
+    }
+
+    /// Ground truth for each target action, into `out` (one per target
+    /// action): 1 if its target cell is truly dirty, 0 if clean, -1 where
+    /// the rule has no target. Not an observation: a training signal
+    /// (`TrainConfig::target_dirt_loss`), which no policy sees when acting.
+    pub fn target_truth(&self, out: &mut [f32]) {
+        for (o, t) in out.iter_mut().zip(&self.targets) {
+            *o = t.map_or(-1.0, |t| {
+                self.truly_dirty[self.map.index(t.cell)] as u8 as f32
+            });
+        }
+    }
+
     /// The move-and-sample action (`2 * p + S`) that `action` takes: itself
     /// for a move, the first move towards its target for a target action
     /// (a stay if that rule has no target). `action` must be in range.

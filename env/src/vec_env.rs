@@ -514,6 +514,20 @@ impl VecEnv {
         }
     }
 
+    /// Actions that are target waypoints (`EnvCore::target_actions`).
+    pub fn target_actions(&self) -> usize {
+        self.envs[0].target_actions()
+    }
+
+    /// Every env's target truth (`EnvCore::target_truth`), `n x
+    /// target_actions`.
+    pub fn target_truths(&self, out: &mut [f32]) {
+        let r = self.target_actions();
+        for (e, core) in self.envs.iter().enumerate() {
+            core.target_truth(&mut out[e * r..(e + 1) * r]);
+        }
+    }
+
     pub fn final_observations(&self) -> &[f32] {
         &self.final_obs
     }

@@ -1250,3 +1250,47 @@ fn target_config(k: usize, yields: bool) -> EnvConfig {
         ..EnvConfig::default()
     }
 }
+
+#[test]
+fn target_truth_is_each_targets_true_dirt_and_minus_one_without_a_target() {
+    // A generated floor walked by its `corner` rule: at every step each
+    // rule's truth is whether its target cell is truly dirty (read from
+    // the map, above the sensor's threshold), -1 where it has none.
+    let map = Arc::new(auditrl_env::load_map("gen:10x10:floor:open:dirt=0.3:seed=4").unwrap());
+    let mut config = target_config(5, true);
+    config.sensor.dirty_threshold = 0.25;
+    config.episode.max_reward = f32::MAX;
+    let mut e = AuditEnv::new(map.clone(), config).unwrap();
+    assert_eq!(e.core().target_actions(), 5);
+    e.reset(Some(0));
+    let mut truth = vec![9.0; 5];
+    let (mut dirty, mut clean, mut none) = (0, 0, 0);
+    for _ in 0..60 {
+        e.core().target_truth(&mut truth);
+        for (t, &y) in e.core().targets().iter().zip(&truth) {
+            let want = t.map_or(-1.0, |t| (map.dirt(t.cell) > 0.25) as u8 as f32);
+            assert_eq!(y, want);
+            match y as i32 {
+                1 => dirty += 1,
+                0 => clean += 1,
+                _ => none += 1,
+            }
+        }
+        e.step(10 + 2).unwrap();
+        if e.core().is_done() {
+            break;
+        }
+    }
+    assert!(dirty > 0 && clean > 0 && none > 0, "{dirty} {clean} {none}");
+    // A vector of envs gives each env's row.
+    let mut v = VecEnv::new(&[map.clone(), map.clone()], 2, config).unwrap();
+    v.reset(0);
+    let mut rows = vec![9.0; 10];
+    v.target_truths(&mut rows);
+    let mut one = AuditEnv::new(map, config).unwrap();
+    one.reset(Some(0));
+    one.core().target_truth(&mut truth);
+    assert_eq!(rows[..5], truth[..]);
+    // Without target waypoints there are no target actions.
+    assert_eq!(env(EnvConfig::default()).core().target_actions(), 0);
+}

@@ -110,15 +110,10 @@ impl<C: FullBatchSettings> OnPolicyAlgorithm for FullBatchPg<C> {
             normalise(advantages);
         }
         let (actions, returns) = (&rollout.actions[..n], &rollout.returns[..n]);
-        let obs = &rollout.obs[..n * rollout.obs_dim];
         let adv = &advantages[..];
-        let (mut stats, norm) = learner.gradient_step(
-            obs,
-            &rollout.masks[..n * rollout.num_actions],
-            n,
-            lr,
-            |out, d| policy_gradient_loss(out, actions, adv, returns, ent_coef, vf_coef, d),
-        )?;
+        let (mut stats, norm) = learner.gradient_step(rollout.rows(n), lr, |out, d| {
+            policy_gradient_loss(out, actions, adv, returns, ent_coef, vf_coef, d)
+        })?;
         stats.push(("grad_norm", norm));
         stats.push((
             "explained_variance",

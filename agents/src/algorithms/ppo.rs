@@ -241,7 +241,7 @@ impl OnPolicyAlgorithm for Ppo {
                     advantages: &mb.advantages,
                     returns: &mb.returns,
                 };
-                learner.gradient_step(&mb.obs, &mb.masks, mb.len, lr, |out, d_out| {
+                learner.gradient_step(mb.rows(), lr, |out, d_out| {
                     ppo_loss(cfg, out, &batch, d_out)
                 })
             },

@@ -183,9 +183,7 @@ impl OnPolicyAlgorithm for PpoKl {
                     normalise(&mut mb.advantages);
                 }
                 let mbr: &Minibatch = mb;
-                learner.gradient_step(&mbr.obs, &mbr.masks, mbr.len, lr, |out, d| {
-                    ppo_kl_loss(cfg, beta, out, mbr, d)
-                })
+                learner.gradient_step(mbr.rows(), lr, |out, d| ppo_kl_loss(cfg, beta, out, mbr, d))
             },
         )?;
         let kl = stats.iter().find(|(k, _)| *k == "kl").map_or(0.0, |s| s.1) as f32;
@@ -237,6 +235,7 @@ mod tests {
             old_values: vec![0.0, 0.0],
             obs: vec![],
             masks: vec![],
+            target_truth: vec![],
         };
         let mut d = vec![0.0; out.len()];
         ppo_kl_loss(&cfg, 0.7, &out, &mb, &mut d);

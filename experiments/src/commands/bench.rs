@@ -357,7 +357,7 @@ fn update_rate(
     seconds: f64,
 ) -> anyhow::Result<f64> {
     use auditrl_agents::algorithms::ppo::{ppo_loss, PpoBatch, PpoConfig};
-    use auditrl_agents::learner::Learner;
+    use auditrl_agents::learner::{Learner, Rows};
     use auditrl_agents::{ActorCritic, AdamConfig};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let net = ActorCritic::new(net_cfg, obs_dim, na, &mut rng)?;
@@ -381,7 +381,9 @@ fn update_rate(
     for _ in 0..3 {
         let (iters, took) = time_for(seconds / 3.0, || {
             learner
-                .gradient_step(&obs, &[], mb, 1e-5, |out, d| ppo_loss(&ppo, out, &batch, d))
+                .gradient_step(Rows::new(&obs, &[], mb), 1e-5, |out, d| {
+                    ppo_loss(&ppo, out, &batch, d)
+                })
                 .map(|_| ())
         })?;
         rates.push((iters * mb) as f64 / took);
