@@ -93,8 +93,8 @@ impl NetworkConfig {
             }
             Some(n)
         };
-        let last = *self.hidden.last()?;
-        let aux = (last + 1).checked_mul(self.target_dirt_head)?;
+        let last = self.hidden.last().copied().unwrap_or(obs_dim);
+        let aux = last.checked_add(1)?.checked_mul(self.target_dirt_head)?;
         let nets = if self.separate_critic {
             mlp(num_actions)?.checked_add(mlp(1)?)
         } else {

@@ -412,6 +412,25 @@ impl TrainConfig {
         Ok(())
     }
 
+    /// With `target_dirt_loss`, the head's outputs: one per target action
+    /// of the env (a config that names another count is refused).
+    fn resolve_target_dirt_head(&mut self, target_actions: usize) -> Result<()> {
+        if self.target_dirt_loss.is_none() {
+            return Ok(());
+        }
+        match self.network.target_dirt_head {
+            0 => self.network.target_dirt_head = target_actions,
+            k if k == target_actions => {}
+            k => {
+                return Err(AgentError::config(
+                    "network.target_dirt_head",
+                    format!("is {k}, the env has {target_actions} target actions"),
+                ))
+            }
+        }
+        Ok(())
+    }
+
     /// Policies trained: one, or one per robot.
     pub fn policies(&self) -> usize {
         if self.separate_policies {
@@ -558,19 +577,7 @@ impl Trainer {
     pub fn new(mut config: TrainConfig) -> Result<Self> {
         config.validate()?;
         let mut venv = training_envs(&config)?;
-        if config.target_dirt_loss.is_some() {
-            let want = venv.target_actions();
-            match config.network.target_dirt_head {
-                0 => config.network.target_dirt_head = want,
-                k if k == want => {}
-                k => {
-                    return Err(AgentError::config(
-                        "network.target_dirt_head",
-                        format!("is {k}, the env has {want} target actions"),
-                    ))
-                }
-            }
-        }
+        config.resolve_target_dirt_head(venv.target_actions())?;
         venv.reset(config.seed);
         let mut init_rng = ChaCha8Rng::seed_from_u64(config.seed);
         let bias = &config.initial_logit_bias;
