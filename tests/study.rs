@@ -56,6 +56,7 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         "against the coverage fleet",
         "### By map family",
         "| gen:8x8:floor:dirt=0.2 | 2 |",
+        "### Where the samples went",
     ] {
         assert!(summary.contains(needle), "{needle} not in {summary}");
     }
@@ -63,6 +64,13 @@ fn a_study_shards_resumes_and_writes_its_summary() {
     per_map_ratios_are_the_fleet_tables(&summary, &d.join("s/per-map.csv"));
     let missions = files(&d.join("s/missions")).len();
     assert_eq!(missions, 3 * 3 * 2 * 2);
+    // Each sample's kind of cell is kept beside its time.
+    for f in files(&d.join("s/missions")) {
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        let kinds = r["sample_kinds"].as_array().map_or(0, Vec::len);
+        assert_eq!(kinds, r["sample_times"].as_array().unwrap().len(), "{f:?}");
+    }
 
     // Other flags on the same directory are refused by name.
     let (ok, _, err) = study(&out, &["--budget", "0.5"]);

@@ -628,6 +628,7 @@ mod tests {
             time_budget: None,
             samples_per_find: None,
             sample_times: Vec::new(),
+            sample_cells: Vec::new(),
             dirty_cells: 1,
             recall_curve: Vec::new(),
             recall: 1.0,

@@ -140,6 +140,10 @@ pub struct MissionReport {
     /// (time the sample completed, the cell is truly dirty), every sample
     /// that counts, in time order: any budget's figures follow from it.
     pub sample_times: Vec<(f64, bool)>,
+    /// The cell of each of `sample_times` (not written: the study reads
+    /// what kind of cell each was).
+    #[serde(skip)]
+    pub sample_cells: Vec<Cell>,
     /// Samples per dirty cell found (None: none found).
     pub samples_per_find: Option<f64>,
     /// Samples of a cell some robot had sampled before.
@@ -611,6 +615,7 @@ pub fn assemble(o: Outcomes<'_>, per_robot: Vec<RobotReport>) -> MissionReport {
             .iter()
             .map(|&(t, c)| (t, dirty.contains(&c)))
             .collect(),
+        sample_cells: samples.iter().map(|&(_, c)| c).collect(),
         samples: samples.len(),
         duplicates,
         type_i: per_robot.iter().map(|r| r.trial.type_i_errors()).sum(),

@@ -274,6 +274,12 @@ pub struct MissionRecord {
     pub recall_curve: Vec<(f64, f64)>,
     /// (time, truly dirty) of every sample, to the horizon.
     pub sample_times: Vec<(f64, bool)>,
+    /// The kind of cell of each of `sample_times`: how many of its 4
+    /// neighbours are obstacles or the map's edge, at most 2 (0 open floor,
+    /// 1 by a wall, 2 a corner, as the target rules tell them). Empty in
+    /// records written before session 40.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub sample_kinds: Vec<u8>,
     pub duplicates: usize,
     pub collisions: usize,
     pub time_to_50: Option<f64>,
@@ -290,6 +296,17 @@ impl MissionRecord {
             .take_while(|&&(at, _)| at <= t)
             .last()
             .map_or(0.0, |&(_, r)| r)
+    }
+
+    /// Samples completed by time `t` on open floor, by a wall and in
+    /// corners (`sample_kinds`; all 0 in a record without them).
+    pub fn kinds_at(&self, t: f64) -> [usize; 3] {
+        let mut n = [0; 3];
+        let times = self.sample_times.iter().take_while(|&&(at, _)| at <= t);
+        for (_, &k) in times.zip(&self.sample_kinds) {
+            n[k as usize] += 1;
+        }
+        n
     }
 
     /// (samples, of them on clean cells) completed by time `t`.
@@ -502,6 +519,9 @@ fn one_mission(
         dirty_cells: r.dirty_cells,
         recall_curve: r.recall_curve,
         sample_times: r.sample_times,
+        sample_kinds: (r.sample_cells.iter())
+            .map(|&c| map.walls_around(c).min(2) as u8)
+            .collect(),
         duplicates: r.duplicates,
         collisions: r.collisions,
         time_to_50: r.time_to_50,

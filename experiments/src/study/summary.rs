@@ -192,6 +192,7 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     let mut s = header(plan, all);
     one_robot(&mut s, plan, all, &mut rng);
     by_family(&mut s, plan, all);
+    sample_kinds(&mut s, plan, all);
     let scalings = Scalings::of(plan, all);
     fleets(&mut s, plan, all, &scalings, &mut rng);
     learned_fleets(&mut s, plan, all, &scalings);
@@ -487,6 +488,45 @@ fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
         for &(l, h) in &pairs {
             let p = stats::probability_of_improvement(&sub[l], &sub[h]);
             let _ = write!(s, " {p:.2} |");
+        }
+        s.push('\n');
+    }
+    s.push('\n');
+}
+
+/// Where one robot's samples went by the budget, by map family: the
+/// shares on open floor, by a wall and in corners (the cells the target
+/// rules tell apart), so a learned policy reads beside the rule it acts
+/// most like (a sweep takes every kind as it comes; `corner` corners
+/// first). Records without the kinds (before session 40) are left out.
+fn sample_kinds(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+    let names = plan.controllers();
+    s.push_str(
+        "### Where the samples went (one robot, by the budget: % on open floor / by a wall / in corners)\n\n| family |",
+    );
+    for c in &names {
+        let _ = write!(s, " {c} |");
+    }
+    s.push_str("\n|---|");
+    s.push_str(&"---|".repeat(names.len()));
+    s.push('\n');
+    for (f, maps) in &families(plan) {
+        let _ = write!(s, "| {f} |");
+        for c in &names {
+            let mut n = [0usize; 3];
+            for r in Cell::of(all, c, 1, true).records {
+                if maps.contains(&r.key.map) {
+                    let k = r.kinds_at(plan.budget * r.t_cov);
+                    (0..3).for_each(|i| n[i] += k[i]);
+                }
+            }
+            let total = n.iter().sum::<usize>();
+            if total == 0 {
+                s.push_str(" - |");
+                continue;
+            }
+            let pc = |i: usize| 100.0 * n[i] as f64 / total as f64;
+            let _ = write!(s, " {:.0} / {:.0} / {:.0} |", pc(0), pc(1), pc(2));
         }
         s.push('\n');
     }
@@ -996,6 +1036,7 @@ mod tests {
             dirty_cells: 10,
             recall_curve: Vec::new(),
             sample_times: Vec::new(),
+            sample_kinds: Vec::new(),
             duplicates: 0,
             collisions: 0,
             time_to_50: None,
@@ -1096,5 +1137,29 @@ mod tests {
         assert!(s.contains("| gen:a | 2 | 150 |"), "{s}");
         // No map of family b reached 90 %.
         assert!(s.contains("| gen:b | 1 | - |"), "{s}");
+    }
+
+    #[test]
+    fn where_the_samples_went_counts_each_kind_by_the_budget() {
+        // t_cov 1000 s, budget a third: samples at 100-400 s count, the one
+        // at 500 s does not; a record without kinds (an older study) adds
+        // nothing.
+        let plan = plan(&["gen:a:seed=1", "gen:a:seed=2"], &["h"], 1);
+        let mut l = mission("l", 1, 0, 0, None);
+        l.sample_times = [100.0, 200.0, 300.0, 320.0, 500.0]
+            .map(|t| (t, false))
+            .to_vec();
+        l.sample_kinds = vec![2, 2, 1, 0, 0];
+        let mut old = mission("l", 1, 1, 0, None);
+        old.sample_times = vec![(100.0, true)];
+        let mut h = mission("h", 1, 0, 0, None);
+        h.sample_times = vec![(100.0, false)];
+        let mut s = String::new();
+        sample_kinds(&mut s, &plan, &[l, old, h.clone()]);
+        assert!(s.contains("| gen:a | 25 / 25 / 50 | - |"), "{s}");
+        h.sample_kinds = vec![0];
+        let mut s = String::new();
+        sample_kinds(&mut s, &plan, &[h]);
+        assert!(s.contains("| gen:a | - | 100 / 0 / 0 |"), "{s}");
     }
 }
