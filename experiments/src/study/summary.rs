@@ -498,8 +498,12 @@ fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
 /// shares on open floor, by a wall and in corners (the cells the target
 /// rules tell apart), so a learned policy reads beside the rule it acts
 /// most like (a sweep takes every kind as it comes; `corner` corners
-/// first). Records without the kinds (before session 40) are left out.
+/// first). Records without the kinds (before session 40) are left out,
+/// and a study of none of them has no such table.
 fn sample_kinds(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
+    if all.iter().all(|r| r.sample_kinds.is_empty()) {
+        return;
+    }
     let names = plan.controllers();
     s.push_str(
         "### Where the samples went (one robot, by the budget: % on open floor / by a wall / in corners)\n\n| family |",
@@ -1157,8 +1161,10 @@ mod tests {
         let mut s = String::new();
         sample_kinds(&mut s, &plan, &[l, old, h.clone()]);
         assert!(s.contains("| gen:a | 25 / 25 / 50 | - |"), "{s}");
-        h.sample_kinds = vec![0];
         let mut s = String::new();
+        sample_kinds(&mut s, &plan, &[h.clone()]);
+        assert!(s.is_empty(), "no record has kinds: no table, {s}");
+        h.sample_kinds = vec![0];
         sample_kinds(&mut s, &plan, &[h]);
         assert!(s.contains("| gen:a | - | 100 / 0 / 0 |"), "{s}");
     }
