@@ -116,6 +116,22 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         fleet.contains("x [") && fleet.contains(", 2 maps)"),
         "{fleet}"
     );
+    // A record whose sample kinds do not fit its samples is refused by
+    // its file and field, not read past.
+    let file = files(&d.join("s/missions"))
+        .into_iter()
+        .find(|f| std::fs::read_to_string(f).unwrap().contains("sample_kinds"))
+        .unwrap();
+    let mut r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    r["sample_kinds"][0] = 7.into();
+    std::fs::write(&file, r.to_string()).unwrap();
+    let (ok, _, err) = auditrl(&["study", "--report-only", "--out", &out]);
+    let name = file.file_name().unwrap().to_str().unwrap();
+    assert!(
+        !ok && err.contains("sample_kinds") && err.contains(name),
+        "{err}"
+    );
     let (ok, _, err) = auditrl(&[
         "study",
         "--report-only",

@@ -555,6 +555,15 @@ pub fn read_records(out: &Path, plan: &StudyPlan) -> anyhow::Result<(Vec<Mission
                 r.plan_hash
             );
         }
+        let kinds = &r.sample_kinds;
+        if !(kinds.is_empty()
+            || kinds.len() == r.sample_times.len() && kinds.iter().all(|&k| k <= 2))
+        {
+            bail!(
+                "{}: sample_kinds needs one kind (0, 1 or 2) per sample of sample_times",
+                path.display()
+            );
+        }
         records.push(r);
     }
     Ok((records, missing))
