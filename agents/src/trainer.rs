@@ -620,7 +620,7 @@ impl Trainer {
         mut learners: Vec<Learner>,
         state: TrainState,
     ) -> Self {
-        let truth = config.network.target_dirt_head;
+        let truth_width = config.network.target_dirt_head;
         for l in &mut learners {
             l.target_dirt_loss = config.target_dirt_loss.unwrap_or(0.0);
         }
@@ -644,7 +644,7 @@ impl Trainer {
                         venv.obs_dim(),
                         venv.num_actions(),
                     )
-                    .with_target_truth(truth)
+                    .with_target_truth(truth_width)
                 })
                 .collect(),
             algos: (0..k).map(|_| config.algorithm.build()).collect(),
@@ -795,10 +795,10 @@ impl Trainer {
         let k = self.config.network.target_dirt_head;
         self.venv.target_truths(truth);
         for (g, slots) in self.groups.iter().enumerate() {
-            let row = self.buffers[g].target_truth_row_mut(t);
-            for (i, &e) in slots.iter().enumerate() {
-                row[i * k..(i + 1) * k].copy_from_slice(&truth[e * k..(e + 1) * k]);
-            }
+            let rows = rows_of(truth, slots, k, &mut self.group_obs);
+            self.buffers[g]
+                .target_truth_row_mut(t)
+                .copy_from_slice(rows);
         }
     }
 

@@ -514,11 +514,12 @@ fn sample_kinds(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
     s.push_str("\n|---|");
     s.push_str(&"---|".repeat(names.len()));
     s.push('\n');
+    let cells: Vec<Cell> = names.iter().map(|c| Cell::of(all, c, 1, true)).collect();
     for (f, maps) in &families(plan) {
         let _ = write!(s, "| {f} |");
-        for c in &names {
+        for cell in &cells {
             let mut n = [0usize; 3];
-            for r in Cell::of(all, c, 1, true).records {
+            for r in &cell.records {
                 if maps.contains(&r.key.map) {
                     let k = r.kinds_at(plan.budget * r.t_cov);
                     (0..3).for_each(|i| n[i] += k[i]);
