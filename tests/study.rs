@@ -122,16 +122,32 @@ fn a_study_shards_resumes_and_writes_its_summary() {
         .into_iter()
         .find(|f| std::fs::read_to_string(f).unwrap().contains("sample_kinds"))
         .unwrap();
-    let mut r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
-    r["sample_kinds"][0] = 7.into();
-    std::fs::write(&file, r.to_string()).unwrap();
-    let (ok, _, err) = auditrl(&["study", "--report-only", "--out", &out]);
+    let text = std::fs::read_to_string(&file).unwrap();
     let name = file.file_name().unwrap().to_str().unwrap();
-    assert!(
-        !ok && err.contains("sample_kinds") && err.contains(name),
-        "{err}"
-    );
+    // So is one that disagrees with its file's mission (its map index
+    // would read past the study's tables) or holds times no mission gives.
+    let tampered: [(&str, &str, serde_json::Value); 5] = [
+        ("sample_kinds", "sample_kinds", serde_json::json!([7])),
+        ("key", "map", 99.into()),
+        ("t_cov", "t_cov", (-1.0).into()),
+        (
+            "recall_curve",
+            "recall_curve",
+            serde_json::json!([[3.0, 2.0]]),
+        ),
+        ("time_to_90", "time_to_90", (-5.0).into()),
+    ];
+    for (field, inner, value) in tampered {
+        let mut r: serde_json::Value = serde_json::from_str(&text).unwrap();
+        match field {
+            "key" => r[field][inner] = value,
+            _ => r[field] = value,
+        }
+        std::fs::write(&file, r.to_string()).unwrap();
+        let (ok, _, err) = auditrl(&["study", "--report-only", "--out", &out]);
+        assert!(!ok && err.contains(field) && err.contains(name), "{err}");
+    }
+    std::fs::write(&file, &text).unwrap();
     let (ok, _, err) = auditrl(&[
         "study",
         "--report-only",

@@ -309,6 +309,40 @@ impl MissionRecord {
         n
     }
 
+    /// Why this record, read from the file of mission `key`, cannot be
+    /// counted, naming its field: a record that disagrees with its file or
+    /// holds numbers no mission gives would index past the study's tables
+    /// or skew them.
+    fn fits(&self, key: &MissionKey, plan: &StudyPlan) -> Result<(), String> {
+        let time = |t: f64| t.is_finite() && t >= 0.0;
+        let kinds = &self.sample_kinds;
+        if self.key != *key {
+            Err(format!(
+                "key {:?} is not the file's mission {key:?}",
+                self.key
+            ))
+        } else if self.map != plan.maps[key.map] {
+            Err(format!(
+                "map {} is not the plan's {}",
+                self.map, plan.maps[key.map]
+            ))
+        } else if !(self.t_cov.is_finite() && self.t_cov > 0.0) {
+            Err(format!("t_cov {} is not a positive time", self.t_cov))
+        } else if !(self.recall_curve.iter()).all(|&(t, r)| time(t) && (0.0..=1.0).contains(&r)) {
+            Err("recall_curve needs times of 0 s or more and recalls in [0, 1]".into())
+        } else if !self.sample_times.iter().all(|&(t, _)| time(t)) {
+            Err("sample_times needs times of 0 s or more".into())
+        } else if !self.time_to_50.into_iter().chain(self.time_to_90).all(time) {
+            Err("time_to_50 and time_to_90 need times of 0 s or more".into())
+        } else if !(kinds.is_empty()
+            || kinds.len() == self.sample_times.len() && kinds.iter().all(|&k| k <= 2))
+        {
+            Err("sample_kinds needs one kind (0, 1 or 2) per sample of sample_times".into())
+        } else {
+            Ok(())
+        }
+    }
+
     /// (samples, of them on clean cells) completed by time `t`.
     pub fn samples_at(&self, t: f64) -> (usize, usize) {
         let upto = self.sample_times.iter().take_while(|&&(at, _)| at <= t);
@@ -555,14 +589,8 @@ pub fn read_records(out: &Path, plan: &StudyPlan) -> anyhow::Result<(Vec<Mission
                 r.plan_hash
             );
         }
-        let kinds = &r.sample_kinds;
-        if !(kinds.is_empty()
-            || kinds.len() == r.sample_times.len() && kinds.iter().all(|&k| k <= 2))
-        {
-            bail!(
-                "{}: sample_kinds needs one kind (0, 1 or 2) per sample of sample_times",
-                path.display()
-            );
+        if let Err(field) = r.fits(&key, plan) {
+            bail!("{}: {field}", path.display());
         }
         records.push(r);
     }
