@@ -3,14 +3,16 @@
 //! always connected and reachable from the start (north-west corner, facing
 //! east) by the four compass moves. Same spec, same map.
 //!
-//! Spec: `gen:WxH[:DIRT][:LAYOUT][:seed=N][:obstacles=P][:dirt=D]`, e.g.
+//! Spec: `gen:WxH[:DIRT][:LAYOUT][:seed=N][:obstacles=P][:dirt=D][:dirt-seed=M]`, e.g.
 //! `gen:20x20:clusters:seed=7` or `gen:10x10:rooms:floor:dirt=0.1:seed=3`.
 //! W is the number of columns, H of rows; DIRT is `near-obstacles`
 //! (default), `clusters`, `uniform` or `floor`; LAYOUT is `open` (default),
 //! `rooms` or `corridors`; P is the share of interior cells given to random
 //! obstacles (default 0.1 for open and rooms, 0 for corridors); D in (0, 1]
 //! the share of free cells that are dirty (default: the model's own, see
-//! `dirt.rs`).
+//! `dirt.rs`); M, when given, draws the dirt from its own seed on the
+//! layout of seed N, so that what a map's one draw of dirt does to a figure
+//! can be told from what its layout does.
 
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -55,6 +57,9 @@ pub struct GenSpec {
     /// Share of dirty free cells; `None`: the dirt model's own.
     #[serde(default)]
     pub density: Option<f32>,
+    /// The dirt's own seed; `None`: drawn on from the layout's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dirt_seed: Option<u64>,
 }
 
 impl GenSpec {
@@ -67,6 +72,7 @@ impl GenSpec {
             seed,
             obstacles: default_obstacles(layout),
             density: None,
+            dirt_seed: None,
         }
     }
 
@@ -86,6 +92,9 @@ impl GenSpec {
         if let Some(d) = self.density {
             s.push_str(&format!(":dirt={d}"));
         }
+        if let Some(m) = self.dirt_seed {
+            s.push_str(&format!(":dirt-seed={m}"));
+        }
         s
     }
 
@@ -98,9 +107,13 @@ impl GenSpec {
         let mut parts = rest.split(':');
         let (w, h) = parse_size(spec, parts.next().unwrap_or_default())?;
         let (mut dirt, mut layout, mut seed, mut obstacles) = (None, None, 0u64, None);
-        let mut density = None;
+        let (mut density, mut dirt_seed) = (None, None);
         for part in parts {
-            if let Some(v) = part.strip_prefix("dirt=") {
+            if let Some(v) = part.strip_prefix("dirt-seed=") {
+                let m = v.parse();
+                dirt_seed =
+                    Some(m.map_err(|_| err(format!("dirt-seed {v:?} is not a whole number")))?);
+            } else if let Some(v) = part.strip_prefix("dirt=") {
                 density = Some(parse_density(spec, v)?);
             } else if let Some(v) = part.strip_prefix("seed=") {
                 seed = v
@@ -123,6 +136,7 @@ impl GenSpec {
             seed,
             obstacles: obstacles.unwrap_or_else(|| default_obstacles(layout)),
             density,
+            dirt_seed,
         })
     }
 
@@ -189,6 +203,9 @@ impl GenSpec {
             }
         }
         let mut map = GridMap::new(self.spec(), rows, cols, wall, vec![0.0; rows * cols], start)?;
+        if let Some(m) = self.dirt_seed {
+            rng = ChaCha8Rng::seed_from_u64(m);
+        }
         self.dirt.apply_at(&mut map, self.density, &mut rng);
         map.validate()?;
         Ok(map)
@@ -384,7 +401,7 @@ fn parse_layout(spec: &str, part: &str) -> Result<Layout, MapError> {
             spec,
             format!(
                 "unknown part {other:?}; expected a dirt model (near-obstacles, clusters, \
-                 uniform, floor), a layout (open, rooms, corridors), seed=N, obstacles=P or dirt=D"
+                 uniform, floor), a layout (open, rooms, corridors), seed=N, obstacles=P, dirt=D or dirt-seed=M"
             ),
         )),
     }

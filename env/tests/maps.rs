@@ -233,6 +233,7 @@ fn generator_spec_errors_name_the_part() {
         ("gen:20x20:clusters:dirt=1.5", "(0, 1]"),
         ("gen:20x20:clusters:dirt=-0.1", "(0, 1]"),
         ("gen:20x20:clusters:dirt=lots", "dirt density"),
+        ("gen:20x20:clusters:dirt-seed=1.5", "dirt-seed"),
         ("suite:heldout-v0", "heldout-v1"),
     ] {
         let e = load_map(spec).unwrap_err();
@@ -240,6 +241,32 @@ fn generator_spec_errors_name_the_part() {
         assert!(e.to_string().contains(needle), "{spec}: {e}");
     }
     let s = GenSpec::parse("gen:20x20:clusters:seed=7").unwrap();
+    assert_eq!(GenSpec::parse(&s.spec()).unwrap(), s);
+}
+
+#[test]
+fn a_dirt_seed_draws_other_dirt_on_the_same_layout() {
+    let name = "gen:16x16:floor:rooms:seed=4:dirt=0.1";
+    let base = load_map(name).unwrap();
+    let dirty = |m: &GridMap| m.dirty_cells(0.0).collect::<Vec<_>>();
+    let mut draws = Vec::new();
+    for m in 0..3 {
+        let spec = format!("{name}:dirt-seed={m}");
+        let map = load_map(&spec).unwrap();
+        assert_eq!(map.name, spec, "the name keeps the dirt's seed");
+        assert_eq!(map.obstacles(), base.obstacles(), "{spec}: same layout");
+        assert_eq!(
+            (map.start(), map.rows(), map.cols()),
+            (base.start(), base.rows(), base.cols())
+        );
+        assert!((dirty_share(&map) - 0.1).abs() <= 0.05, "{spec}");
+        assert_eq!(map, load_map(&spec).unwrap(), "{spec}: same spec, same map");
+        draws.push(dirty(&map));
+    }
+    assert!(
+        draws.iter().all(|d| *d != dirty(&base)) && draws[0] != draws[1] && draws[1] != draws[2]
+    );
+    let s = GenSpec::parse(&format!("{name}:dirt-seed=2")).unwrap();
     assert_eq!(GenSpec::parse(&s.spec()).unwrap(), s);
 }
 

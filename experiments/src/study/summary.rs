@@ -421,11 +421,11 @@ fn hindsight(s: &mut String, heuristics: &[String], names: &[String], mats: &[Ve
     s.push('\n');
 }
 
-/// A map's family: its spec without the seed (the seeds of one generator
+/// A map's family: its spec without the seeds (the seeds of one generator
 /// spec, or of one map file's dirt, are draws of one task).
 fn family(map: &str) -> String {
     map.split(':')
-        .filter(|part| !part.starts_with("seed="))
+        .filter(|part| !part.starts_with("seed=") && !part.starts_with("dirt-seed="))
         .collect::<Vec<_>>()
         .join(":")
 }
@@ -949,6 +949,10 @@ mod tests {
         let f = family("gen:12x12:floor:open:seed=9001:dirt=0.1");
         assert_eq!(f, "gen:12x12:floor:open:dirt=0.1");
         assert_eq!(family("gen:12x12:floor:open:seed=9002:dirt=0.1"), f);
+        assert_eq!(
+            family("gen:12x12:floor:open:seed=3:dirt=0.1:dirt-seed=4"),
+            f
+        );
         assert_eq!(family("maps/office.yaml"), "maps/office.yaml");
         assert_eq!(
             family("maps/office.yaml:floor:dirt=0.15:seed=9000"),
