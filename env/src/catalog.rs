@@ -163,8 +163,12 @@ fn ros_dirt_model(spec: &str, opts: &str) -> Result<crate::ros_map::DirtSource, 
     Ok(crate::ros_map::DirtSource::Model(model, seed, density))
 }
 
-/// Expands a seed range in a generator spec, `gen:10x10:seed=100..120`,
-/// into one spec per seed (the end excluded), and a held-out suite,
+/// The parts of a generator spec that take a range `A..B`.
+const RANGED: [&str; 2] = ["seed=", "dirt-seed="];
+
+/// Expands the seed ranges of a generator spec, `gen:10x10:seed=100..120`
+/// (and `dirt-seed=A..B`, each layout under each draw of its dirt), into
+/// one spec per seed (the end excluded), and a held-out suite,
 /// `suite:NAME`, into its maps; any other spec is itself.
 pub fn expand_spec(spec: &str) -> Result<Vec<String>, MapError> {
     if let Some(name) = spec.strip_prefix("suite:") {
@@ -178,28 +182,33 @@ pub fn expand_spec(spec: &str) -> Result<Vec<String>, MapError> {
         return Ok(vec![spec.to_string()]);
     }
     let parts: Vec<&str> = spec.split(':').collect();
-    let Some(i) = parts
-        .iter()
-        .position(|p| p.starts_with("seed=") && p.contains(".."))
-    else {
+    let ranged = |p: &&str| p.contains("..") && RANGED.iter().any(|k| p.starts_with(k));
+    let Some(i) = parts.iter().position(ranged) else {
         return Ok(vec![spec.to_string()]);
     };
-    let range = &parts[i]["seed=".len()..];
+    let (key, range) = parts[i].split_at(parts[i].find('=').expect("a ranged part has =") + 1);
     let (a, b) = range
         .split_once("..")
         .and_then(|(a, b)| Some((a.parse::<u64>().ok()?, b.parse::<u64>().ok()?)))
         .filter(|(a, b)| a < b && b - a <= 100_000)
         .ok_or_else(|| {
-            MapError::spec(spec, format!("seed range {range:?} is not A..B with A < B"))
+            let what = key.trim_end_matches('=');
+            MapError::spec(
+                spec,
+                format!("{what} range {range:?} is not A..B with A < B"),
+            )
         })?;
-    Ok((a..b)
-        .map(|seed| {
-            let mut p = parts.clone();
-            let s = format!("seed={seed}");
-            p[i] = &s;
-            p.join(":")
-        })
-        .collect())
+    let mut all = Vec::new();
+    for seed in a..b {
+        let mut p = parts.clone();
+        let s = format!("{key}{seed}");
+        p[i] = &s;
+        all.extend(expand_spec(&p.join(":"))?);
+        if all.len() > 100_000 {
+            return Err(MapError::spec(spec, "names more than 100,000 maps"));
+        }
+    }
+    Ok(all)
 }
 
 /// A comma-separated list of map specs, e.g. `paper-1,paper-2` or

@@ -285,6 +285,20 @@ fn seed_ranges_expand_to_one_map_per_seed() {
     assert_eq!(maps.len(), 3);
     assert_ne!(maps[1], maps[2]);
     assert!(auditrl_env::expand_spec("gen:8x8:seed=5..2").is_err());
+    // A dirt-seed range too: every layout under every draw of its dirt.
+    let specs = auditrl_env::expand_spec("gen:8x8:floor:seed=1..3:dirt-seed=0..2").unwrap();
+    assert_eq!(
+        specs,
+        vec![
+            "gen:8x8:floor:seed=1:dirt-seed=0",
+            "gen:8x8:floor:seed=1:dirt-seed=1",
+            "gen:8x8:floor:seed=2:dirt-seed=0",
+            "gen:8x8:floor:seed=2:dirt-seed=1"
+        ]
+    );
+    let e = auditrl_env::expand_spec("gen:8x8:dirt-seed=3..3").unwrap_err();
+    assert!(e.to_string().contains("dirt-seed range"), "{e}");
+    assert!(auditrl_env::expand_spec("gen:8x8:seed=0..1000:dirt-seed=0..1000").is_err());
     assert_eq!(
         auditrl_env::expand_spec("paper-2").unwrap(),
         vec!["paper-2"]
