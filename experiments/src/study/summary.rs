@@ -3,7 +3,8 @@
 //! improvement of every controller against every other, IQM ratios of each
 //! learned configuration to each heuristic, one robot's recall and those
 //! probabilities by map family, times to 50 % and 90 % recall, learned
-//! fleets against heuristic fleets, per-map scaling ratios) and
+//! fleets against heuristic fleets, per-map scaling ratios, and each
+//! layout's ratios across draws of its dirt where the maps have them) and
 //! recall-over-time plots with bands.
 
 use std::fmt::Write as _;
@@ -53,11 +54,30 @@ impl<'a> Cell<'a> {
     /// Per map, every seed's time to `level` of the dirt (None: not
     /// reached).
     fn runs_by_map(&self, plan: &StudyPlan, level: Recall) -> Vec<Vec<Option<f64>>> {
+        self.by_map(plan, |r| level.time(r))
+    }
+
+    /// Per map, every seed's `f`.
+    fn by_map(
+        &self,
+        plan: &StudyPlan,
+        f: impl Fn(&MissionRecord) -> Option<f64>,
+    ) -> Vec<Vec<Option<f64>>> {
         (0..plan.maps.len())
             .map(|m| {
                 let on_map = self.records.iter().filter(|r| r.key.map == m);
-                on_map.map(|r| level.time(r)).collect()
+                on_map.map(|r| f(r)).collect()
             })
+            .collect()
+    }
+
+    /// Per map, the median over seeds of the samples taken by the time 90 %
+    /// of the dirt was found (None: fewer than half the seeds reached it).
+    fn samples_to_90(&self, plan: &StudyPlan) -> Vec<Option<f64>> {
+        let samples = |r: &MissionRecord| Some(r.samples_at(r.time_to_90?).0 as f64);
+        self.by_map(plan, samples)
+            .iter()
+            .map(|runs| median_reached(runs))
             .collect()
     }
 }
@@ -197,6 +217,7 @@ pub fn write(out: &Path, plan: &StudyPlan, all: &[MissionRecord]) -> anyhow::Res
     fleets(&mut s, plan, all, &scalings, &mut rng);
     learned_fleets(&mut s, plan, all, &scalings);
     fleets_by_family(&mut s, plan, &scalings);
+    dirt_draws(&mut s, plan, all, &scalings);
     per_map(&mut s, plan, &scalings);
     auditrl_agents::checkpoint::write_atomic(
         &out.join("per-map.csv"),
@@ -442,15 +463,29 @@ fn columns(m: &[Vec<f64>], keep: &[usize]) -> Vec<Vec<f64>> {
 /// rule can know where dirt is caps every P(learned > heuristic)).
 /// The plan's maps by family, in the order the families first appear.
 fn families(plan: &StudyPlan) -> Vec<(String, Vec<usize>)> {
-    let mut families: Vec<(String, Vec<usize>)> = Vec::new();
-    for (j, map) in plan.maps.iter().enumerate() {
-        let f = family(map);
-        match families.iter_mut().find(|(g, _)| *g == f) {
+    groups(&plan.maps, (0..plan.maps.len()).collect(), family)
+}
+
+/// The maps of `of` (indices into `maps`) grouped by `key`, in order of
+/// first appearance.
+fn groups(maps: &[String], of: Vec<usize>, key: fn(&str) -> String) -> Vec<(String, Vec<usize>)> {
+    let mut groups: Vec<(String, Vec<usize>)> = Vec::new();
+    for j in of {
+        let k = key(&maps[j]);
+        match groups.iter_mut().find(|(g, _)| *g == k) {
             Some((_, maps)) => maps.push(j),
-            None => families.push((f, vec![j])),
+            None => groups.push((k, vec![j])),
         }
     }
-    families
+    groups
+}
+
+/// A map's layout: its spec without the dirt's own seed (`dirt-seed=`).
+fn layout(map: &str) -> String {
+    map.split(':')
+        .filter(|part| !part.starts_with("dirt-seed="))
+        .collect::<Vec<_>>()
+        .join(":")
 }
 
 fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
@@ -711,6 +746,93 @@ fn fleets_by_family(s: &mut String, plan: &StudyPlan, scalings: &Scalings) {
         }
         s.push('\n');
     }
+}
+
+/// Each family's layouts, each the indices of its maps (its draws of
+/// dirt); none unless some layout has two draws or more.
+fn layouts_by_family(plan: &StudyPlan) -> Option<Vec<(String, Vec<Vec<usize>>)>> {
+    let families: Vec<(String, Vec<Vec<usize>>)> = (families(plan).into_iter())
+        .map(|(f, maps)| {
+            (
+                f,
+                groups(&plan.maps, maps, layout)
+                    .into_iter()
+                    .map(|(_, m)| m)
+                    .collect(),
+            )
+        })
+        .collect();
+    let drawn = families
+        .iter()
+        .flat_map(|(_, l)| l)
+        .any(|draws| draws.len() > 1);
+    drawn.then_some(families)
+}
+
+/// How far one layout's scaling ratio moves with the draw of its dirt
+/// alone, for plans whose maps repeat a layout under `dirt-seed=` draws: a
+/// split that does not know the dirt meets a per-map target on every map
+/// only where it meets it in every draw. The mark, 1.2/n, is the
+/// benchmark's 0.30x for four robots; where the fleet needs 1.2x one
+/// robot's samples, even robots that never walked more than one would miss
+/// it.
+fn dirt_draws(s: &mut String, plan: &StudyPlan, all: &[MissionRecord], scalings: &Scalings) {
+    let Some(families) = layouts_by_family(plan) else {
+        return;
+    };
+    for &n in plan.robots.iter().filter(|&&n| n > 1) {
+        let mark = 1.2 / n as f64;
+        let _ = write!(
+            s,
+            "### Per layout across the draws of its dirt, {n} robots sharing: time to 90 % recall against the same controller alone\n\n\
+             Each layout's maps differ only in their dirt (`dirt-seed=`): how far a split that does not know the dirt moves with it alone. The mark: {mark:.2}x (1.2 times 1/{n}).\n\n\
+             | controller | family | layouts | maps | median | layouts at most {mark:.2}x in every draw | above it in every draw | one layout's range over its draws: median (largest) | maps where {n} robots took 1.2x one robot's samples or more |\n\
+             |---|---|---|---|---|---|---|---|---|\n"
+        );
+        for c in plan.controllers() {
+            let Some(per_map) = scalings.get(&c, n, true) else {
+                continue;
+            };
+            let fleet = Cell::of(all, &c, n, true).samples_to_90(plan);
+            let alone = Cell::of(all, &c, 1, true).samples_to_90(plan);
+            let more = |m: usize| fleet[m].zip(alone[m]).is_some_and(|(f, a)| f >= 1.2 * a);
+            for (f, layouts) in &families {
+                let ratios: Vec<Vec<f64>> = (layouts.iter())
+                    .map(|draws| {
+                        draws
+                            .iter()
+                            .filter_map(|&m| per_map[m].vs_alone())
+                            .collect()
+                    })
+                    .filter(|r: &Vec<f64>| !r.is_empty())
+                    .collect();
+                let more = layouts.iter().flatten().filter(|&&m| more(m)).count();
+                let row = draws_row(&ratios, mark);
+                let _ = writeln!(s, "| {c} | {f} | {} |{row} {more} |", layouts.len());
+            }
+        }
+        s.push('\n');
+    }
+}
+
+/// One family's figures, from each of its layouts' ratios over its draws.
+fn draws_row(ratios: &[Vec<f64>], mark: f64) -> String {
+    let all: Vec<f64> = ratios.iter().flatten().copied().collect();
+    if all.is_empty() {
+        return " 0 | - | - | - | - |".into();
+    }
+    let low = |r: &Vec<f64>| r.iter().copied().fold(f64::INFINITY, f64::min);
+    let high = |r: &Vec<f64>| r.iter().copied().fold(0.0, f64::max);
+    let below = ratios.iter().filter(|r| high(r) <= mark).count();
+    let above = ratios.iter().filter(|r| low(r) > mark).count();
+    let ranges: Vec<f64> = ratios.iter().map(|r| high(r) - low(r)).collect();
+    let widest = ranges.iter().copied().fold(0.0, f64::max);
+    format!(
+        " {} | {:.3}x | {below} | {above} | {:.3} ({widest:.3}) |",
+        all.len(),
+        stats::median(&all),
+        stats::median(&ranges)
+    )
 }
 
 /// A fleet's time to 90 % recall on one map against the same controller
@@ -1146,6 +1268,48 @@ mod tests {
         assert!(s.contains("| gen:a | 2 | 150 |"), "{s}");
         // No map of family b reached 90 %.
         assert!(s.contains("| gen:b | 1 | - |"), "{s}");
+    }
+
+    #[test]
+    fn a_layouts_draws_of_dirt_are_told_apart_from_its_family() {
+        let maps = ["gen:a:seed=1", "gen:a:seed=2"]
+            .map(|l| [0, 1].map(|d| format!("{l}:dirt-seed={d}")))
+            .concat();
+        let names: Vec<&str> = maps.iter().map(String::as_str).collect();
+        let drawn = plan(&names, &[], 1);
+        // Alone 1000 s everywhere (10 samples); four robots: layout 1 at
+        // 0.25x and 0.28x, layout 2 at 0.29x and 0.35x, the last with 13
+        // samples (1.3x one robot's).
+        let samples = |n: usize, t: f64| (0..n).map(|k| (t * k as f64 / n as f64, false)).collect();
+        let mut all = Vec::new();
+        for (m, (t, n)) in [(250.0, 10), (280.0, 10), (290.0, 10), (350.0, 13)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut alone = mission("l", 1, m, 0, Some(1000.0));
+            alone.sample_times = samples(10, 1000.0);
+            let mut fleet = mission("l", 4, m, 0, Some(t));
+            fleet.sample_times = samples(n, t);
+            all.extend([alone, fleet]);
+        }
+        let mut s = String::new();
+        dirt_draws(&mut s, &drawn, &all, &Scalings::of(&drawn, &all));
+        let row = "| l | gen:a | 2 | 4 | 0.285x | 1 | 0 | 0.045 (0.060) | 1 |";
+        assert!(s.contains("The mark: 0.30x") && s.contains(row), "{s}");
+        // Without draws of one layout, nothing is written.
+        let plan = plan(
+            &[
+                "gen:a:seed=1",
+                "gen:a:seed=2",
+                "gen:a:seed=3",
+                "gen:a:seed=4",
+            ],
+            &[],
+            1,
+        );
+        let mut s = String::new();
+        dirt_draws(&mut s, &plan, &all, &Scalings::of(&plan, &all));
+        assert!(s.is_empty(), "{s}");
     }
 
     #[test]
