@@ -260,6 +260,19 @@ fn a_policy_trained_on_a_map_of_the_study_is_refused() {
     ]);
     assert!(!ok);
     assert!(err.contains("trained on gen:8x8:floor"), "{err}");
+    // So on its floor plan under other dirt: the policy has seen the rooms.
+    let (ok, _, err) = auditrl(&[
+        "study",
+        "--maps",
+        "gen:8x8:uniform:seed=2:dirt-seed=4",
+        "--learned",
+        &learned,
+        "--seeds",
+        "1",
+        "--out",
+        &out,
+    ]);
+    assert!(!ok && err.contains("trained on gen:8x8:floor"), "{err}");
     // On maps it never saw, the same policy is studied.
     let unseen = || {
         auditrl(&[

@@ -98,6 +98,15 @@ impl GenSpec {
         s
     }
 
+    /// What the floor plan depends on: size, layout, seed and obstacles.
+    /// The layout is drawn before the dirt, so the dirt model, its density
+    /// and its own seed change only the dirt; two specs equal here name one
+    /// floor plan (tested).
+    pub fn floor_plan(&self) -> (usize, usize, Layout, u64, u32) {
+        let obstacles = self.obstacles.to_bits();
+        (self.rows, self.cols, self.layout, self.seed, obstacles)
+    }
+
     /// Parses `gen:WxH[:...]`.
     pub fn parse(spec: &str) -> Result<Self, MapError> {
         let err = |m: String| MapError::spec(spec, m);

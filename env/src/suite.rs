@@ -77,10 +77,16 @@ pub fn held_out_in(spec: &str) -> Option<&'static str> {
     })
 }
 
-/// Two specs of one map: the same generator spec however written, or the
-/// same ROS map file (its floor plan, whatever dirt or cell size).
+/// Two specs of one map: one floor plan, whatever its dirt. Generated
+/// maps with the same size, layout, seed and obstacles
+/// ([`GenSpec::floor_plan`]: another dirt model, density or `dirt-seed`
+/// draws other dirt on the same rooms), or the same ROS map file (whatever
+/// dirt or cell size). A policy trained on a floor plan has seen it.
 pub fn same_map(a: &str, b: &str) -> bool {
-    canonical(a) == canonical(b) || (!a.starts_with("gen:") && same_file(a, b))
+    match (GenSpec::parse(a), GenSpec::parse(b)) {
+        (Ok(x), Ok(y)) => x.floor_plan() == y.floor_plan(),
+        _ => canonical(a) == canonical(b) || (!a.starts_with("gen:") && same_file(a, b)),
+    }
 }
 
 /// Two specs of the same ROS map file (with or without `@CELL` or dirt

@@ -394,6 +394,26 @@ fn the_held_out_suite_expands_loads_and_is_recognised() {
     assert!(auditrl_env::suite::held_out_in("gen:20x20:open:floor:seed=9001:dirt=0.15").is_some());
     assert!(auditrl_env::suite::held_out_in("gen:20x20:floor:open:dirt=0.15:seed=3").is_none());
     assert!(auditrl_env::suite::held_out_in("paper-1").is_none());
+    // A held-out floor plan under other dirt is still held out: the layout
+    // is drawn before the dirt, whatever its model, density or seed.
+    let plan = "gen:20x20:floor:open:dirt=0.15:seed=9001";
+    for other in [
+        format!("{plan}:dirt-seed=3"),
+        "gen:20x20:uniform:open:seed=9001".into(),
+        "gen:20x20:clusters:open:dirt=0.5:seed=9001:dirt-seed=0".into(),
+    ] {
+        assert_eq!(
+            auditrl_env::suite::held_out_in(&other),
+            Some("heldout-v1"),
+            "{other}"
+        );
+        let (a, b) = (load_map(plan).unwrap(), load_map(&other).unwrap());
+        assert_eq!(a.obstacles(), b.obstacles(), "{other}: one floor plan");
+    }
+    // The uniform rooms' floor plans are held out under a floor's dirt too;
+    // a layout the suite does not have at that size is not.
+    assert!(auditrl_env::suite::held_out_in("gen:20x20:floor:rooms:seed=9001").is_some());
+    assert!(auditrl_env::suite::held_out_in("gen:20x20:floor:corridors:seed=9001").is_none());
     // The SLAM map's floor plan is held out whatever its dirt or cell size.
     let office = concat!(env!("CARGO_MANIFEST_DIR"), "/maps/ros/office.yaml");
     assert!(auditrl_env::suite::held_out_in(office).is_some());
