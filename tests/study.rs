@@ -247,31 +247,24 @@ fn a_policy_trained_on_a_map_of_the_study_is_refused() {
     assert!(ok, "{err}");
     let learned = format!("tiny={run}");
     let out = d.join("s").display().to_string();
-    let (ok, _, err) = auditrl(&[
-        "study",
-        "--maps",
-        MAPS,
-        "--learned",
-        &learned,
-        "--seeds",
-        "1",
-        "--out",
-        &out,
-    ]);
+    let study_on = |maps: &str| {
+        auditrl(&[
+            "study",
+            "--maps",
+            maps,
+            "--learned",
+            &learned,
+            "--seeds",
+            "1",
+            "--out",
+            &out,
+        ])
+    };
+    let (ok, _, err) = study_on(MAPS);
     assert!(!ok);
     assert!(err.contains("trained on gen:8x8:floor"), "{err}");
     // So on its floor plan under other dirt: the policy has seen the rooms.
-    let (ok, _, err) = auditrl(&[
-        "study",
-        "--maps",
-        "gen:8x8:uniform:seed=2:dirt-seed=4",
-        "--learned",
-        &learned,
-        "--seeds",
-        "1",
-        "--out",
-        &out,
-    ]);
+    let (ok, _, err) = study_on("gen:8x8:uniform:seed=2:dirt-seed=4");
     assert!(!ok && err.contains("trained on gen:8x8:floor"), "{err}");
     // On maps it never saw, the same policy is studied.
     let unseen = || {

@@ -57,15 +57,6 @@ pub fn suite(name: &str) -> Result<&'static [&'static str], MapError> {
         })
 }
 
-/// The canonical form of a map spec, for comparing specs written
-/// differently (`gen:` specs re-printed; others as they are).
-fn canonical(spec: &str) -> String {
-    match GenSpec::parse(spec) {
-        Ok(g) => g.spec(),
-        Err(_) => spec.to_string(),
-    }
-}
-
 /// The suite that holds map `spec` (one map, seed ranges expanded), if any.
 pub fn held_out_in(spec: &str) -> Option<&'static str> {
     SUITES.iter().find_map(|(name, specs)| {
@@ -85,7 +76,8 @@ pub fn held_out_in(spec: &str) -> Option<&'static str> {
 pub fn same_map(a: &str, b: &str) -> bool {
     match (GenSpec::parse(a), GenSpec::parse(b)) {
         (Ok(x), Ok(y)) => x.floor_plan() == y.floor_plan(),
-        _ => canonical(a) == canonical(b) || (!a.starts_with("gen:") && same_file(a, b)),
+        // One of them is no generator spec: the same text, or one file.
+        _ => a == b || (!a.starts_with("gen:") && same_file(a, b)),
     }
 }
 

@@ -445,8 +445,13 @@ fn hindsight(s: &mut String, heuristics: &[String], names: &[String], mats: &[Ve
 /// A map's family: its spec without the seeds (the seeds of one generator
 /// spec, or of one map file's dirt, are draws of one task).
 fn family(map: &str) -> String {
+    without(map, &["seed=", "dirt-seed="])
+}
+
+/// `map`'s spec without its parts that start with any of `prefixes`.
+fn without(map: &str, prefixes: &[&str]) -> String {
     map.split(':')
-        .filter(|part| !part.starts_with("seed=") && !part.starts_with("dirt-seed="))
+        .filter(|part| !prefixes.iter().any(|p| part.starts_with(p)))
         .collect::<Vec<_>>()
         .join(":")
 }
@@ -482,10 +487,7 @@ fn groups(maps: &[String], of: Vec<usize>, key: fn(&str) -> String) -> Vec<(Stri
 
 /// A map's layout: its spec without the dirt's own seed (`dirt-seed=`).
 fn layout(map: &str) -> String {
-    map.split(':')
-        .filter(|part| !part.starts_with("dirt-seed="))
-        .collect::<Vec<_>>()
-        .join(":")
+    without(map, &["dirt-seed="])
 }
 
 fn by_family(s: &mut String, plan: &StudyPlan, all: &[MissionRecord]) {
